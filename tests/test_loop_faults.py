@@ -20,6 +20,7 @@ from dataclasses import replace
 import can
 import numpy as np
 import pytest
+from ruckig import RuckigError
 from test_control_loop import LOOP, PERIOD, PLAN, SOIL, DroppingBus, Rig, assert_within_limits
 
 from wlctl.canbus import Decoder, frame_id, load_database
@@ -161,6 +162,26 @@ def test_a_move_over_its_time_limit_faults_motion_stops_safely_and_rearms(frig, 
     loop.settings = LOOP
     assert_rearms_and_digs(r)
     assert loop.counters["moves_timed_out"] == 1
+
+
+@pytest.mark.parametrize("state", [State.APPROACH, State.DIG], ids=lambda s: s.name)
+def test_a_setpoint_ruckig_cannot_compute_faults_motion_stops_safely_and_rearms(frig, state):
+    r, loop = frig, frig.loop
+    r.run_to(state, 2000, moving=True)
+    otg = loop.streamer._otg
+
+    def failing(inp, out):
+        raise RuckigError("injected")
+
+    loop.streamer._otg = type("FailingRuckig", (), {"update": staticmethod(failing)})()
+    r.step()
+    assert loop.state == State.FAULT and loop.fault == Fault.MOTION
+    assert loop.counters["setpoint_failed"] == 1 and loop.streamer.errors == 1 and loop.counters["faults"] == 1
+    assert loop.dig_count == 0 and loop.sampler.rows == 0
+    loop.streamer._otg = otg
+    assert_safe_stop(r, Fault.MOTION)
+    assert loop.counters["setpoint_failed"] == 1  # no setpoint is computed in FAULT
+    assert_rearms_and_digs(r)
 
 
 def test_a_machine_that_does_not_move_faults_motion_before_digging(frig):

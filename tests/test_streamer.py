@@ -70,6 +70,23 @@ def test_bad_waypoints_are_rejected():
         s.start([0.1, 0.2], np.full((2, 3), np.nan), np.zeros((2, 3)), (0, 0, 0))
 
 
+def test_waypoint_rates_beyond_the_limits_are_clipped_not_an_error():
+    s = TipStreamer(LIMITS, DT)
+    fast = 3.0 * np.array(LIMITS.max_velocity)
+    s.start([0.5, 1.0], [[0.2, 0.1, 0.3], [0.4, 0.2, 0.5]], [fast, [0, 0, 0]], (0.0, 0.0, 0.2))
+    sps = [s.step() for _ in range(200)]
+    assert s.errors == 0 and all(sp.ok for sp in sps)
+    assert np.all(np.abs([sp.velocity for sp in sps]) <= np.array(LIMITS.max_velocity) + 1e-9)
+    assert sps[-1].done and np.allclose(sps[-1].position, (0.4, 0.2, 0.5), atol=1e-9)
+
+
+def test_a_ruckig_failure_is_counted_and_holds_the_setpoint_at_rest(waypoints):
+    s, sps = stream(waypoints, 30)
+    s._inp.current_position = [float("nan")] * 3  # Ruckig rejects a non-finite state
+    sp = s.step()
+    assert not sp.ok and s.errors == 1 and sp.velocity == (0.0, 0.0, 0.0) and sp.acceleration == (0.0, 0.0, 0.0)
+
+
 def test_commands_reproduce_the_setpoint_rates_through_the_kinematics(waypoints):
     model = load_loader()
     joints = (3.2, -0.5, 0.25)

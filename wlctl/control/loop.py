@@ -198,6 +198,7 @@ class ControlLoop:
                          "plans_used": 0, "plans_kept": 0, "worker_refused": 0, "worker_failed": 0, "no_worker": 0,
                          "digs_without_new_plan": 0,
                          "record_too_short": 0, "moves_timed_out": 0, "moves_off_target": 0, "dig_off_track": 0,
+                         "setpoint_failed": 0,
                          "pile_cuts": 0, "prediction_failed": 0,
                          "rearms_refused": 0}
 
@@ -518,7 +519,9 @@ class ControlLoop:
                 return _ZERO3
             state = State.APPROACH  # the approach starts in this cycle
         if state == State.DIG:
-            sp = self._sp = self.streamer.step()
+            sp = self._streamer_step(now)
+            if sp is None:
+                return _ZERO3
             if not _within(est.pose, sp.position, self.settings.tracking_limit):
                 self.counters["dig_off_track"] += 1  # the machine does not follow the plan
                 self._enter_fault(Fault.MOTION, now)
@@ -589,8 +592,20 @@ class ControlLoop:
         self._start_move(est.pose, est.tip_rates, (x, z, phi), now, speed=0.4,
                          via=(x - self.settings.approach_standoff, z, phi))
 
+    def _streamer_step(self, now: float):
+        """The next setpoint, or None (and FAULT MOTION) if Ruckig could not compute one."""
+        sp = self.streamer.step()
+        if not sp.ok:
+            self.counters["setpoint_failed"] += 1
+            self._enter_fault(Fault.MOTION, now)
+            return None
+        self._sp = sp
+        return sp
+
     def _move(self, now: float, est) -> tuple[tuple[float, float, float], bool]:
-        sp = self._sp = self.streamer.step()
+        sp = self._streamer_step(now)
+        if sp is None:
+            return _ZERO3, False
         cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits.position_gain)
         finished = False
         if sp.done:

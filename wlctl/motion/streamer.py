@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
 from .. import config
 
@@ -59,6 +59,7 @@ class Setpoint:
     velocity: tuple[float, float, float]  # m/s, m/s, rad/s
     acceleration: tuple[float, float, float]
     done: bool  # the last waypoint has been reached
+    ok: bool = True  # False: Ruckig could not compute this period (the setpoint holds, at rest); counted in ``errors``
 
 
 class TipStreamer:
@@ -76,7 +77,8 @@ class TipStreamer:
         self._t = np.zeros(0)
         self._positions = self._velocities = np.zeros((0, 3))
         self._clock = 0.0
-        self.errors = 0  # Ruckig calculation failures (the setpoint then holds its last state)
+        self._vmax = np.asarray(limits.max_velocity)
+        self.errors = 0  # Ruckig failures (invalid input or no solution): the setpoint then holds, at rest
 
     def start(self, t, positions, velocities, current_position, current_velocity=(0.0, 0.0, 0.0)) -> None:
         """Follow waypoints ``positions`` [K, 3] with ``velocities`` [K, 3] due at times ``t`` [K] (s, from now)."""
@@ -104,16 +106,21 @@ class TipStreamer:
         last = k >= len(self._t)
         k = min(k, len(self._t) - 1)
         inp.target_position = [float(v) for v in self._positions[k]]
-        inp.target_velocity = [0.0, 0.0, 0.0] if last else [float(v) for v in self._velocities[k]]
+        # A waypoint rate beyond the limits cannot be followed: Ruckig would reject it, so it is clipped.
+        inp.target_velocity = [0.0, 0.0, 0.0] if last else \
+            [float(v) for v in np.clip(self._velocities[k], -self._vmax, self._vmax)]
         inp.target_acceleration = [0.0, 0.0, 0.0]
         remaining = self._t[k] - self._clock
         inp.minimum_duration = float(remaining) if (not last and np.isfinite(remaining)) else None
-        result = self._otg.update(inp, self._out)
+        try:
+            result = self._otg.update(inp, self._out)
+        except RuckigError:  # input validation (a non-finite or out-of-limit target)
+            result = Result.ErrorInvalidInput
         if result not in (Result.Working, Result.Finished):
             self.errors += 1
             inp.current_velocity = [0.0, 0.0, 0.0]
             inp.current_acceleration = [0.0, 0.0, 0.0]
-            return Setpoint(tuple(inp.current_position), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), last)
+            return Setpoint(tuple(inp.current_position), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), last, ok=False)
         self._out.pass_to_input(inp)
         self._clock += self.dt
         return Setpoint(tuple(inp.current_position), tuple(inp.current_velocity), tuple(inp.current_acceleration),
