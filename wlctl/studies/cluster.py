@@ -88,7 +88,7 @@ def client(workers: int = 2, scheduler: str | None = None) -> Iterator:
                                                          **ONE_THREAD}}
     with dask.config.set(overrides), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                         silence_logs=logging.ERROR) as cluster, Client(cluster) as c:
+                         silence_logs=logging.CRITICAL) as cluster, Client(cluster) as c:
         yield c
 
 

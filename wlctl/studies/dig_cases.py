@@ -8,7 +8,8 @@ near the toe, flatter in the middle, α again above (:data:`PIECEWISE_FACES`).
 Paths (:data:`PATHS`).  :class:`wlctl.soil.synthetic.DigPath` shapes: the reference and next-dig paths
 of :mod:`wlctl.soil.synthetic` and seven variants (shallow-long, deep-short, early or late deepest point,
 different curl).  A path's depth profile is measured below the pile it is dug in: the tip is at
-h(x) − (p(x) − z_DigPath(x)), h the pile's height map, p the linear pile DigPath is written for.
+h(x) − (p(x) − z_DigPath(x)), h the pile's height map, p the linear pile DigPath is written for, but never
+below the floor z = 0 (the ground the pile stands on).
 
 Records (:func:`truth_record`).  The geometry of a tip path on a height-map pile is evaluated with the
 pile's own queries, the way the simulated loader (:mod:`wlctl.sim.plant`) and the controller's dig record
@@ -115,10 +116,11 @@ class DigCase:
 
 
 def tip_path(path: DigPath, pile: Pile, alpha: float, n: int = SAMPLES):
-    """(t, x_b, z_b, Φ) of ``path`` dug into ``pile``: its depth profile below the pile's height map."""
+    """(t, x_b, z_b, Φ) of ``path`` dug into ``pile``: its depth profile below the pile's height map, the tip
+    kept on or above the floor z = 0 (a deep path on the 35° pile scrapes along the floor instead)."""
     t, x, z_linear, tilt = path.pose(n, alpha)
     below = geometry.pile_height(x, alpha) - z_linear
-    return t, x, pile.height(x) - below, tilt
+    return t, x, np.maximum(pile.height(x) - below, 0.0), tilt
 
 
 def path_geometry(t, x, z, tilt, pile: Pile, gamma: float, w: float, slope_span: float,

@@ -63,7 +63,7 @@ def write(path: Path, summaries: dict, sections: dict[str, str], run: dict) -> P
     if run["failures"]:
         lines += ["## Failed work items", ""]
         lines += [f"- `{label}`: {error.splitlines()[0]}" for label, error in run["failures"]]
-        lines.append("")
+        lines += ["", "Full error texts: `failures.txt`.", ""]
     lines += ["## How this was run", "",
               markdown_table([[name, f"{t:.1f} s"] for name, t in run["study_done_s"].items()],
                              ["study", "outputs written at"]), "",

@@ -257,7 +257,8 @@ def plot_paths(path: Path) -> None:
         for ax, spec in zip(axes, specs):
             pile = spec.build()
             xs = np.linspace(-0.1, 1.3, 200)
-            ax.fill_between(xs, pile.height(xs), -0.1, color="#e8d9b5")
+            ax.fill_between(xs, pile.height(xs), 0.0, color="#e8d9b5")
+            ax.axhline(0.0, color="k", lw=0.8)
             for k, (dig, where) in enumerate(zip(PATHS, PATH_PILES)):
                 if where == spec:
                     t, x, z, _ = tip_path(dig, pile, spec.alpha)
