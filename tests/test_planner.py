@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from wlctl import cli, config
+from wlctl.soil import beta, geometry
 from wlctl.planning import settings as planner_settings
+from wlctl.planning.dynamics import delta_limit
 from wlctl.planning.planner import Planner
 from wlctl.planning.template import fallback
 from wlctl.planning.trajectory import Scenario, violations
@@ -102,8 +104,21 @@ def test_infeasible_request_returns_a_clear_failure_and_a_feasible_fallback(plan
     assert plan.violations == (f"payload {plan.x[-1, 0]:.1f} kg < m_min 5000 kg",)
 
 
-def test_soil_outside_the_failure_angle_model_is_refused(planner):
-    plan = planner.plan(SOIL.replace(delta=0.785, phi=0.785).as_dict(), ENV.alpha)
+def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_delta_inside(planner):
+    bucket, tilt_min = SETTINGS.bucket, SETTINGS.x_lower[3]
+    top = delta_limit(0.785, ENV.alpha, bucket, tilt_min)
+    plan = planner.plan(SOIL.replace(delta=top + 0.05, phi=0.785).as_dict(), ENV.alpha)
+    assert plan.success and plan.status.startswith("optimal (for delta = ") and "failure-angle" in plan.status
+    assert plan.scenario.theta["delta"] == top
+    rake_max = geometry.rake_angle(tilt_min, bucket.rho0)
+    assert beta.s_margin_inactive(ENV.alpha, rake_max, top, 0.785)  # the planned soil is inside the model
+    assert not beta.s_margin_inactive(ENV.alpha, rake_max, top + 1e-8, 0.785)  # and on its edge
+    assert_feasible(plan)
+
+
+def test_a_soil_outside_the_failure_angle_model_at_any_delta_is_refused(planner):
+    phi = delta_limit(0.0, ENV.alpha, SETTINGS.bucket, SETTINGS.x_lower[3]) + 0.01  # too large even at delta = 0
+    plan = planner.plan(SOIL.replace(delta=0.3, phi=phi).as_dict(), ENV.alpha)
     assert not plan.success and "failure-angle model" in plan.status and plan.fallback
 
 

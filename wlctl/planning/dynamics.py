@@ -4,13 +4,15 @@ State x = [m_p, v_b, ω_b, Φ, x_b, z_b] (kg, m/s, rad/s, rad, m, m), input u = 
 (m/s², rad/s²), frames and signs of docs/model.md.  The soil forces come from the shared FEE
 (:func:`wlctl.soil.forces.forces_at`) with the failure angle of the ``min_n_gamma`` rule,
 β = π/2 − α, which is exact while the S-margin is inactive (the planner checks that for the
-soil it is given: :func:`beta_rule_holds`).
+soil it is given: :func:`delta_limit`).
 
 Contact is smooth for the NLP: d = ½(h + √(h² + ε²)) with h = p(x_b) − z_b, so d → 0 above
 the surface and d → h below it (ε = ``depth_eps``, 1 mm by default).
 """
 
 from __future__ import annotations
+
+import math
 
 from ..soil import beta as beta_mod
 from ..soil import geometry
@@ -82,8 +84,10 @@ def power(state, theta, alpha, w, b, bucket: BucketModel):
     return (f_t + bucket.F_B * m.sin(tilt)) * along + (f_n + bucket.F_B * m.cos(tilt)) * across
 
 
-def beta_rule_holds(theta, alpha, bucket: BucketModel, tilt_min: float) -> bool:
-    """Whether β = π/2 − α is the ``min_n_gamma`` angle over the whole plan (largest rake ρ₀ − Φ_min)."""
+def delta_limit(phi: float, alpha: float, bucket: BucketModel, tilt_min: float) -> float:
+    """The largest δ (rad) for which β = π/2 − α is the ``min_n_gamma`` angle over the whole plan: the S-margin
+    inactive at the largest rake ρ₀ − Φ_min, δ ≤ π/2 + α − ε − (ρ₀ − Φ_min) − φ (docs/planner.md), less 1e-9 rad
+    so that the inequality holds in floating point too."""
     rho_max = geometry.rake_angle(tilt_min, bucket.rho0)
-    return bool(beta_mod.s_margin_inactive(alpha, rho_max, theta["delta"], theta["phi"]))
+    return float(math.pi / 2 + alpha - beta_mod.SIN_MARGIN - rho_max - phi) - 1e-9
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..soil.params import PARAM_NAMES
-from .dynamics import beta_rule_holds
+from .dynamics import delta_limit
 from .energy import EnergyReport, energy
 from .nlp import ShootingNLP
 from .settings import SOLVERS, PlannerSettings
@@ -76,10 +76,11 @@ class Planner:
         settings = self.settings.with_(x0=tuple(map(float, x0 if x0 is not None else self.settings.x0)),
                                        m_min=float(self.settings.m_min if m_min is None else m_min))
         theta = {name: float(theta[name]) for name in PARAM_NAMES}
+        theta, note = self._within_beta_rule(theta, float(alpha), settings)
         scenario = Scenario(theta, self.w, self.b, float(alpha))
-        if not beta_rule_holds(theta, alpha, settings.bucket, settings.x_lower[3]):
+        if note is None:
             return self._fallback(scenario, settings, "soil outside the planner's failure-angle model "
-                                  "(S-margin binds: rho0 + delta + phi too large)", 0.0, 0, False)
+                                  "(S-margin binds even at delta = 0: rho0 + phi too large)", 0.0, 0, False)
         params = self.cold.parameters(theta, settings.x0, alpha, settings.m_min)
         attempts = []
         if warm_start and self._last is not None:
@@ -96,10 +97,24 @@ class Planner:
             found = violations(x, u, scenario, settings)
             if result["success"] and not found:
                 self._last = result
-                return self._plan(True, "optimal", x, u, scenario, settings, total_time, total_iter, is_warm, False, ())
+                return self._plan(True, "optimal" + note, x, u, scenario, settings, total_time, total_iter, is_warm, False, ())
             reasons.append(f"{'warm' if is_warm else 'cold'} {self.solver}: {result['status']}"
                            + (f", check failed: {found[0]} (+{len(found) - 1} more)" if found else ""))
         return self._fallback(scenario, settings, " | ".join(reasons), total_time, total_iter, bool(self._last and warm_start))
+
+    @staticmethod
+    def _within_beta_rule(theta: dict, alpha: float, settings) -> tuple[dict, str | None]:
+        """(θ, note) with δ lowered to :func:`~wlctl.planning.dynamics.delta_limit` if it is above it (the note
+        says so; else ""): the nearest soil for which the planner's failure angle is exact.  Note None: no
+        δ ≥ 0 is."""
+        top = delta_limit(theta["phi"], alpha, settings.bucket, settings.x_lower[3])
+        if theta["delta"] <= top:
+            return theta, ""
+        if top < 0.0:
+            return theta, None
+        note = (f" (for delta = {top:.4f} rad: the estimate's {theta['delta']:.4f} rad is outside the planner's "
+                "failure-angle model, rho0 + delta + phi too large)")
+        return {**theta, "delta": top}, note
 
     def _fallback(self, scenario, settings, why, solve_time, iterations, warm) -> Plan:
         x, u, found = fallback(scenario, settings)
