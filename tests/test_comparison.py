@@ -212,8 +212,18 @@ def test_generators_reject_unmatchable_areas(plan, scenario, st):
     one_step = 0.5 * span**2 * math.tan(scenario.alpha)  # the largest staircase: one drive, one lift
     with pytest.raises(ValueError, match="outside the family"):
         C.stepwise_path(start, exit_, 1.2 * one_step, scenario.alpha, st.t_f)
-    with pytest.raises(ValueError, match="outside the family"):
-        C.stepwise_path(start, exit_, 0.2 * one_step, scenario.alpha, st.t_f)  # below the e = 0 teeth (1/3)
+    with pytest.raises(ValueError, match="outside the family"):  # below the e = 0 teeth of MAX_STEPS (1/MAX_STEPS)
+        C.stepwise_path(start, exit_, 0.8 / C.MAX_STEPS * one_step, scenario.alpha, st.t_f)
+
+
+def test_an_area_below_the_three_step_family_is_matched_with_more_steps(plan, scenario, st):
+    start, exit_ = plan["x"][0, 4:6], plan["x"][-1, 4:6]
+    one_step = 0.5 * (exit_[0] - start[0]) ** 2 * math.tan(scenario.alpha)
+    area = 0.9 / C.STEPS * one_step  # below the 3-step teeth, above the 4-step ones
+    _, xs, zs = C.stepwise_path(start, exit_, area, scenario.alpha, st.t_f)
+    assert C.enclosed_area(xs, zs, scenario.alpha) == pytest.approx(area, rel=C.AREA_RTOL)
+    lifts = np.flatnonzero((np.abs(np.diff(xs)) <= 1e-12) & (np.diff(zs) > 1e-9))
+    assert len(np.flatnonzero(np.diff(lifts) > 1)) + 1 == C.STEPS + 1  # one more lift (runs of vertical segments)
     with pytest.raises(ValueError, match="no area"):
         C.linear_path(start, exit_, 0.0, scenario.alpha, st.t_f)
 

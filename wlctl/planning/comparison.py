@@ -69,8 +69,9 @@ Choices
     which goes to E), and e follows from the exit: the first drive runs from the start to depth
     D, the others from e to D, and the last one ends exactly at x_E.  D ranges from
     (Δx·tanα + d_S)/steps (e = 0, lifts back to the surface) to Δx·tanα + d_S (one long drive and
-    a single lift), d_S the start depth; a plan whose A lies outside that range cannot be matched
-    with ``steps`` steps (ValueError; :func:`compare` then lists the family under ``skipped``).
+    a single lift), d_S the start depth.  A plan whose A is below that range is matched with more
+    steps (shorter drives; up to ``MAX_STEPS``); one outside the range of every step count cannot be
+    matched (ValueError; :func:`compare` then lists the family under ``skipped``).
     Needs α > 0 (on flat ground a horizontal drive does not deepen the cut).
 
 Rows (:func:`compare`): ``name``, ``kind`` (plan, bezier, linear, stepwise), ``energy_J``,
@@ -105,8 +106,9 @@ BISECTION_RTOL = 1e-10
 BISECTION_MAX_ITER = 200
 #: Dense parameter table of the Bézier arc-length parametrisation.
 BEZIER_TABLE = 20001
-#: Number of stepwise steps (drive + lift).
+#: Number of stepwise steps (drive + lift), and the most used for a plan whose area is below the STEPS family's.
 STEPS = 3
+MAX_STEPS = 6
 
 #: Bézier control polygons: P1 = S + λ·(a1·Δx, −b1·Δx), P2 = E + λ·(−a2·Δx, −b2·Δx), Δx = x_E − x_S.
 BEZIER_VARIANTS: dict[str, tuple[float, float, float, float]] = {
@@ -328,20 +330,25 @@ def stepwise_vertices(start, exit_, trigger_depth, alpha, steps: int = STEPS):
     return np.array(xs), np.array(zs)
 
 
-def stepwise_path(start, exit_, area, alpha, t_f, samples: int = SAMPLES, steps: int = STEPS):
-    """(t, x_b, z_b) of the operator staircase (horizontal drive, vertical lift, ``steps`` times) matched to ``area``."""
+def stepwise_path(start, exit_, area, alpha, t_f, samples: int = SAMPLES, steps: int = STEPS,
+                  max_steps: int = MAX_STEPS):
+    """(t, x_b, z_b) of the operator staircase (horizontal drive, vertical lift, ``steps`` times) matched to ``area``;
+    an area below the ``steps`` family's range is matched with more, shorter drives (up to ``max_steps``)."""
     s, e = _check_ends(start, exit_, t_f, samples)
     if not alpha > 0:
         raise ValueError("stepwise: needs a sloped pile (alpha > 0)")
-    if steps < 2:
-        raise ValueError("stepwise: needs steps >= 2")
+    if not 2 <= steps <= max_steps:
+        raise ValueError("stepwise: needs 2 <= steps <= max_steps")
     d_s = float(geometry.pile_height(s[0], alpha)) - s[1]
     full = (e[0] - s[0]) * math.tan(alpha) + d_s  # one drive to x_E, then one lift
 
-    def build(depth):
-        return _arc_resample(*stepwise_vertices(s, e, depth, alpha, steps), samples)
+    def build(depth, n):
+        return _arc_resample(*stepwise_vertices(s, e, depth, alpha, n), samples)
 
-    _, xs, zs = _match(build, area, alpha, full / steps, full, "stepwise")
+    n = steps
+    while n < max_steps and enclosed_area(*build(full / n, n), alpha) > area:
+        n += 1
+    _, xs, zs = _match(lambda depth: build(depth, n), area, alpha, full / n, full, "stepwise")
     return np.linspace(0.0, t_f, samples), xs, zs
 
 
