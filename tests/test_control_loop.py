@@ -514,10 +514,12 @@ class _FakeWorker:
 class _FakeRecorder:
     def __init__(self):
         self.frames = 0
+        self.rx = 0
         self.closed = 0
 
     def on_frame(self, msg, tx=False, timestamp=None):
         self.frames += 1
+        self.rx += not tx
 
     def submit_dig(self, *args):
         pass
@@ -609,6 +611,25 @@ def test_run_in_real_time_for_a_duration_stops_cleanly_with_a_zero_command():
         assert np.all(step <= np.array(LOOP.command_ramp) * PERIOD + 2e-3)  # (DBC quantisation)
         limit = np.array(LOOP.command_limit)
         assert np.all(np.abs(values) <= limit + 1e-3)
+    finally:
+        rig.close()
+
+
+def test_frames_queued_before_the_loop_starts_are_flushed_unrecorded_and_counted():
+    import time
+
+    from wlctl.timing import MonotonicClock
+
+    rig = RealtimeRig()
+    try:
+        rig.start_node()
+        time.sleep(0.3)  # the machine sends while the controller starts up: ~90 frames queue
+        queued = rig.node.counters["tx_frames"]
+        assert queued >= 9
+        result = rig.loop.run(MonotonicClock(), duration=0.2)
+        flushed = result["counters"]["stale_flushed"]
+        assert flushed >= queued  # every frame sent before run() was discarded, none fed to the first cycle
+        assert rig.recorder.rx > 0 and rig.recorder.rx + flushed <= rig.node.counters["tx_frames"]  # not recorded
     finally:
         rig.close()
 

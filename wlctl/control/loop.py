@@ -56,6 +56,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+import can
 import numpy as np
 
 from ..canbus import INPUT_MESSAGES, Decoder, Encoder, drain, send
@@ -200,7 +201,7 @@ class ControlLoop:
                          "record_too_short": 0, "moves_timed_out": 0, "moves_off_target": 0, "dig_off_track": 0,
                          "setpoint_failed": 0,
                          "pile_cuts": 0, "prediction_failed": 0,
-                         "rearms_refused": 0}
+                         "rearms_refused": 0, "stale_flushed": 0}
 
         self._rearm_left = self.settings.rearm_cycles
         self._latest: dict[str, dict[str, float]] = {}
@@ -305,6 +306,7 @@ class ControlLoop:
         else:
             self.schedule.deadline = clock.now() + self.settings.period  # start on a fresh deadline
         self._log_offset = _log_offset(clock)
+        self._flush_stale()
         self._stop_requested = False
         self.stop_reason = None
         previous = {}
@@ -340,6 +342,19 @@ class ControlLoop:
                 self._close_helpers()
         log.info("control loop stopped (%s): %s", self.stop_reason, self.status()["loop"])
         return {**self.status(), "stop_reason": self.stop_reason}
+
+    def _flush_stale(self, limit: int = 100_000) -> None:
+        """Discard the frames queued on the bus before the loop starts, unrecorded and counted (``stale_flushed``):
+        what the machine sent while the process started up (seconds in a slow start) is no input of the first cycle.
+        The first cycle then starts on fresh frames, and so does a replay of the recorded log."""
+        for _ in range(limit):
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError):
+                break
+            if msg is None:
+                break
+            self.counters["stale_flushed"] += 1
 
     def _wind_down(self) -> None:
         """Ramp the commands to zero on the schedule (at most the ramp time and two periods more)."""
