@@ -11,23 +11,26 @@ One scenario, in real time, shared by the tests below (module fixture ``hil``; a
 
 1. the simulated loader starts and is on the bus (its JointAngles seen), then the controller
    (``--run-dir``, the planning worker on) starts: it arms the machine (Mode Rearm, then Auto) and
-   digs;  meanwhile this process injects replayed JointAngles frames (a repeated alive counter) and
-   JointAngles frames 7 bytes long, which the controller must drop and count;
+   digs.  Meanwhile this process injects replayed JointAngles frames (a repeated alive counter) and
+   JointAngles frames 7 bytes long, which the controller must drop and count, and sends the
+   controller SIGUSR1 (the operator's re-arm), which it must refuse outside FAULT;
 2. after two digs (``digs.jsonl`` has two lines with a soil estimate ``theta``), this process
    injects ControlCommand frames with a corrupted CRC, which the machine must reject, count and
    stop on, and then the simulator is stopped (SIGTERM: it prints its counters);
 3. the controller must reach FAULT (ControllerStatus State 6, an input fault code) and send zero
-   commands with Mode Off; a restarted simulator must not be driven (no operator re-arm exists in
-   ``wlctl run``: it stays in FAULT, Mode Off);
-4. the controller is stopped (SIGTERM: it prints its status JSON with the decoder counters) and
-   restarted on the same run directory: it re-arms the machine (Rearm, then Auto) and digs on.
+   commands with Mode Off; with a restarted simulator on the bus it must stay so until SIGUSR1,
+   then re-arm the machine (Rearm, then Auto) and start the next dig.  It is then stopped
+   (SIGTERM: it prints its status JSON, with the decoder's counters);
+4. a new controller on the same run directory (a service restart) re-arms the machine and digs on.
 
-The controller and the simulator run under SCHED_FIFO (50 and 40, reset on fork) when this process may
-set it, as ``drivers/wlctl.service`` runs ``wlctl run``: a UML guest has one CPU, and the machine
-stops on a command gap over 50 ms.  A third python-can socket in this process listens to ControlCommand and
-ControllerStatus and decodes them with :class:`wlctl.canbus.Decoder`.  ``WLCTL_HIL_KEEP=DIR`` copies
-the controller's run directory (CAN logs, dig CSVs, digs.jsonl: a HIL run to replay) and the
-processes' status JSON into DIR afterwards.
+Priorities (``_scheduling``): the simulator at SCHED_FIFO 60 (the machine is other hardware: its
+50 ms command timeout then measures the controller alone), the controller at SCHED_FIFO 50 as
+``drivers/wlctl.service`` runs it (with reset-on-fork), this process at nice 10.  A UML guest has
+one CPU, and its system calls cost ~8 µs (no vDSO), so the loop takes several times its CPU share
+on the 2-core gateway.  A third python-can socket in this
+process listens to ControlCommand and ControllerStatus and decodes them with
+:class:`wlctl.canbus.Decoder`.  ``WLCTL_HIL_KEEP=DIR`` copies the controller's run directory (CAN
+logs, dig CSVs, digs.jsonl: a HIL run to replay) and the processes' status JSON into DIR afterwards.
 """
 
 from __future__ import annotations
@@ -77,28 +80,38 @@ REPLAYS = 20  # JointAngles frames replayed (repeated alive counter)
 SHORT = 5  # JointAngles frames with DLC 7
 BAD_CRC = 5  # ControlCommand frames with a corrupted checksum (to the machine)
 DIGS = 2
-STATE_FAULT, STATE_IDLE = 6, 0
+RECOVERIES = 2  # operator re-arms (SIGUSR1) the digging phase may use after a FAULT (counted, flagged by a test)
+STATE_FAULT, STATE_IDLE, STATE_DIG = 6, 0, 2
 MODE = {"Off": 0, "Manual": 1, "Auto": 2, "Rearm": 3}
 INPUT_FAULTS = {1, 2, 3}  # PRESSURES_MISSING, JOINTS_MISSING, BOTH_MISSING
+JOINTS_MISSING = 2
 RAMP_S = 1.0  # s, commands at zero after a fault within this (the ramp takes ≤ 0.4 s at 3 m/s², 10 ms cycles)
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 
 
 def _scheduling(role: str) -> list[str]:
     """The command prefix that gives ``role`` ("machine", "controller") its priority, when this process may set it
-    (root); else nothing (the tests run, with less margin).
+    (root; else nothing: the tests run, with less margin).
 
-    The machine is other hardware on a real bus: here it is SCHED_FIFO 60, above everything, so it sends on time
-    and its 50 ms command timeout measures the controller alone.  The controller runs at nice -10
-    (SCHED_OTHER), not at drivers/wlctl.service's SCHED_FIFO: under FIFO the planning worker either
-    starts at the loop's priority (inherited) or, with reset-on-fork, so does the recorder thread at
-    normal priority, holding the GIL the loop waits for (docs in the module docstring)."""
-    if os.geteuid() != 0:
+    The machine is other hardware on a real bus: the simulator runs at SCHED_FIFO 60, above everything, so that it
+    sends on time and its 50 ms command timeout measures the controller alone.  The controller runs at
+    SCHED_FIFO 50 as drivers/wlctl.service runs it, with reset-on-fork: without it the planning worker would
+    run its start-up (imports, seconds in a guest) at the loop's priority, and FIFO does not time-slice.
+    Reset-on-fork also gives the recorder thread SCHED_OTHER, so this process (listener, injector, polling)
+    runs at nice 10 (``_lower_this_process``) and the controller at nice 0: the recorder thread, which may
+    hold the GIL the loop waits for, wins the CPU from this process and from the worker (nice 10)."""
+    chrt = shutil.which("chrt")
+    if os.geteuid() != 0 or chrt is None:
         return []
     if role == "machine":
-        chrt = shutil.which("chrt")
-        return [chrt, "--fifo", "--reset-on-fork", "60"] if chrt else []
-    return ["nice", "-n", "-10"] if shutil.which("nice") else []
+        return [chrt, "--fifo", "--reset-on-fork", "60"]
+    return ["nice", "-n", str(-os.nice(0)), chrt, "--fifo", "--reset-on-fork", "50"]
+
+
+def _lower_this_process() -> None:
+    """This thread (and the threads and processes it starts later) to nice 10 (``_scheduling``)."""
+    if os.geteuid() == 0 and os.nice(0) < 10:
+        os.nice(10 - os.nice(0))
 
 
 def _wlctl(*args: str) -> list[str]:
@@ -272,6 +285,7 @@ class Scenario:
     procs: list[Proc] = field(default_factory=list)
     t: dict[str, float] = field(default_factory=dict)
     injected: dict = field(default_factory=dict)
+    recoveries: list[dict] = field(default_factory=list)  # operator re-arms while digging: when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     errors: dict[str, str] = field(default_factory=dict)
     sim1: Proc | None = None
@@ -296,6 +310,7 @@ class Scenario:
     # ---- the phases
 
     def run(self) -> None:
+        _lower_this_process()
         self.listener = Listener()
         self.t["start"] = time.monotonic()
         for phase in (self.digging, self.machine_lost, self.machine_back, self.controller_restarted):
@@ -319,11 +334,25 @@ class Scenario:
             raise RuntimeError("the controller sent no ControlCommand in Auto within 60 s")
         self.t["ctl1_auto"] = auto.t
         self.injected.update(_inject_input_faults(REPLAYS, SHORT))
-        deadline = time.monotonic() + 120.0
+        deadline, since = time.monotonic() + 120.0, time.monotonic()
         while time.monotonic() < deadline:
             self.digs = _digs(self.run_dir)
             if len(self.digs) >= DIGS or self.ctl1.popen.poll() is not None:
                 break
+            if "ctl1_rearm_refused" not in self.t and self.listener.wait_for(
+                    "ControllerStatus", lambda v: v["State"] == STATE_DIG, time.monotonic() - 0.15, 0):
+                self.ctl1.popen.send_signal(signal.SIGUSR1)  # operator re-arm while digging: refused, counted
+                self.t["ctl1_rearm_refused"] = time.monotonic()
+            fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, since, 0)
+            if fault is not None and len(self.recoveries) < RECOVERIES:
+                # The machine stopped driving (e.g. its command timeout): re-arm as an operator would, go on digging;
+                # test_controller_keeps_the_machine_armed reports it.
+                time.sleep(RAMP_S)  # re-arm needs the commands at zero
+                self.recoveries.append({"t": round(fault.t - self.t["ctl1_started"], 2), "digs": len(self.digs),
+                                        "fault_code": int(fault.values["FaultCode"])})
+                self.ctl1.popen.send_signal(signal.SIGUSR1)
+                since = time.monotonic() + 0.5
+                deadline += 40.0
             time.sleep(0.25)
         if len(self.digs) < DIGS:
             faults = [f.values for f in self.listener.since(self.t["ctl1_started"], "ControllerStatus")
@@ -347,22 +376,27 @@ class Scenario:
         if _wait_for_machine(60.0) is None:
             raise RuntimeError("the restarted simulator sent no JointAngles within 60 s")
         self.t["sim2_up"] = time.monotonic()
-        time.sleep(2.0)  # inputs back: the controller must stay in FAULT, Mode Off (no operator re-arm)
-        self.t["ctl1_stopped"] = time.monotonic()
-        self.ctl1.stop()
+        time.sleep(2.0)  # inputs back: the controller must stay in FAULT, Mode Off, until the operator re-arms
+        self.t["ctl1_rearm"] = time.monotonic()
+        self.ctl1.popen.send_signal(signal.SIGUSR1)  # the operator's re-arm (systemctl kill -s USR1 wlctl)
+        self._digs_on_then_stop(self.ctl1, self.t["ctl1_rearm"], 30, "the re-armed controller")
 
     def controller_restarted(self) -> None:
         self.ctl2 = self.start("ctl2", _wlctl("run", "--run-dir", str(self.run_dir), "--duration", "600"), "controller")
         self.t["ctl2_started"] = time.monotonic()
-        moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
-                                        self.t["ctl2_started"], 60)
-        if moving is None:
-            raise RuntimeError("the restarted controller did not leave IDLE within 60 s")
-        self.t["ctl2_moving"] = moving.t
-        time.sleep(1.0)
-        self.t["ctl2_stopped"] = time.monotonic()
-        self.ctl2.stop()
+        self._digs_on_then_stop(self.ctl2, self.t["ctl2_started"], 60, "the restarted controller")
         self.sim2.stop()
+
+    def _digs_on_then_stop(self, ctl: Proc, t0: float, timeout: float, what: str) -> None:
+        """Wait until ``ctl`` leaves IDLE and FAULT after ``t0`` (the next dig), let it run 1 s more, stop it."""
+        moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
+                                        t0, timeout)
+        if moving is None:
+            raise RuntimeError(f"{what} did not leave IDLE within {timeout:g} s")
+        self.t[f"{ctl.name}_moving"] = moving.t
+        time.sleep(1.0)
+        self.t[f"{ctl.name}_stopped"] = time.monotonic()
+        ctl.stop()
 
     def close(self) -> None:
         for proc in self.procs:
@@ -388,6 +422,7 @@ def hil(tmp_path_factory, request):
             for path in tmp.glob("*.json"):
                 shutil.copy(path, Path(keep))
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
+        spent["operator_rearms_while_digging"] = scenario.recoveries
         reporter = request.config.pluginmanager.get_plugin("terminalreporter")
         capture = request.config.pluginmanager.get_plugin("capturemanager")
         if reporter is not None and capture is not None:  # in the log when the tests pass too (CI: they ran, how long)
@@ -418,13 +453,26 @@ def test_two_digs_identified_and_planned(hil):
 
 
 def test_controller_arms_the_machine_first(hil):
-    """Mode Rearm before Auto; the machine cleared its start-up latch once (its rearm counter)."""
+    """Mode Rearm before Auto: the machine cleared its start-up latch."""
     hil.need("digging")
     modes = [f.values["Mode"] for f in hil.listener.since(hil.t["ctl1_started"], "ControlCommand", hil.t["ctl1_auto"] + 0.01)]
     assert modes[0] == MODE["Rearm"] and modes[-1] == MODE["Auto"], modes[:10]
     hil.need("machine_lost")
     assert hil.sim1.doc is not None, hil.sim1.tail()
-    assert hil.sim1.doc["counters"]["rearm"] == 1, hil.sim1.doc["counters"]
+    assert hil.sim1.doc["counters"]["rearm"] >= 1, hil.sim1.doc["counters"]
+
+
+def test_controller_keeps_the_machine_armed(hil):
+    """No command gap reached the machine's 50 ms timeout while the controller ran: it stopped only on the injected
+    bad CRC, and digging needed no operator re-arm."""
+    hil.need("machine_lost")
+    stops = hil.sim1.doc["stops"] if hil.sim1.doc else None
+    first = hil.listener.since(hil.t["ctl1_started"], "ControlCommand", hil.t["ctl1_auto"] + 1.0)
+    gaps = [round((b.t - a.t) * 1e3) for a, b in zip(first, first[1:])]
+    assert not hil.recoveries and stops == {"bad_checksum": 1}, (
+        f"the machine timed out on the controller's commands: stops {stops}, operator re-arms while digging "
+        f"{hil.recoveries}; ControlCommand gaps (ms) in the controller's first second: {gaps[:40]}\n"
+        + "\n".join(p.tail(10) for p in (hil.sim1, hil.ctl1)))
 
 
 def test_injected_input_frames_rejected_and_counted(hil):
@@ -433,8 +481,8 @@ def test_injected_input_frames_rejected_and_counted(hil):
     hil.need("digging")
     assert hil.injected == {"replayed": REPLAYS, "short": SHORT}
     faults = [f for f in hil.listener.since(hil.t["ctl1_started"], "ControllerStatus", hil.t["digs_done"])
-              if f.values["State"] == STATE_FAULT]
-    assert not faults, faults[0].values
+              if f.values["State"] == STATE_FAULT and f.values["FaultCode"] == JOINTS_MISSING]
+    assert not faults, faults[0].values  # the injected JointAngles never made the genuine ones count as missing
     hil.need("machine_back")
     decoder = hil.ctl1.doc["decoder"]
     assert decoder["wrong_dlc"] == SHORT, decoder
@@ -450,7 +498,6 @@ def test_bad_checksum_rejected_and_stops_the_machine(hil):
     assert hil.sim1.code == 0 and sim is not None, hil.sim1.tail()
     assert sim["decoder"]["bad_checksum"] == BAD_CRC, sim["decoder"]
     assert sim["stops"].get("bad_checksum") == 1, sim["stops"]
-    assert "timeout" not in sim["stops"], f"the machine timed out on the controller's commands: {sim['stops']}"
     assert hil.listener.decoder.counters["bad_checksum"] == BAD_CRC  # the third node saw them as bad too
 
 
@@ -459,7 +506,7 @@ def test_machine_lost_controller_faults_with_zero_commands(hil):
     hil.need("machine_lost")
     t_kill, t_fault = hil.t["sim1_killed"], hil.t["ctl1_fault"]
     assert t_fault - t_kill < 1.0
-    status = [f.values for f in hil.listener.since(t_fault, "ControllerStatus", hil.t.get("ctl1_stopped", t_fault + 2))]
+    status = [f.values for f in hil.listener.since(t_fault, "ControllerStatus", hil.t.get("sim2_started", t_fault + 2))]
     assert {s["State"] for s in status} == {STATE_FAULT}
     assert {s["FaultCode"] for s in status} <= INPUT_FAULTS, {s["FaultCode"] for s in status}
     later = hil.listener.since(t_fault + RAMP_S, "ControlCommand", hil.t.get("sim2_started", t_fault + 1.5))
@@ -468,24 +515,37 @@ def test_machine_lost_controller_faults_with_zero_commands(hil):
 
 
 def test_machine_back_no_silent_resume(hil):
-    """The restarted simulator is back on the bus: the controller stays in FAULT with zero commands, Mode Off.
-
-    ``wlctl run`` has no operator re-arm (ControlLoop.rearm() is not reachable from outside the process): leaving FAULT
-    takes a restart of the controller (next test)."""
+    """The restarted simulator is back on the bus: until the operator re-arms, the controller stays in FAULT with
+    zero commands, Mode Off."""
     hil.need("machine_back")
-    window = (hil.t["sim2_up"], hil.t["ctl1_stopped"])
+    window = (hil.t["sim2_up"], hil.t["ctl1_rearm"])
     status = hil.listener.since(window[0], "ControllerStatus", window[1])
     commands = hil.listener.since(window[0], "ControlCommand", window[1])
     assert status and {f.values["State"] for f in status} == {STATE_FAULT}
     assert len(commands) > 100 and all(_zero(f.values) and f.values["Mode"] == MODE["Off"] for f in commands)
+
+
+def test_operator_rearm_sigusr1(hil):
+    """SIGUSR1 (the operator's re-arm): refused while digging (counted), accepted in FAULT with the machine back:
+    Mode Rearm, then Auto, and the next dig starts."""
+    hil.need("machine_back")
+    commands = hil.listener.since(hil.t["ctl1_rearm"], "ControlCommand", hil.t["ctl1_stopped"])
+    modes = [f.values["Mode"] for f in commands]
+    assert MODE["Rearm"] in modes and MODE["Auto"] in modes, modes[:20]
+    assert modes.index(MODE["Rearm"]) < modes.index(MODE["Auto"])
+    assert any(not _zero(f.values) for f in commands if f.values["Mode"] == MODE["Auto"])
     doc = hil.ctl1.doc
     assert hil.ctl1.code == 0 and doc is not None, hil.ctl1.tail()
-    assert doc["state"] == "FAULT" and doc["fault"] in ("PRESSURES_MISSING", "JOINTS_MISSING", "BOTH_MISSING"), doc
-    assert doc["counters"]["rearms"] == 0 and doc["stop_reason"] == "SIGTERM", doc["counters"]
+    assert "ctl1_rearm_refused" in hil.t, "the controller never reached DIG: no re-arm sent outside FAULT"
+    assert doc["counters"]["rearms"] == 1 + len(hil.recoveries) and doc["counters"]["rearms_refused"] == 1, (
+        doc["counters"], hil.recoveries)
+    assert doc["last_fault"] in ("PRESSURES_MISSING", "JOINTS_MISSING", "BOTH_MISSING"), doc
+    assert doc["stop_reason"] == "SIGTERM"
 
 
 def test_restarted_controller_rearms_and_digs_on(hil):
-    """A new ``wlctl run`` on the same run directory re-arms the machine (Rearm, then Auto) and starts the next dig."""
+    """A new ``wlctl run`` on the same run directory (a service restart) re-arms the machine (Rearm, then Auto) and
+    starts the next dig."""
     hil.need("controller_restarted")
     commands = hil.listener.since(hil.t["ctl2_started"], "ControlCommand", hil.t["ctl2_stopped"])
     modes = [f.values["Mode"] for f in commands]
@@ -494,5 +554,25 @@ def test_restarted_controller_rearms_and_digs_on(hil):
     assert any(not _zero(f.values) for f in commands if f.values["Mode"] == MODE["Auto"])
     sim = hil.sim2.doc
     assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
-    assert sim["counters"]["rearm"] == 1 and sim["counters"]["auto_refused"] == 0, sim["counters"]
+    # latched at start, cleared by the operator's re-arm; latched again (timeout) when ctl1 stopped, cleared by ctl2
+    assert sim["counters"]["rearm"] == 2 and sim["counters"]["auto_refused"] == 0, sim["counters"]
     assert hil.ctl2.code == 0 and hil.ctl2.doc is not None and hil.ctl2.doc["stop_reason"] == "SIGTERM", hil.ctl2.tail()
+
+
+def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
+    """The run directory the HIL controllers recorded (CAN logs, digs.jsonl), fed to ``wlctl replay`` as it is: the
+    first two digs are found again and identified to the soil estimates the live controller's worker produced
+    (solver tolerance)."""
+    hil.need("controller_restarted")  # every process stopped: the logs are closed
+    out = tmp_path / "replay.json"
+    done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", str(hil.run_dir), "--json", str(out),
+                           "--commands", str(tmp_path / "commands.log")], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads(out.read_text())
+    assert summary["digs_found"] >= DIGS, summary
+    for replayed, live in zip(summary["digs"][:DIGS], hil.digs[:DIGS]):
+        assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)
+        assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed
+        for name, value in live["theta"].items():
+            assert replayed["theta"][name] == pytest.approx(value, rel=1e-6, abs=1e-9), (name, replayed, live)
+

@@ -101,6 +101,25 @@ def test_a_corrupted_log_is_reported_line_by_line_and_the_rest_replayed(tmp_path
     assert summary["log"]["frames"] == 6598 - 2 - 1  # the two unparsable lines and the truncated one are not frames
 
 
+def test_a_recorded_overrun_is_replayed_on_the_recorded_period_grid(tmp_path):
+    """The live loop stalled 50 ms after its 300th cycle (every later frame 50 ms later): the replay skips the same
+    five deadlines, and finds the same dig."""
+    lines, shifted, cycles = SAND_LOG.read_text().splitlines(), [], 0
+    for line in lines:
+        stamp, rest = line[1:].split(")", 1)
+        late = 0.05 if cycles >= 300 else 0.0
+        shifted.append(f"({float(stamp) + late:.6f}){rest}")
+        cycles += line.endswith(" T") and " 0CFF20A0#" in line  # the controller's ControlCommand closes a cycle
+    stalled = tmp_path / "stalled.log"
+    stalled.write_text("\n".join(shifted) + "\n")
+    soil, env = config.load_soil("sand")
+    base = replay(SAND_LOG, soil, env, worker=None)["controller"]
+    late = replay(stalled, soil, env, worker=None)
+    assert base["overruns"] == 0 and base["missed_deadlines"] == 0
+    assert late["controller"]["overruns"] == 1 and late["controller"]["missed_deadlines"] == 5
+    assert late["digs_found"] == 1 and late["controller"]["faults"] == 0
+
+
 def test_a_log_without_the_controllers_frames_is_cut_on_the_period_grid(tmp_path):
     machine_only = tmp_path / "machine.log"
     machine_only.write_text("".join(line + "\n" for line in SAND_LOG.read_text().splitlines() if line.endswith(" R")))

@@ -23,7 +23,10 @@ drops them), except as cycle marks (below).
 * any other log (a machine recorded by candump) is cut on a grid of the loop period from its first
   input frame: each group is the input frames with a timestamp in [t_k, t_k + period) (to 1 ns).
 
-The loop runs on a :class:`~wlctl.timing.VirtualClock` stepping one period per group, on
+The loop runs on a :class:`~wlctl.timing.VirtualClock` stepping one period per group (a recorded
+cycle at least one period after the previous one and on the recorded controller's period grid: at
+its ControlCommand's time from the first one, rounded to periods, so the deadlines the live loop
+skipped after an overrun are skipped here too and every timeout sees the recorded time), on
 :class:`ReplayBus`: ``recv`` hands out the group's frames, ``send`` writes what the controller
 sends to the commands log (python-can :class:`can.Logger`, format by suffix) with the virtual
 time as timestamp.  Decoding, estimation, the dig state machine, the pile map, the dig records,
@@ -170,6 +173,7 @@ class Cycle:
 
     frames: list[can.Message] = field(default_factory=list)
     recorded_states: list[int] = field(default_factory=list)
+    sent: float | None = None  # s, timestamp of the recorded ControlCommand that closed it
 
 
 def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle], str]:
@@ -183,6 +187,7 @@ def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle],
             if m.arbitration_id in inputs and m.is_rx:
                 current.frames.append(m)
             elif m.arbitration_id == command and not m.is_rx:
+                current.sent = m.timestamp
                 cycles.append(current)
                 current = Cycle()
             elif m.arbitration_id == status and not m.is_rx and cycles:
@@ -259,8 +264,11 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     loop = ControlLoop(bus, soil, env, clock=clock, settings=settings, worker=worker)
     loop.follow = bool(entered)  # a recorded run: the dig cycle's transitions where the recorded controller took them
     rearms = 0
+    first_sent = next((c.sent for c in cycles if c.sent is not None), None)
     try:
         for k, cycle in enumerate(cycles):
+            if cycle.sent is not None:  # on the recorded controller's period grid: its skipped deadlines skipped
+                clock.t = max(clock.t, t0 + settings.period * round((cycle.sent - first_sent) / settings.period))
             bus.pending = list(cycle.frames)
             loop.recorded_next = entered.get(k)
             if k in rearm_at and loop.state == State.FAULT and loop.rearm():
@@ -293,6 +301,7 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
         "rejected_frames": decoder,
         "controller": {"final_state": loop.state.name, "last_fault": loop.last_fault.name,
                        "faults": loop.counters["faults"], "rearms_replayed": rearms,
+                       "overruns": loop.schedule.overruns, "missed_deadlines": loop.schedule.missed,
                        "counters": {k: v for k, v in loop.counters.items() if v}, "commands_sent": bus.sent},
         "commands_log": str(commands_path) if commands_path is not None else None,
     }
