@@ -723,6 +723,35 @@ def test_wlctl_run_subcommand_runs_for_a_duration_and_exits_zero(capsys):
     assert cli.main(["run", "--interface", "virtual", "--channel", "x", "--duration", "-1"]) == cli.EXIT_INPUT
 
 
+def test_wlctl_run_restarted_on_a_run_dir_resumes_its_soil_estimate_and_dig_numbering(tmp_path, capsys, monkeypatch):
+    """A service restart: ``wlctl run --run-dir`` on a directory whose digs.jsonl holds digs 1 and 2 starts from the
+    last recorded theta, and its next dig is number 3 (never a second dig 1)."""
+    import json
+
+    from wlctl import cli
+    from wlctl.control import loop as loop_mod
+
+    soil, _ = config.load_soil("dirt")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    lines = [{"index": k, "timestamp": float(k), "csv": None, "theta": soil.replace(n=0.5 + 0.1 * k).as_dict()}
+             for k in (1, 2)]
+    (run_dir / "digs.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    started = {}
+    real_init = loop_mod.ControlLoop.__init__
+
+    def spy(self, bus, soil, env, **kwargs):
+        started.update(soil=soil)
+        real_init(self, bus, soil, env, **kwargs)
+
+    monkeypatch.setattr(loop_mod.ControlLoop, "__init__", spy)
+    code = cli.main(["run", "--interface", "virtual", "--channel", f"cli-{uuid.uuid4()}", "--soil", "sand",
+                     "--run-dir", str(run_dir), "--no-worker", "--duration", "0.2"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["digs"] == 2 and started["soil"].as_dict() == lines[1]["theta"]
+
+
 def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its_soil_estimate(tmp_path, capsys):
     """``wlctl demo --run-dir``: CAN logs (can.LogReader), dig CSVs (wlctl.soil.record.read), digs.jsonl with a
     theta; the next run in the same directory starts from that theta (last_soil_estimate)."""

@@ -243,7 +243,7 @@ def cmd_run(args) -> int:
 
             worker = PlanningWorker(WorkerConfig.for_environment(env)).start()  # ready in ~1 s; jobs refused until then
         loop = ControlLoop(bus, soil, env, clock=MonotonicClock(), settings=settings, worker=worker,
-                           recorder=recorder)
+                           recorder=recorder, digs_before=recorder.next_index - 1 if recorder is not None else 0)
         summary = loop.run(MonotonicClock(), duration=args.duration)
     finally:
         if worker is not None:

@@ -153,13 +153,15 @@ class ControlLoop:
     the assumed pile slope α; ``plan`` the first dig plan (default: the template for ``soil``);
     ``worker`` an optional started :class:`~wlctl.control.worker.PlanningWorker`; ``digs`` how many
     digs to run (None = no limit); ``recorder`` an optional :class:`~wlctl.control.recorder.Recorder`;
-    ``pile`` the first pile map (default: the linear pile of slope α with its toe at x = 0).
+    ``pile`` the first pile map (default: the linear pile of slope α with its toe at x = 0);
+    ``digs_before`` the digs a previous process recorded in the same run directory (a restart): the next
+    dig is number ``digs_before + 1``.
     """
 
     def __init__(self, bus, soil, env, *, clock=None, model=None, settings: LoopSettings | None = None,
                  limits=None, filter_settings=None, planner_settings=None, plan: TipPlan | None = None,
                  worker=None, recorder=None, digs: int | None = None, decoder: Decoder | None = None,
-                 encoder: Encoder | None = None, pile: Pile | None = None):
+                 encoder: Encoder | None = None, pile: Pile | None = None, digs_before: int = 0):
         self.bus = bus
         self.soil = soil
         self.env = env
@@ -190,7 +192,7 @@ class ControlLoop:
         self.mode = "Rearm"
         self.command: tuple[float, float, float] = _ZERO3
         self.estimate = None
-        self.dig_count = 0
+        self.dig_count = int(digs_before)
         self.m_p = 0.0  # kg, estimated payload (∫ṁ_p along the estimated pose during the dig)
         self.records: list = []  # DigRecord of every finished dig
         self.results: list = []  # worker results handed back
