@@ -4,11 +4,10 @@
 #
 #   sudo drivers/vcan-setup.sh [IFACE]        # then e.g. `candump vcan0` (can-utils)
 #
-# wlctl's production bus is `socketcan` on can0 (a real controller; set its bitrate with
-#   ip link set can0 type can bitrate 250000 restart-ms 100 && ip link set can0 up
-# ) or vcan0 for bench tests.  The development machine this was written on has a kernel without
-# CAN support: the unit tests use python-can's in-process `virtual` interface instead, and the
-# SocketCAN path is exercised later in a UML (user-mode Linux) guest built with CAN and vcan.
+# wlctl's production bus is `socketcan` on can0 (a real controller: drivers/can-setup.sh sets its
+# bitrate) or vcan0 for bench tests, where tests/test_hil.py runs the simulator and the controller
+# as separate processes.  On a kernel without CAN, tools/vcan_run.py boots a User-Mode Linux guest
+# that has vcan0 and runs a command in it.
 set -eu
 
 IFACE="${1:-vcan0}"
