@@ -1,7 +1,8 @@
 """Run a command where a real SocketCAN ``vcan0`` exists: in a User-Mode Linux guest, or directly.
 
     python tools/vcan_run.py [--mem 1G] [--timeout S] [--cwd DIR] [--env NAME=VALUE ...] [--out DIR]
-                             [--capture] [--guest] [--keep] -- CMD ARGS...
+                             [--capture] [--nice N] [--guest] [--keep] -- CMD ARGS...
+    python tools/vcan_run.py -- .venv/bin/python -m pytest -m hil -p no:cacheprovider --require-hil -rs
 
 Exit status: the command's; 124 if it ran out of ``--timeout``; 125 if the runner or the guest
 failed (the reason on stderr).
@@ -25,7 +26,18 @@ User-Mode Linux guest is booted (Debian: ``apt-get install user-mode-linux``; it
   (stdout and stderr merged, text lines; the command sees a pipe, not a terminal); the kernel's
   boot messages are shown only if the guest fails.  The command is passed through a file: UML's
   kernel command line splits on spaces;
-* one emulated CPU, ``--mem`` of RAM (backed by a file in the host's ``/dev/shm``).
+* one emulated CPU, ``--mem`` of RAM (backed by a file in the host's ``/dev/shm``), no RT
+  throttling (``sched_rt_runtime_us = -1``: UML charges the time the host does not run the guest
+  to the task that was running, so on a loaded host every SCHED_FIFO task would stop for 50 ms
+  each second);
+* on the host the guest runs at ``--nice`` (default -10, where permitted), and so does its
+  autogroup: ``linux.uml`` calls ``setsid()``, and with CONFIG_SCHED_AUTOGROUP a session competes
+  with the host's other sessions as a whole, whatever its processes' nice values;
+* on the host the guest's processes are pinned to one CPU (``--cpu``): every guest system call is
+  a ptrace round trip between two host processes, 7 µs on one CPU but about 70 µs when they sit on
+  two (waking an idle vCPU of a VM), which made Python's imports in the guest five times slower;
+* the runner, however it ends (even SIGKILL), takes the guest down with it: a guard process
+  between them kills linux.uml's process group when the runner's end of a pipe closes.
 
 UML 6.1 (Debian 12) saves 2696 bytes of a process's XSAVE state, but a host with AMX (Intel
 Sapphire Rapids and later) needs the whole ~11 kB buffer in ``PTRACE_SETREGSET``: without help
@@ -148,6 +160,9 @@ preload = env.pop("VCAN_RUN_PRELOAD", None)
 if preload:
     env["LD_PRELOAD"] = preload
 nice = env.pop("VCAN_RUN_NICE", "0")
+cpu = env.pop("VCAN_RUN_CPU", "")
+if cpu:
+    os.sched_setaffinity(0, {int(cpu)})  # inherited by linux.uml and its processes
 if nice != "0":
     try:
         os.setpriority(os.PRIO_PROCESS, 0, int(nice))  # inherited by linux.uml
@@ -322,7 +337,7 @@ poweroff -f
 
 
 def run_guest(cmd: list[str], cwd: str, env: dict[str, str], out: Path | None, capture: bool, timeout: float | None,
-              mem: str, uml_path: str | None, keep: bool, nice: int) -> int:
+              mem: str, uml_path: str | None, keep: bool, nice: int, cpu: int | None) -> int:
     uml, kernel = find_uml(uml_path)
     for path, what in ((Path(cwd), "--cwd"), (out, "--out")):
         if path is not None and hidden_in_guest(path.resolve()):
@@ -339,6 +354,7 @@ def run_guest(cmd: list[str], cwd: str, env: dict[str, str], out: Path | None, c
         if shim is not None:
             uml_env["VCAN_RUN_PRELOAD"] = str(shim)  # the guard puts it in linux.uml's LD_PRELOAD, not its own
         uml_env["VCAN_RUN_NICE"] = str(nice)
+        uml_env["VCAN_RUN_CPU"] = "" if cpu is None else str(cpu)
         argv = [uml, f"mem={mem}", "root=/dev/root", "rootfstype=hostfs", "rootflags=/", "ro", f"init={init}",
                 "con0=fd:0,fd:1", "con=null", "quiet"]
         return _boot(argv, uml_env, results, timeout, shim is not None, capture)
@@ -417,6 +433,18 @@ def _boot(argv: list[str], uml_env: dict[str, str], results: Path, timeout: floa
 # --------------------------------------------------------------------------- command line
 
 
+def guest_cpu(choice: str) -> int | None:
+    """The host CPU to pin the guest to (module docstring), or None."""
+    if choice == "any" or not hasattr(os, "sched_getaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if choice == "auto":
+        return allowed[-1]
+    if not choice.isdigit() or int(choice) not in allowed:
+        raise RunnerError(f"--cpu {choice}: not one of this process's CPUs {allowed}")
+    return int(choice)
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="vcan_run.py", description=__doc__.splitlines()[0],
                                 epilog="Exit status: the command's; 124 timeout; 125 runner or guest failure.")
@@ -430,6 +458,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    "(or the work directory) instead of streaming them, then print them")
     p.add_argument("--nice", type=int, default=-10, help="host nice value of the guest, also of its autogroup "
                    "(default -10, if permitted: its real-time tasks then keep up on a busy host; 0 leaves it)")
+    p.add_argument("--cpu", default="auto", help="host CPU the guest's processes are pinned to: a number, 'auto' "
+                   "(default: the last one this process may use) or 'any' (not pinned)")
     p.add_argument("--guest", action="store_true", help="boot the guest even if the host has vcan0")
     p.add_argument("--uml", help="the UML kernel (default: linux.uml on PATH)")
     p.add_argument("--keep", action="store_true", help="keep the work directory (init, command file, shim)")
@@ -462,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
             return run_direct(args.cmd, args.cwd, env, args.out, args.capture, args.timeout)
         env["TMPDIR"] = "/dev/shm"  # the guest's only writable place besides --out
         return run_guest(args.cmd, args.cwd, env, args.out, args.capture, args.timeout, args.mem, args.uml, args.keep,
-                         args.nice)
+                         args.nice, guest_cpu(args.cpu))
     except RunnerError as exc:
         log(f"error: {exc}")
         return EXIT_RUNNER
