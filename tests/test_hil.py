@@ -570,6 +570,7 @@ def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads(out.read_text())
     assert summary["digs_found"] >= DIGS, summary
+    assert summary["controller"]["restarts"] == 1, summary["controller"]  # ctl1, then ctl2 on the same run directory
     for replayed, live in zip(summary["digs"][:DIGS], hil.digs[:DIGS]):
         assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)
         assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed

@@ -120,6 +120,29 @@ def test_a_recorded_overrun_is_replayed_on_the_recorded_period_grid(tmp_path):
     assert late["digs_found"] == 1 and late["controller"]["faults"] == 0
 
 
+def test_a_run_directory_spanning_a_controller_restart_replays_both_processes(tmp_path, worker):
+    """The sand sample twice, the second copy 5 s after the first (a new `wlctl run` on the same run directory, which
+    starts by re-arming the machine): two controller processes, two digs numbered 1 and 2, the second started
+    from the soil estimate identified from the first, as `wlctl run` restarts."""
+    lines = SAND_LOG.read_text().splitlines()
+    end = float(lines[-1][1:].split(")", 1)[0])
+    again = []
+    for line in lines:
+        stamp, rest = line[1:].split(")", 1)
+        again.append(f"({float(stamp) + end + 5.0:.6f}){rest}")
+    restarted = tmp_path / "restarted.log"
+    restarted.write_text("\n".join(lines + again) + "\n")
+    soil, env = config.load_soil("sand")
+    summary = replay(restarted, soil, env, worker=worker)
+    assert summary["controller"]["restarts"] == 1 and summary["controller"]["faults"] == 0, summary["controller"]
+    assert summary["digs_found"] == 2 and [d["index"] for d in summary["digs"]] == [1, 2]
+    first, second = summary["digs"]
+    assert first["soil"] == soil.as_dict() and first["theta"] is not None
+    assert second["soil"] == first["theta"]  # the restart started from the last estimate, as cmd_run does
+    assert second["plan"] == "template"  # a new process digs its first dig on the start template
+    assert second["samples"] == first["samples"]  # the same traffic, the same dig record
+
+
 def test_a_log_without_the_controllers_frames_is_cut_on_the_period_grid(tmp_path):
     machine_only = tmp_path / "machine.log"
     machine_only.write_text("".join(line + "\n" for line in SAND_LOG.read_text().splitlines() if line.endswith(" R")))

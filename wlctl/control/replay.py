@@ -45,6 +45,13 @@ the replayed loop's own; it is re-armed before the cycle in which the recorded c
 FAULT (an operator's re-arm is not on the bus, its effect is).  ``recorded_dig_starts``,
 ``rearms_replayed`` count them.  A log without them (grid cycles) runs the state machine freely.
 
+A run directory can hold the traffic of several controller processes (a service restart on the same
+``--run-dir``).  A restart is recognised in the log (:func:`recorded_restarts`): a gap of more than
+``RESTART_GAP_S`` in the recorded ControlCommand frames, ended by a command with Mode = Rearm (a live
+loop sends one every period, in every state; a new process starts by re-arming the machine).  From
+there a new loop is replayed, as ``wlctl run`` starts one: from the last soil estimate, its digs
+numbered on, a new decoder, the start template plan and the linear pile (``controller.restarts``).
+
 Limits: the replayed controller commands nothing; it follows the machine the log recorded.  Its
 state machine reproduces a recorded ``wlctl run`` (same inputs per cycle, same decisions) up to
 the worker's timing; for a log of a machine dug by an operator it sees the digs only if the machine
@@ -62,7 +69,7 @@ from pathlib import Path
 
 import can
 
-from ..canbus import INPUT_MESSAGES, Decoder, frame_id
+from ..canbus import INPUT_MESSAGES, Decoder, frame_id, load_database
 from ..soil.params import SoilParams
 from ..timing import VirtualClock
 from .loop import ControlLoop
@@ -73,6 +80,12 @@ log = logging.getLogger(__name__)
 
 #: s: a frame older than the newest one read by more than this is out of order (skipped).
 REORDER_TOLERANCE_S = 0.001
+#: s: a gap in the recorded controller's ControlCommand frames longer than this, ended by a command with
+#: Mode = Rearm, is a restart of the controller process (a live loop sends one every period, in every state).
+RESTART_GAP_S = 0.5
+#: ControlCommand Mode values → names (the DBC's value table).
+MODES = {int(v): str(name) for v, name in
+         load_database().get_message_by_name("ControlCommand").get_signal_by_name("Mode").choices.items()}
 #: How many skipped lines / frames the report lists one by one (all are counted).
 REPORT_ITEMS = 20
 
@@ -174,6 +187,7 @@ class Cycle:
     frames: list[can.Message] = field(default_factory=list)
     recorded_states: list[int] = field(default_factory=list)
     sent: float | None = None  # s, timestamp of the recorded ControlCommand that closed it
+    mode: str | None = None  # that command's Mode (the DBC's name: "Off", "Manual", "Auto", "Rearm")
 
 
 def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle], str]:
@@ -181,13 +195,15 @@ def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle],
     inputs = {frame_id(name) for name in INPUT_MESSAGES}
     command, status = frame_id("ControlCommand"), frame_id("ControllerStatus")
     if any(not m.is_rx and m.arbitration_id == command for m in frames):
-        decoder = Decoder()
+        decoder, commands = Decoder(), Decoder()
         cycles, current = [], Cycle()
         for m in frames:
             if m.arbitration_id in inputs and m.is_rx:
                 current.frames.append(m)
             elif m.arbitration_id == command and not m.is_rx:
                 current.sent = m.timestamp
+                decoded = commands.decode(m)
+                current.mode = MODES.get(int(decoded[1]["Mode"])) if decoded is not None else None
                 cycles.append(current)
                 current = Cycle()
             elif m.arbitration_id == status and not m.is_rx and cycles:
@@ -220,6 +236,19 @@ def recorded_events(cycles: list[Cycle]) -> tuple[dict[int, State], set[int]]:
                     entered[k] = State(state)
             previous = state
     return entered, rearms
+
+
+def recorded_restarts(cycles: list[Cycle]) -> set[int]:
+    """The cycles in which a new controller process started (module docstring): after a gap of more than
+    ``RESTART_GAP_S`` in the recorded ControlCommand frames, a first command with Mode = Rearm."""
+    restarts, last = set(), None
+    for k, cycle in enumerate(cycles):
+        if cycle.sent is None:
+            continue
+        if last is not None and cycle.sent - last > RESTART_GAP_S and cycle.mode == "Rearm":
+            restarts.add(k)
+        last = cycle.sent
+    return restarts
 
 
 class ReplayBus:
@@ -256,17 +285,29 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     frames, report = read_log(paths)
     cycles, cut = cycle_groups(frames, settings.period)
     entered, rearm_at = recorded_events(cycles)
+    restarts = recorded_restarts(cycles)
     report.inputs = sum(len(c.frames) for c in cycles)
     t0 = next((c.frames[0].timestamp for c in cycles if c.frames), 0.0)
     clock = VirtualClock(t0)
     writer = can.Logger(str(commands_path)) if commands_path is not None else None
     bus = ReplayBus(writer, clock)
-    loop = ControlLoop(bus, soil, env, clock=clock, settings=settings, worker=worker)
-    loop.follow = bool(entered)  # a recorded run: the dig cycle's transitions where the recorded controller took them
+
+    def start(estimate, digs_before: int = 0) -> ControlLoop:
+        loop = ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before)
+        loop.follow = bool(entered)  # a recorded run: the dig cycle's transitions where the recorded controller took them
+        return loop
+
+    loops = [start(soil)]
     rearms = 0
     first_sent = next((c.sent for c in cycles if c.sent is not None), None)
     try:
         for k, cycle in enumerate(cycles):
+            loop = loops[-1]
+            if k in restarts:  # a restarted `wlctl run`: from the last soil estimate, digs numbered on (cli.cmd_run)
+                loop.flush_records()
+                last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.soil)
+                loop = start(last, loop.dig_count)
+                loops.append(loop)
             if cycle.sent is not None:  # on the recorded controller's period grid: its skipped deadlines skipped
                 clock.t = max(clock.t, t0 + settings.period * round((cycle.sent - first_sent) / settings.period))
             bus.pending = list(cycle.frames)
@@ -276,35 +317,46 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
             loop.cycle()
             if worker is not None and worker.busy and not worker.settle(worker_timeout_s):
                 log.warning("replay: worker result for dig %s not back in %.0f s", loop._job_dig, worker_timeout_s)
-        loop.flush_records()
+        loops[-1].flush_records()
     finally:
         bus.shutdown()
-    results = {r.job_id: r for r in loop.results}
-    digs = []
-    for entry in loop.dig_log:
-        res = results.get(entry["index"])
-        digs.append({"index": entry["index"], "plan": entry["plan"], "pile_x0_m": entry["pile_x0_m"],
-                     "nrmse_F_T": entry["nrmse_F_T"], "nrmse_F_N": entry["nrmse_F_N"],
-                     "payload_estimate_kg": entry["payload_estimate_kg"], "samples": len(loop.records[entry["index"] - 1])
-                     if entry["index"] - 1 < len(loop.records) else None,
-                     "theta": res.theta.as_dict() if res is not None and res.theta is not None else None,
-                     "plan_status": res.plan_status if res is not None else None,
-                     "error": res.error if res is not None else ("no worker" if worker is None else "no result")})
-    decoder = {k: v for k, v in loop.decoder.counters.items() if v}
+    last = loops[-1]
+    counters, decoder = {}, {}
+    for loop in loops:
+        for total, part in ((counters, loop.counters), (decoder, loop.decoder.counters)):
+            for name, value in part.items():
+                total[name] = total.get(name, 0) + value
     return {
         "log": {"files": [Path(f).name for f in report.files], "frames": report.frames, "inputs_fed": report.inputs,
                 "skipped": dict(sorted(report.skipped.items())), "skipped_detail": report.details,
                 "cycles": len(cycles), "cycles_from": cut},
-        "digs_found": loop.dig_count,
+        "digs_found": last.dig_count,
         "recorded_dig_starts": sum(1 for state in entered.values() if state == State.APPROACH),
-        "digs": digs,
-        "rejected_frames": decoder,
-        "controller": {"final_state": loop.state.name, "last_fault": loop.last_fault.name,
-                       "faults": loop.counters["faults"], "rearms_replayed": rearms,
-                       "overruns": loop.schedule.overruns, "missed_deadlines": loop.schedule.missed,
-                       "counters": {k: v for k, v in loop.counters.items() if v}, "commands_sent": bus.sent},
+        "digs": [dig for loop in loops for dig in _digs(loop, worker)],
+        "rejected_frames": {k: v for k, v in decoder.items() if v},
+        "controller": {"final_state": last.state.name, "last_fault": last.last_fault.name,
+                       "faults": counters["faults"], "rearms_replayed": rearms, "restarts": len(restarts),
+                       "overruns": sum(loop.schedule.overruns for loop in loops),
+                       "missed_deadlines": sum(loop.schedule.missed for loop in loops),
+                       "counters": {k: v for k, v in counters.items() if v}, "commands_sent": bus.sent},
         "commands_log": str(commands_path) if commands_path is not None else None,
     }
+
+
+def _digs(loop: ControlLoop, worker) -> list[dict]:
+    """The summary rows of the digs ``loop`` finished (its records and the worker's results)."""
+    results = {r.job_id: r for r in loop.results}
+    rows = []
+    for entry, record in zip(loop.dig_log, loop.records):  # both appended for every dig with a record
+        res = results.get(entry["index"])
+        rows.append({"index": entry["index"], "plan": entry["plan"], "pile_x0_m": entry["pile_x0_m"],
+                     "nrmse_F_T": entry["nrmse_F_T"], "nrmse_F_N": entry["nrmse_F_N"],
+                     "payload_estimate_kg": entry["payload_estimate_kg"], "samples": len(record),
+                     "soil": entry["soil"].as_dict(),
+                     "theta": res.theta.as_dict() if res is not None and res.theta is not None else None,
+                     "plan_status": res.plan_status if res is not None else None,
+                     "error": res.error if res is not None else ("no worker" if worker is None else "no result")})
+    return rows
 
 
 def write_summary(summary: dict, path: str | Path) -> None:
