@@ -391,6 +391,9 @@ def test_an_overrun_is_counted_its_deadlines_skipped_and_the_loop_goes_on(frig, 
     assert loop.schedule.overruns == 1 and loop.schedule.missed == missed
     st = loop.status()["loop"]
     assert st["overruns"] == 1 and st["missed"] == missed and st["cycles"] == loop.counters["cycles"]
+    [entry] = st["last_overruns"]  # when, in which state, why: its compute (it began on time)
+    assert entry["state"] == "APPROACH" and entry["missed"] == missed and entry["late_ms"] == pytest.approx(0.0)
+    assert entry["compute_ms"] == pytest.approx(compute * PERIOD * 1e3, abs=0.01)
     assert loop.schedule.compute_max == pytest.approx(compute * PERIOD)
     last = r.status_frames()[-1]
     assert last["OverrunCount"] == 1 and last["CycleTimeMax"] == pytest.approx(compute * PERIOD, abs=1e-6)

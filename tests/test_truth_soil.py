@@ -96,6 +96,8 @@ def test_zero_depth_gives_zero_force_even_for_inadmissible_geometry():
 
 
 def test_scalar_and_array_inputs_give_the_same_forces():
+    """One sample takes the float golden section (_minimise_one, the simulator's per-step case), several the array
+    one: the same forces."""
     scalar = truth_forces(SAMPLE, 0.5, DIRT, W, B)
     batch = truth_forces({k: np.full(3, v) for k, v in SAMPLE.items()}, np.full(3, 0.5), DIRT, W, B)
     assert np.shape(scalar.F_T) == ()

@@ -79,19 +79,22 @@ class CycleSchedule:
         self._periods: deque[float] = deque(maxlen=window)
         self._computes: deque[float] = deque(maxlen=window)
         self.compute_max = 0.0
+        self.compute = 0.0  # s, of the last cycle
+        self.late = 0.0  # s, how late the last cycle began
 
     def begin(self) -> float:
-        """Mark the start of a cycle; returns the current time."""
+        """Mark the start of a cycle; returns the current time.  ``late``: s after the deadline it was due at."""
         now = self.clock.now()
         if self._start is not None:
             self._periods.append(now - self._start)
         self._start = now
+        self.late = now - (self.deadline - self.period)
         return now
 
     def end(self) -> int:
         """Mark the end of a cycle and wait for the next deadline; returns the deadlines missed (0 normally)."""
         now = self.clock.now()
-        compute = now - self._start if self._start is not None else 0.0
+        compute = self.compute = now - self._start if self._start is not None else 0.0
         self._computes.append(compute)
         self.compute_max = max(self.compute_max, compute)
         self.cycles += 1

@@ -54,6 +54,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import can
@@ -82,6 +83,8 @@ _ZERO3 = (0.0, 0.0, 0.0)
 _NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
          State.CARRY: State.DUMP, State.DUMP: State.IDLE}
 STATUS_MAX_COUNT = 64255
+#: Overruns kept in ``ControlLoop.overrun_log`` (and ``status()["loop"]["last_overruns"]``).
+OVERRUN_LOG = 20
 
 
 @dataclass(frozen=True)
@@ -205,6 +208,8 @@ class ControlLoop:
                          "pile_cuts": 0, "prediction_failed": 0,
                          "rearms_refused": 0, "stale_flushed": 0}
 
+        self.overrun_log: deque[dict] = deque(maxlen=OVERRUN_LOG)
+        self._t_start = self.clock.now()
         self._rearm_left = self.settings.rearm_cycles
         self._latest: dict[str, dict[str, float]] = {}
         self._seen = dict.fromkeys((name for name, _ in WATCHED_INPUTS), False)
@@ -264,8 +269,21 @@ class ControlLoop:
     def cycle(self) -> None:
         """One period (module docstring), ending with the wait for the next deadline."""
         now = self.schedule.begin()
+        state = self.state
         self._step(now)
-        self.schedule.end()
+        missed = self.schedule.end()
+        if missed:
+            self._log_overrun(now, state, missed)
+
+    def _log_overrun(self, now: float, state: State, missed: int) -> None:
+        """Keep the overrun in ``overrun_log`` (the last OVERRUN_LOG), logged at the 1st, 2nd, 4th, 8th, …: when,
+        in which state, its compute time and how late it began (a late start: the process was not scheduled)."""
+        sch = self.schedule
+        entry = {"t_s": round(now - self._t_start, 3), "state": state.name, "missed": missed,
+                 "compute_ms": round(sch.compute * 1e3, 2), "late_ms": round(sch.late * 1e3, 2)}
+        self.overrun_log.append(entry)
+        if sch.overruns & (sch.overruns - 1) == 0:
+            log.warning("cycle overrun %d: %s", sch.overruns, entry)
 
     def status(self) -> dict:
         st = self.schedule.stats()
@@ -274,7 +292,8 @@ class ControlLoop:
                 "decoder": self.decoder.counters, "worker": self.worker.counters if self.worker is not None else None,
                 "bus": self.bus.status() if hasattr(self.bus, "status") else None,
                 "loop": {"cycles": st.cycles, "overruns": st.overruns, "missed": st.missed, "period_p50_s": st.period_p50,
-                         "period_p99_s": st.period_p99, "compute_p99_s": st.compute_p99, "compute_max_s": st.compute_max}}
+                         "period_p99_s": st.period_p99, "compute_p99_s": st.compute_p99, "compute_max_s": st.compute_max,
+                         "last_overruns": list(self.overrun_log)}}
 
     def request_stop(self, signum=None, frame=None) -> None:
         """End a running :meth:`run` after the current cycle: only sets a flag (the SIGINT/SIGTERM handler;
@@ -308,6 +327,7 @@ class ControlLoop:
         else:
             self.schedule.deadline = clock.now() + self.settings.period  # start on a fresh deadline
         self._log_offset = _log_offset(clock)
+        self._t_start = clock.now()
         self._flush_stale()
         self._stop_requested = False
         self.stop_reason = None

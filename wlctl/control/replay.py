@@ -9,8 +9,12 @@ line at a time, each line through python-can's own parser, so one bad line is sk
 (``unparsable``, line number, the parser's message) and the rest read; a last line without its
 newline is reported as ``truncated``.  Other formats are read until their reader fails
 (``unreadable``: the frame index and the error; the frames before it are kept).  A frame whose
-timestamp goes back by more than ``REORDER_TOLERANCE_S`` from the newest one read so far is
-skipped (``out_of_order``): reordered traffic would feed the filters a false history.  Frames
+timestamp goes back by more than ``REORDER_TOLERANCE_S`` from the newest one of its direction
+read so far is skipped (``out_of_order``): reordered traffic would feed the filters a false
+history.  Received and sent frames are checked apart: a recorded run stamps received frames with
+the kernel's receive time and sent ones with the controller's cycle time, and the log holds them in
+the order the controller read and sent them, so a frame that arrived during a cycle's compute is
+logged after that cycle's command with an earlier stamp, and that is its true place.  Frames
 that are not controller inputs (``INPUT_MESSAGES``) are not fed (a live controller's socket filter
 drops them), except as cycle marks (below).
 
@@ -162,7 +166,7 @@ def read_log(paths: list[Path]) -> tuple[list[can.Message], LogReport]:
     """Every frame of the logs in order, bad and reordered ones skipped and reported (module docstring)."""
     report = LogReport(files=[str(p) for p in paths])
     frames: list[can.Message] = []
-    newest = -math.inf
+    newest = {True: -math.inf, False: -math.inf}  # received (kernel clock), sent (the controller's clock)
     for path in paths:
         reader = _read_candump if path.suffix == ".log" else _read_other
         for msg in reader(path, report):
@@ -170,11 +174,11 @@ def read_log(paths: list[Path]) -> tuple[list[can.Message], LogReport]:
             if not math.isfinite(msg.timestamp):
                 report.skip("bad_timestamp", f"{path.name}: frame {report.frames}")
                 continue
-            if msg.timestamp < newest - REORDER_TOLERANCE_S:
+            if msg.timestamp < newest[msg.is_rx] - REORDER_TOLERANCE_S:
                 report.skip("out_of_order", f"{path.name}: frame {report.frames} at {msg.timestamp:.6f} s "
-                                            f"after {newest:.6f} s")
+                                            f"after {newest[msg.is_rx]:.6f} s")
                 continue
-            newest = max(newest, msg.timestamp)
+            newest[msg.is_rx] = max(newest[msg.is_rx], msg.timestamp)
             frames.append(msg)
     return frames, report
 

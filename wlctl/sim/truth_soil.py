@@ -277,6 +277,28 @@ def _minimise(f, lo, hi, points=GRID_POINTS, iterations=GOLDEN_ITERATIONS):
     return np.where(f(best_node, rows) < f(x, rows), best_node, x)
 
 
+def _minimise_one(f, lo: float, hi: float, points=GRID_POINTS, iterations=GOLDEN_ITERATIONS) -> float:
+    """:func:`_minimise` for one sample, the golden section on Python floats: the simulator's case (one sample per
+    step), about ten times faster than on 1-element arrays.  ``f`` takes a float or an array of β."""
+    grid = lo + (hi - lo) * np.linspace(0.0, 1.0, points)
+    k = int(np.argmin(f(grid)))
+    a, b = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, points - 1)])
+    c, e = b - _INV_PHI * (b - a), a + _INV_PHI * (b - a)
+    fc, fe = f(c), f(e)
+    for _ in range(iterations):
+        if fc < fe:
+            b, e, fe = e, c, fc
+            c = b - _INV_PHI * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, e, fe
+            e = a + _INV_PHI * (b - a)
+            fe = f(e)
+    x = 0.5 * (a + b)
+    node = float(grid[k])
+    return node if f(node) < f(x) else x
+
+
 def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float = RHO0,
                  resolve: str = "fee_frame", on_inadmissible: str = "raise", beta=None) -> TruthForces:
     """Truth tip forces (F^T, F^N) in N per sample (module docstring, T1–T6).
@@ -325,7 +347,11 @@ def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float
                 args = tuple(a[:, None] for a in args)
             return wedge_terms(x, *args, p, w)[0]
 
-        if beta is None:
+        if beta is None and idx.size == 1:
+            one = tuple(float(a[0]) for a in sub)
+            beta_c = np.array([_minimise_one(lambda x: wedge_terms(x, *one, p, w)[0], float(lo[idx[0]]),
+                                             float(hi[idx[0]]))])
+        elif beta is None:
             beta_c = _minimise(objective, lo[idx], hi[idx])
         else:
             beta_c = np.broadcast_to(np.asarray(beta, dtype=float), shape).ravel()[idx]
