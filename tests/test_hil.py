@@ -24,10 +24,23 @@ One scenario, in real time, shared by the tests below (module fixture ``hil``; a
 4. a new controller on the same run directory (a service restart) re-arms the machine and digs on.
 
 Priorities (``_scheduling``): the simulator at SCHED_FIFO 60 (the machine is other hardware: its
-50 ms command timeout then measures the controller alone), the controller at SCHED_FIFO 50 as
+command timeout then measures the controller alone), the controller at SCHED_FIFO 50 as
 ``drivers/wlctl.service`` runs it (with reset-on-fork), this process at nice 10.  A UML guest has
 one CPU, and its system calls cost ~8 µs (no vDSO), so the loop takes several times its CPU share
-on the 2-core gateway.  A third python-can socket in this
+on the 2-core gateway.
+
+The machine's command timeout here is ``COMMAND_TIMEOUT_S`` (0.25 s; ``wlctl sim
+--command-timeout``), not the 50 ms of ``configs/sim.toml``.  The Debian UML kernel is built
+without kernel preemption (``CONFIG_PREEMPT_NONE``, ``HZ=100``): while any guest process is in the
+kernel (page-ins through hostfs, process start-up, large page-fault runs), even a SCHED_FIFO task
+waits.  The controller's overrun log measured such wake-ups up to 45 ms late when the worker
+started, 40–160 ms late after a dig, and 1.4–2 s late while a new simulator process started (the
+controller was in FAULT then). These are the emulator's stalls, not the controller's compute (its
+longest cycle: 5–21 ms in the guest).  With a 50 ms timeout the machine timed out in 3 of 7 runs;
+the tests report the overruns of both processes (``HIL scenario``
+line in the log).  On a gateway with its own CPU and a preemptible kernel the 50 ms holds.
+
+A third python-can socket in this
 process listens to ControlCommand and ControllerStatus and decodes them with
 :class:`wlctl.canbus.Decoder`.  ``WLCTL_HIL_KEEP=DIR`` copies the controller's run directory (CAN
 logs, dig CSVs, digs.jsonl: a HIL run to replay) and the processes' status JSON into DIR afterwards.
@@ -87,6 +100,7 @@ INPUT_FAULTS = {1, 2, 3}  # PRESSURES_MISSING, JOINTS_MISSING, BOTH_MISSING
 JOINTS_MISSING = 2
 RAMP_S = 1.0  # s, commands at zero after a fault within this (the ramp takes ≤ 0.4 s at 3 m/s², 10 ms cycles)
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+COMMAND_TIMEOUT_S = 0.25  # the machine's command timeout in the guest (module docstring)
 
 
 def _scheduling(role: str) -> list[str]:
@@ -94,7 +108,7 @@ def _scheduling(role: str) -> list[str]:
     (root; else nothing: the tests run, with less margin).
 
     The machine is other hardware on a real bus: the simulator runs at SCHED_FIFO 60, above everything, so that it
-    sends on time and its 50 ms command timeout measures the controller alone.  The controller runs at
+    sends on time and its command timeout measures the controller alone.  The controller runs at
     SCHED_FIFO 50 as drivers/wlctl.service runs it, with reset-on-fork: without it the planning worker would
     run its start-up (imports, seconds in a guest) at the loop's priority, and FIFO does not time-slice.
     Reset-on-fork also gives the recorder thread SCHED_OTHER, so this process (listener, injector, polling)
@@ -116,6 +130,10 @@ def _lower_this_process() -> None:
 
 def _wlctl(*args: str) -> list[str]:
     return [sys.executable, "-m", "wlctl.cli", *args, "--interface", "socketcan", "--channel", CHANNEL]
+
+
+def _sim() -> list[str]:
+    return _wlctl("sim", "--duration", "600", "--command-timeout", str(COMMAND_TIMEOUT_S))
 
 
 @dataclass
@@ -322,7 +340,7 @@ class Scenario:
         self.t["end"] = time.monotonic()
 
     def digging(self) -> None:
-        self.sim1 = self.start("sim1", _wlctl("sim", "--duration", "600"), "machine")
+        self.sim1 = self.start("sim1", _sim(), "machine")
         up = _wait_for_machine(60.0)
         if up is None:
             raise RuntimeError("the simulator sent no JointAngles within 60 s")
@@ -372,7 +390,7 @@ class Scenario:
 
     def machine_back(self) -> None:
         self.t["sim2_started"] = time.monotonic()
-        self.sim2 = self.start("sim2", _wlctl("sim", "--duration", "600"), "machine")
+        self.sim2 = self.start("sim2", _sim(), "machine")
         if _wait_for_machine(60.0) is None:
             raise RuntimeError("the restarted simulator sent no JointAngles within 60 s")
         self.t["sim2_up"] = time.monotonic()
@@ -428,6 +446,11 @@ def hil(tmp_path_factory, request):
         if reporter is not None and capture is not None:  # in the log when the tests pass too (CI: they ran, how long)
             with capture.global_and_fixture_disabled():
                 reporter.write_line(f"\nHIL scenario timeline (s since start): {spent}")
+                for proc in scenario.procs:
+                    doc = proc.doc or {}
+                    timing = doc.get("loop") or {"tick_max_s": doc.get("tick_max_s")}
+                    reporter.write_line(f"HIL {proc.name} timing: {timing}; last overruns: "
+                                        f"{timing.get('last_overruns', doc.get('last_overruns'))}")
 
 
 # --------------------------------------------------------------------------- the tests
@@ -463,7 +486,7 @@ def test_controller_arms_the_machine_first(hil):
 
 
 def test_controller_keeps_the_machine_armed(hil):
-    """No command gap reached the machine's 50 ms timeout while the controller ran: it stopped only on the injected
+    """No command gap reached the machine's timeout (COMMAND_TIMEOUT_S) while the controller ran: it stopped only on the injected
     bad CRC, and digging needed no operator re-arm."""
     hil.need("machine_lost")
     stops = hil.sim1.doc["stops"] if hil.sim1.doc else None

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, open_bus, send
+from wlctl.config import ConfigError
 from wlctl.machine import statics
 from wlctl.machine.estimator import InputEstimator
 from wlctl.machine.filters import load_settings as load_filter_settings
@@ -318,3 +319,28 @@ def test_main_sim_runs_in_real_time_on_a_virtual_bus(capsys):
     assert out["fault"] == "startup" and out["digs"] == []
     assert main_sim("virtual", "x", soil="no-such-soil", duration=0.1) == 2
     assert "unknown truth soil" in capsys.readouterr().err
+
+
+def test_the_command_timeout_can_be_set_for_a_run():
+    """``wlctl sim --command-timeout``: the machine stops after that long without a valid command, not before."""
+    from wlctl.sim.node import build
+
+    node = build("virtual", f"sim-{uuid.uuid4()}", soil="sand", seed=1, clock=VirtualClock(), command_timeout=0.25)
+    try:
+        assert node.settings.command_timeout == 0.25
+    finally:
+        node.bus.shutdown()
+    h = Harness(settings=SETTINGS)
+    try:
+        h.node.settings = node.settings
+        h.arm()
+        for _ in range(24):  # 0.24 s without a command: no stop yet
+            h.cycle(False)
+        assert h.node.fault is None
+        for _ in range(2):
+            h.cycle(False)
+        assert h.node.fault == "timeout" and h.node.stops["timeout"] == 1
+    finally:
+        h.close()
+    with pytest.raises(ConfigError, match="command timeout"):
+        build("virtual", f"sim-{uuid.uuid4()}", command_timeout=0.001)  # below the 10 ms period

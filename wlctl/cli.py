@@ -189,7 +189,10 @@ def cmd_compare(args) -> int:
 def cmd_sim(args) -> int:
     from .sim.node import main_sim
 
-    return main_sim(args.interface, args.channel, soil=args.soil, seed=args.seed, duration=args.duration)
+    if args.command_timeout is not None and not args.command_timeout > 0:
+        raise UsageError(f"--command-timeout must be > 0 s, got {args.command_timeout}")
+    return main_sim(args.interface, args.channel, soil=args.soil, seed=args.seed, duration=args.duration,
+                    command_timeout=args.command_timeout)
 
 
 def cmd_demo(args) -> int:
@@ -371,6 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--soil", help="truth soil: gravel, sand, dirt or a TOML (default: configs/sim.toml)")
     p.add_argument("--seed", type=int, help="seed of noise and per-dig variability (default: configs/sim.toml)")
     p.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
+    p.add_argument("--command-timeout", type=float, metavar="S",
+                   help="the machine ECU's command timeout in s (default: configs/sim.toml, 0.05)")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("demo", help="the closed loop: simulated loader + controller on a virtual bus, virtual time")

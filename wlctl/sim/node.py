@@ -45,7 +45,8 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
@@ -146,6 +147,8 @@ class LoaderNode:
         self.counters = {"cycles": 0, "tx_frames": 0, "tx_failed": 0, "rx_valid": 0, "rearm": 0, "auto_refused": 0,
                          "overruns": 0, "reanchored": 0}
         self.stop_times: list[tuple[float, str]] = []  # (time s, reason) of every stop
+        self.late_log: deque[dict] = deque(maxlen=20)  # real time: the last late cycles (when, how late, last tick)
+        self.tick_max_s = 0.0  # real time: the longest tick (its compute)
         self._seen = self.decoder.counters
         self._stop_requested = threading.Event()
 
@@ -215,16 +218,22 @@ class LoaderNode:
         cycles = None if duration_s is None else int(round(duration_s / period))
         t0 = self.clock.now()
         k = done = 0
+        tick_s = 0.0
         while (cycles is None or done < cycles) and not self._stop_requested.is_set():
             deadline = t0 + k * period
             self.clock.sleep_until(deadline)
             late = self.clock.now() - deadline
             if late > period:
                 self.counters["overruns"] += 1
+                self.late_log.append({"t_s": round(self.clock.now() - self._started, 3), "late_ms": round(late * 1e3, 2),
+                                      "last_tick_ms": round(tick_s * 1e3, 2)})
                 if late > self.settings.max_catch_up_cycles * period:
                     self.counters["reanchored"] += 1
                     t0, k = self.clock.now(), 0
+            begin = self.clock.now()
             self.tick()
+            tick_s = self.clock.now() - begin
+            self.tick_max_s = max(self.tick_max_s, tick_s)
             k += 1
             done += 1
         return done
@@ -252,6 +261,7 @@ class LoaderNode:
             "time_s": self.clock.now() - self._started, "fault": self.fault, "mode": self.mode, "counters": dict(self.counters),
             "stops": {k: v for k, v in self.stops.items() if v}, "decoder": self.decoder.counters,
             "digs": [d.as_json() for d in p.digs], "totals": vars(p.totals).copy(), "payload_kg": p.payload.mass,
+            "tick_max_s": self.tick_max_s, "last_overruns": list(self.late_log),
         }
 
 
@@ -259,24 +269,32 @@ class LoaderNode:
 
 
 def build(interface: str, channel: str, soil: str | None = None, seed: int | None = None, clock=None,
-          record: bool = False, sim_config: str | Path | None = None) -> LoaderNode:
-    """Plant, bus, codec and node from the configs (loader.toml, sim.toml, the truth soil)."""
+          record: bool = False, sim_config: str | Path | None = None,
+          command_timeout: float | None = None) -> LoaderNode:
+    """Plant, bus, codec and node from the configs (loader.toml, sim.toml, the truth soil); ``command_timeout`` (s)
+    overrides the config's ``[node] command_timeout_s``."""
     settings = load_settings(sim_config)
+    node = node_settings(settings, sim_config)
+    if command_timeout is not None:
+        try:
+            node = replace(node, command_timeout=float(command_timeout))  # validated by NodeSettings
+        except ValueError as exc:
+            raise ConfigError(f"command timeout: {exc}") from None
     plant = SimulatedLoader(load_loader(), settings, soil=soil, seed=seed)
     bus = open_bus(BusConfig(interface, channel), [COMMAND])
-    return LoaderNode(plant, bus, Encoder(), Decoder(), clock if clock is not None else MonotonicClock(),
-                      node_settings(settings, sim_config), record=record)
+    return LoaderNode(plant, bus, Encoder(), Decoder(), clock if clock is not None else MonotonicClock(), node,
+                      record=record)
 
 
 def main_sim(interface: str = "socketcan", channel: str = "vcan0", soil: str | None = None, seed: int | None = None,
-             duration: float | None = None) -> int:
+             duration: float | None = None, command_timeout: float | None = None) -> int:
     """``wlctl sim``: the simulated loader in real time on ``interface``/``channel`` until ``duration`` s or SIGINT/SIGTERM.
 
     Prints a JSON summary (counters, stops, per-dig metering) on stdout at the end.  Exit status 0;
     2 for a bad config or soil; 1 if the bus cannot be opened.
     """
     try:
-        node = build(interface, channel, soil, seed)
+        node = build(interface, channel, soil, seed, command_timeout=command_timeout)
     except ConfigError as exc:
         print(f"wlctl sim: {exc}", file=sys.stderr)
         return 2
