@@ -634,6 +634,35 @@ def test_frames_queued_before_the_loop_starts_are_flushed_unrecorded_and_counted
         rig.close()
 
 
+def test_the_first_cycle_is_due_one_period_after_the_start_up_work_not_before_it():
+    """run()'s start-up (stale-frame flush, GC freeze) takes time: the schedule starts after it, so the first cycles
+    are on time (virtual clock; the flush of five stale frames takes 0.1 s)."""
+    import can
+
+    from wlctl.timing import VirtualClock
+
+    clock = VirtualClock(100.0)
+
+    class SlowStaleBus:
+        stale = 5
+
+        def recv(self, timeout=None):
+            if self.stale:
+                self.stale -= 1
+                clock.advance(0.02)
+                return can.Message(arbitration_id=0x0CFF1080, is_extended_id=True, data=bytes(8))
+            return None
+
+        def send(self, msg, timeout=None):
+            return None
+
+    loop = ControlLoop(SlowStaleBus(), SOIL, ENV, clock=clock, model=MODEL, settings=LOOP, planner_settings=PLANNER,
+                       plan=PLAN)
+    result = loop.run(clock, duration=0.1)
+    assert result["counters"]["stale_flushed"] == 5
+    assert result["loop"]["overruns"] == 0 and result["loop"]["missed"] == 0 and result["loop"]["cycles"] >= 10
+
+
 def test_run_stops_cleanly_on_sigterm_and_restores_the_handlers():
     import os
     import signal

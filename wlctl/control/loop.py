@@ -324,11 +324,7 @@ class ControlLoop:
         if clock is not self.clock:
             self.clock = clock
             self.schedule = CycleSchedule(self.settings.period, clock)
-        else:
-            self.schedule.deadline = clock.now() + self.settings.period  # start on a fresh deadline
         self._log_offset = _log_offset(clock)
-        self._t_start = clock.now()
-        self._flush_stale()
         self._stop_requested = False
         self.stop_reason = None
         previous = {}
@@ -340,6 +336,9 @@ class ControlLoop:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, self.request_stop)
             previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self.request_rearm)
+        self._flush_stale()
+        self._t_start = clock.now()
+        self.schedule.deadline = self._t_start + self.settings.period  # after the start-up work: no first overrun
         try:
             t_end = None if duration is None else clock.now() + float(duration)
             while not self._stop_requested:
