@@ -76,6 +76,29 @@ def test_cut_along_the_reference_dig():
     check_cut(pile, x2, z2)
 
 
+def test_record_geometry_is_the_map_queries_with_the_rake_clipped_to_the_fee_range():
+    """Pile.record_geometry (the controller's dig record and the studies' dig cases): per pose the depth, the contact
+    length, ρ₀ − Φ clipped to [RHO_MIN, π − RHO_MIN] and the local slope; one pose gives floats, several arrays."""
+    from wlctl.soil.forces import RHO_MIN
+
+    pile = Pile(alpha=0.6)
+    pile.cut(np.array([0.2, 0.6, 1.0]), np.array([0.2, 0.15, 0.55]))
+    x = np.array([0.1, 0.4, 0.7, 0.9, 1.5])
+    z = np.array([0.0, 0.1, 0.2, 0.3, 2.0])  # the last pose is above the surface
+    tilt = np.array([0.0, 0.3, 0.9, 1.5, 0.2])  # 1.5 rad curls past the 1.0 rad chord: ρ clipped to RHO_MIN
+    d, l_t, rho, slope = pile.record_geometry(x, z, tilt, 1.0, 0.8, 0.05)
+    np.testing.assert_array_equal(d, pile.depth(x, z))
+    np.testing.assert_array_equal(rho, np.clip(1.0 - tilt, RHO_MIN, math.pi - RHO_MIN))
+    assert rho[3] == RHO_MIN
+    np.testing.assert_array_equal(slope, pile.local_slope(x, 0.05))
+    assert np.array_equal(l_t > 0, d > 0) and np.all(d[:-1] > 0) and d[-1] == 0.0
+    for k in range(len(x)):
+        one = pile.record_geometry(x[k], z[k], tilt[k], 1.0, 0.8, 0.05)
+        assert all(isinstance(v, float) for v in one)
+        assert one == (d[k], l_t[k], rho[k], slope[k])
+        assert one[1] == pile.contact_length(x[k], z[k], rho[k], 0.8)
+
+
 def test_path_above_the_surface_removes_nothing():
     pile = Pile()
     old = pile.z.copy()

@@ -69,7 +69,6 @@ from ..motion.streamer import TipStreamer, joint_rate_command, load_limits
 from ..planning import settings as planner_settings_mod
 from ..planning.dynamics import tip_velocity
 from ..soil import geometry
-from ..soil.forces import RHO_MIN
 from ..soil.identify import predict  # here, not in the cycle: its first import loads scipy (~100 ms)
 from ..soil.params import G
 from ..soil.surface import Pile
@@ -676,14 +675,13 @@ class ControlLoop:
         """One dig-record row against the map the dig started on (module docstring); the payload grows by
         γ·w·(area the tip swept since the last sample)."""
         x_b, z_b, phi = est.pose
-        d = float(self.pile.depth(x_b, z_b))
-        rho = min(max(float(geometry.rake_angle(phi, self.bucket.rho0)), RHO_MIN), math.pi - RHO_MIN)
-        L_t = self.pile.contact_length(x_b, z_b, rho, self.bucket.blade_length) if d > 0 else 0.0
+        d, L_t, rho, slope = self.pile.record_geometry(x_b, z_b, phi, self.bucket.rho0, self.bucket.blade_length,
+                                                        self.settings.slope_span)
         self._path_x.append(x_b)
         self._path_z.append(z_b)
         area = self._swept.cut(self._path_x[-2:], self._path_z[-2:])
         self.m_p += self.soil.gamma * self.env.w * area
-        alpha = float(np.clip(self.pile.local_slope(x_b, self.settings.slope_span), 0.0, self.settings.slope_max))
+        alpha = min(max(slope, 0.0), self.settings.slope_max)
         self.sampler.add(now, d, L_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)
 
     def _finish_dig(self, now: float) -> None:

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from . import geometry
+from .forces import RHO_MIN
 
 #: Default grid: x from −1 m to 4 m every 5 mm.
 X_MIN, X_MAX, DX = -1.0, 4.0, 0.005
@@ -105,6 +106,20 @@ class Pile:
         k = int(out[0])
         g0, g1 = gap[k - 1], gap[k]
         return float(s[k - 1] + g0 / (g0 - g1) * (s[k] - s[k - 1]))
+
+    def record_geometry(self, x_b, z_b, tilt, rho0: float, blade_length: float, slope_span: float):
+        """(d, L_t, ρ, α) of dig-record rows at tip poses (x_b, z_b, Φ) on this map (floats for one pose, arrays for
+        several): the depth below the surface, the contact length, the rake ρ₀ − Φ clipped to the FEE's
+        [RHO_MIN, π − RHO_MIN], and the local slope over ``slope_span`` (unclipped: the caller clips it to the range it
+        models).  The controller's dig record and the studies' dig cases are built by this one function."""
+        d = self.depth(x_b, z_b)
+        rho = np.clip(geometry.rake_angle(np.asarray(tilt, dtype=float), rho0), RHO_MIN, math.pi - RHO_MIN)
+        slope = self.local_slope(x_b, slope_span)
+        if np.ndim(d) == 0:
+            return float(d), self.contact_length(float(x_b), float(z_b), float(rho), blade_length), float(rho), float(slope)
+        l_t = np.array([self.contact_length(xi, zi, ri, blade_length) if di > 0 else 0.0
+                        for xi, zi, ri, di in zip(np.ravel(x_b), np.ravel(z_b), np.ravel(rho), np.ravel(d))])
+        return d, l_t.reshape(np.shape(d)), rho, slope
 
     def first_above(self, z: float, x_from: float = -math.inf) -> float:
         """The first x ≥ ``x_from`` (m) where the surface rises above height ``z`` (m), linear between nodes; +inf if none."""

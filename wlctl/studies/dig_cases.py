@@ -33,7 +33,6 @@ import numpy as np
 
 from ..control.states import LoopSettings
 from ..soil import geometry, synthetic
-from ..soil.forces import RHO_MIN
 from ..soil.record import DigRecord
 from ..soil.surface import Pile
 from ..soil.synthetic import DigPath
@@ -126,15 +125,12 @@ def tip_path(path: DigPath, pile: Pile, alpha: float, n: int = SAMPLES):
 def path_geometry(t, x, z, tilt, pile: Pile, gamma: float, w: float, slope_span: float,
                   rho0: float = synthetic.RHO0, blade_length: float = synthetic.BLADE_LENGTH) -> dict:
     """Per-sample d, L_t, ρ, α (unclipped local slope), W_load and tip speed of a tip path on ``pile``."""
-    d = pile.depth(x, z)
-    rho = np.clip(geometry.rake_angle(tilt, rho0), RHO_MIN, math.pi - RHO_MIN)
-    l_t = np.array([pile.contact_length(xi, zi, ri, blade_length) if di > 0 else 0.0
-                    for xi, zi, ri, di in zip(x, z, rho, d)])
+    d, l_t, rho, slope = pile.record_geometry(x, z, tilt, rho0, blade_length, slope_span)
     work, swept = pile.copy(), np.zeros(len(t))
     for k in range(1, len(t)):
         swept[k] = swept[k - 1] + work.cut(x[k - 1:k + 1], z[k - 1:k + 1])
     speed = np.hypot(np.gradient(x, t), np.gradient(z, t))
-    return {"d": d, "L_t": l_t, "rho": rho, "alpha": pile.local_slope(x, slope_span),
+    return {"d": d, "L_t": l_t, "rho": rho, "alpha": slope,
             "W_load": geometry.surcharge(gamma * w * swept), "speed": speed}
 
 
