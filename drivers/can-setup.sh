@@ -6,7 +6,7 @@
 #
 # 250 kbit/s is J1939-11 (500000 for J1939-14, drivers/README.md "Network").  restart-ms 100: after a
 # bus-off the kernel restarts the controller after 100 ms by itself (wlctl's BusSupervisor only
-# re-opens sockets); 0 leaves automatic restart off (adapters such as slcan have none).  The bitrate can be set only while the link is down, so a change takes it down
+# re-opens sockets); 0 turns automatic restart off.  The bitrate can be set only while the link is down, so a change takes it down
 # and up again.  drivers/wlctl.service runs this before the controller starts.
 set -eu
 
@@ -36,10 +36,6 @@ if up && [ "$current_bitrate" = "$BITRATE" ] && [ "$current_restart" = "$RESTART
     exit 0
 fi
 ip link set dev "$IFACE" down
-if [ "$RESTART_MS" = 0 ]; then  # no automatic restart (and some adapters, e.g. slcan, cannot do one)
-    ip link set dev "$IFACE" type can bitrate "$BITRATE"
-else
-    ip link set dev "$IFACE" type can bitrate "$BITRATE" restart-ms "$RESTART_MS"
-fi
+ip link set dev "$IFACE" type can bitrate "$BITRATE" restart-ms "$RESTART_MS"  # restart-ms 0: no automatic restart
 ip link set dev "$IFACE" up
 echo "$IFACE is up at $BITRATE bit/s, restart-ms $RESTART_MS"

@@ -46,7 +46,7 @@ class DroppingBus:
 
 
 class Rig:
-    def __init__(self, seed: int = 1, digs=None, soil=SOIL):
+    def __init__(self, seed: int = 1, digs=None, soil=SOIL, digs_before: int = 0):
         self.channel = channel = f"loop-{uuid.uuid4()}"
         self.clock = VirtualClock()
         opts = {"preserve_timestamps": True}
@@ -58,7 +58,7 @@ class Rig:
         self.node.bus = self.dropper  # the node sends through it (its receive side keeps the raw bus)
         plan = PLAN if soil is SOIL else template_plan(soil, ENV, PLANNER)
         self.loop = ControlLoop(self.ctl_bus, soil, ENV, clock=self.clock, model=MODEL, settings=LOOP,
-                                planner_settings=PLANNER, plan=plan, digs=digs)
+                                planner_settings=PLANNER, plan=plan, digs=digs, digs_before=digs_before)
         self.commands: list[tuple[float, tuple, str]] = []
 
     def step(self, n: int = 1):
@@ -779,6 +779,19 @@ def test_wlctl_run_restarted_on_a_run_dir_resumes_its_soil_estimate_and_dig_numb
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["digs"] == 2 and started["soil"].as_dict() == lines[1]["theta"]
+
+
+def test_a_restarted_loop_numbers_its_first_dig_on_and_counts_nothing_it_did_not_do():
+    """digs_before = 2 (a restart): the first dig of this process is dig 3; its approach is not a dig without a new
+    plan, and the map of this process is not offset (it has cut nothing yet)."""
+    rig = Rig(digs_before=2)
+    try:
+        assert rig.run_until(lambda: rig.loop.state == State.DIG, 2000), rig.loop.status()
+        assert rig.loop.counters["digs_without_new_plan"] == 0 and rig.loop.pile_log == [0.0]
+        assert rig.run_until(lambda: rig.loop.dig_count == 3, 3000), rig.loop.status()
+        assert [e["index"] for e in rig.loop.dig_log] == [3]
+    finally:
+        rig.close()
 
 
 def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its_soil_estimate(tmp_path, capsys):

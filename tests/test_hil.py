@@ -589,10 +589,10 @@ def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
     hil.need("controller_restarted")  # every process stopped: the logs are closed
     out = tmp_path / "replay.json"
     done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", str(hil.run_dir), "--json", str(out),
-                           "--commands", str(tmp_path / "commands.log")], capture_output=True, text=True, timeout=900)
+                           "--commands", str(tmp_path / "commands.log")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads(out.read_text())
-    assert summary["digs_found"] >= DIGS, summary
+    assert summary["digs_found"] >= DIGS and len(summary["digs"]) >= DIGS and len(hil.digs) >= DIGS, summary
     assert summary["controller"]["restarts"] == 1, summary["controller"]  # ctl1, then ctl2 on the same run directory
     for replayed, live in zip(summary["digs"][:DIGS], hil.digs[:DIGS]):
         assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)

@@ -120,6 +120,22 @@ def test_a_recorded_overrun_is_replayed_on_the_recorded_period_grid(tmp_path):
     assert late["digs_found"] == 1 and late["controller"]["faults"] == 0
 
 
+def test_a_command_sent_late_in_its_period_stays_in_its_slot(tmp_path):
+    """One cycle's ControlCommand 6 ms late (a late start or a long compute, no live overrun): no overrun in the
+    replay, and the dig is found as before."""
+    lines = SAND_LOG.read_text().splitlines()
+    commands = [line for line in lines if line.endswith(" T") and " 0CFF20A0#" in line]
+    stamp = commands[300][1:].split(")", 1)[0]  # the cycle's sent frames (command, status) share its stamp
+    out = [f"({float(stamp) + 0.006:.6f}){line.split(')', 1)[1]}" if line.endswith(" T") and line[1:].startswith(stamp)
+           else line for line in lines]
+    late = tmp_path / "late.log"
+    late.write_text("\n".join(out) + "\n")
+    soil, env = config.load_soil("sand")
+    summary = replay(late, soil, env, worker=None)
+    assert summary["controller"]["overruns"] == 0 and summary["controller"]["missed_deadlines"] == 0
+    assert summary["digs_found"] == 1 and summary["log"]["skipped"] == {}
+
+
 def test_a_run_directory_spanning_a_controller_restart_replays_both_processes(tmp_path, worker):
     """The sand sample twice, the second copy 5 s after the first (a new `wlctl run` on the same run directory, which
     starts by re-arming the machine): two controller processes, two digs numbered 1 and 2, the second started
@@ -135,6 +151,7 @@ def test_a_run_directory_spanning_a_controller_restart_replays_both_processes(tm
     soil, env = config.load_soil("sand")
     summary = replay(restarted, soil, env, worker=worker)
     assert summary["controller"]["restarts"] == 1 and summary["controller"]["faults"] == 0, summary["controller"]
+    assert summary["controller"]["overruns"] == 0 and summary["controller"]["missed_deadlines"] == 0  # on time
     assert summary["digs_found"] == 2 and [d["index"] for d in summary["digs"]] == [1, 2]
     first, second = summary["digs"]
     assert first["soil"] == soil.as_dict() and first["theta"] is not None

@@ -1,7 +1,7 @@
 """Run a command where a real SocketCAN ``vcan0`` exists: in a User-Mode Linux guest, or directly.
 
     python tools/vcan_run.py [--mem 1G] [--timeout S] [--cwd DIR] [--env NAME=VALUE ...] [--out DIR]
-                             [--capture] [--nice N] [--guest] [--keep] -- CMD ARGS...
+                             [--capture] [--nice N] [--cpu auto|any|N] [--guest] [--keep] -- CMD ARGS...
     python tools/vcan_run.py -- .venv/bin/python -m pytest -m hil -p no:cacheprovider --require-hil -rs
 
 Exit status: the command's; 124 if it ran out of ``--timeout``; 125 if the runner or the guest

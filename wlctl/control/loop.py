@@ -195,6 +195,7 @@ class ControlLoop:
         self.command: tuple[float, float, float] = _ZERO3
         self.estimate = None
         self.dig_count = int(digs_before)
+        self._digs_before = self.dig_count
         self.m_p = 0.0  # kg, estimated payload (∫ṁ_p along the estimated pose during the dig)
         self.records: list = []  # DigRecord of every finished dig
         self.results: list = []  # worker results handed back
@@ -335,10 +336,10 @@ class ControlLoop:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, self.request_stop)
             previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self.request_rearm)
-        self._flush_stale()
-        self._t_start = clock.now()
-        self.schedule.deadline = self._t_start + self.settings.period  # after the start-up work: no first overrun
         try:
+            self._flush_stale()
+            self._t_start = clock.now()
+            self.schedule.deadline = self._t_start + self.settings.period  # after the start-up work: no first overrun
             t_end = None if duration is None else clock.now() + float(duration)
             while not self._stop_requested:
                 if t_end is not None and clock.now() >= t_end:
@@ -724,13 +725,13 @@ class ControlLoop:
         """Between digs: use a worker result if one came back, else keep the previous soil estimate and plan."""
         result, self._pending = self._pending, None
         self._take_result(result)
-        if self.dig_count > 0 or self.counters["pile_cuts"] > 0:
+        if self.dig_count > self._digs_before or self.counters["pile_cuts"] > 0:  # this process has cut its map
             self.pile_x0 = plan_offset(self.pile, self.plan, self.alpha)
             self.pile_log.append(self.pile_x0)
 
     def _take_result(self, result) -> None:
         if result is None:
-            if self.dig_count > 0:
+            if self.dig_count > self._digs_before:  # a dig of this process ended without a new plan
                 self.counters["digs_without_new_plan"] += 1
             return
         if result.theta is not None:

@@ -29,8 +29,9 @@ drops them), except as cycle marks (below).
 
 The loop runs on a :class:`~wlctl.timing.VirtualClock` stepping one period per group (a recorded
 cycle at least one period after the previous one and on the recorded controller's period grid: at
-its ControlCommand's time from the first one, rounded to periods, so the deadlines the live loop
-skipped after an overrun are skipped here too and every timeout sees the recorded time), on
+its ControlCommand's time from its process's first one, in whole periods (``_Grid``), so the
+deadlines the live loop skipped after an overrun are skipped here too and every timeout sees the
+recorded time), on
 :class:`ReplayBus`: ``recv`` hands out the group's frames, ``send`` writes what the controller
 sends to the commands log (python-can :class:`can.Logger`, format by suffix) with the virtual
 time as timestamp.  Decoding, estimation, the dig state machine, the pile map, the dig records,
@@ -54,7 +55,9 @@ A run directory can hold the traffic of several controller processes (a service 
 ``RESTART_GAP_S`` in the recorded ControlCommand frames, ended by a command with Mode = Rearm (a live
 loop sends one every period, in every state; a new process starts by re-arming the machine).  From
 there a new loop is replayed, as ``wlctl run`` starts one: from the last soil estimate, its digs
-numbered on, a new decoder, the start template plan and the linear pile (``controller.restarts``).
+numbered on from the last recorded one, a new decoder, the start template plan and the linear pile,
+on a period grid of its own (``controller.restarts``).  The worker is the same one (a live restart
+starts a new one, whose planner's first solve is cold: plan iterations may differ, the optimum not).
 
 Limits: the replayed controller commands nothing; it follows the machine the log recorded.  Its
 state machine reproduces a recorded ``wlctl run`` (same inputs per cycle, same decisions) up to
@@ -87,6 +90,9 @@ REORDER_TOLERANCE_S = 0.001
 #: s: a gap in the recorded controller's ControlCommand frames longer than this, ended by a command with
 #: Mode = Rearm, is a restart of the controller process (a live loop sends one every period, in every state).
 RESTART_GAP_S = 0.5
+#: Periods a recorded command may be sent before its slot on the period grid and still count in it (its process's
+#: first command, the grid's anchor, may itself have been sent late in its period).
+GRID_TOLERANCE = 0.2
 #: ControlCommand Mode values → names (the DBC's value table).
 MODES = {int(v): str(name) for v, name in
          load_database().get_message_by_name("ControlCommand").get_signal_by_name("Mode").choices.items()}
@@ -255,6 +261,33 @@ def recorded_restarts(cycles: list[Cycle]) -> set[int]:
     return restarts
 
 
+class _Grid:
+    """Puts each recorded cycle on the recorded controller's period grid (module docstring): the slot of its
+    ControlCommand's time since the process's first one, ``floor(Δt/period + GRID_TOLERANCE)`` (a command is sent
+    after its cycle's deadline, by the cycle's lateness and compute time), and the virtual clock moved there only if
+    that is at least half a period ahead (else the schedule's own next deadline is that slot)."""
+
+    def __init__(self, period: float, clock: VirtualClock):
+        self.period, self.clock = period, clock
+        self.anchor_sent: float | None = None
+        self.anchor_t = clock.t
+        self.last_sent: float | None = None
+
+    def place(self, sent: float) -> None:
+        if self.anchor_sent is None:
+            self.anchor_sent, self.anchor_t = sent, self.clock.t
+        slot = math.floor((sent - self.anchor_sent) / self.period + GRID_TOLERANCE)
+        target = self.anchor_t + slot * self.period
+        if target > self.clock.t + 0.5 * self.period:
+            self.clock.t = target
+        self.last_sent = sent
+
+    def restart(self, sent: float) -> None:
+        """A new process: its first command ``sent`` - ``last_sent`` after the previous process's last one; a new grid."""
+        self.clock.t += max(sent - self.last_sent, self.period) if self.last_sent is not None else 0.0
+        self.anchor_sent, self.anchor_t, self.last_sent = sent, self.clock.t, sent
+
+
 class ReplayBus:
     """The loop's bus in a replay: ``recv`` hands out the current cycle's frames, ``send`` logs what is sent."""
 
@@ -303,17 +336,18 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
 
     loops = [start(soil)]
     rearms = 0
-    first_sent = next((c.sent for c in cycles if c.sent is not None), None)
+    grid = _Grid(settings.period, clock)
     try:
         for k, cycle in enumerate(cycles):
             loop = loops[-1]
             if k in restarts:  # a restarted `wlctl run`: from the last soil estimate, digs numbered on (cli.cmd_run)
                 loop.flush_records()
+                grid.restart(cycle.sent)  # the new process's time and period grid, before its schedule starts
                 last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.soil)
-                loop = start(last, loop.dig_count)
+                loop = start(last, loop.dig_log[-1]["index"] if loop.dig_log else loop.dig_count)
                 loops.append(loop)
-            if cycle.sent is not None:  # on the recorded controller's period grid: its skipped deadlines skipped
-                clock.t = max(clock.t, t0 + settings.period * round((cycle.sent - first_sent) / settings.period))
+            elif cycle.sent is not None:
+                grid.place(cycle.sent)
             bus.pending = list(cycle.frames)
             loop.recorded_next = entered.get(k)
             if k in rearm_at and loop.state == State.FAULT and loop.rearm():

@@ -50,6 +50,7 @@ def run(name: str, out: str | Path, quick: bool = False, workers: int = 2, sched
             figures[f] = check_png(out / f)
         except (OSError, ValueError) as exc:
             failures.append((f"figure {f}", str(exc)))
+    (out / "failures.txt").unlink(missing_ok=True)  # a previous run's, in the same folder
     if failures:  # the full error texts (tracebacks); report.md has their first lines
         (out / "failures.txt").write_text("".join(f"== {label}\n{error}\n" for label, error in failures))
     wall = time.monotonic() - t0
