@@ -120,13 +120,15 @@ def test_a_recorded_overrun_is_replayed_on_the_recorded_period_grid(tmp_path):
     assert late["digs_found"] == 1 and late["controller"]["faults"] == 0
 
 
-def test_a_command_sent_late_in_its_period_stays_in_its_slot(tmp_path):
-    """One cycle's ControlCommand 6 ms late (a late start or a long compute, no live overrun): no overrun in the
-    replay, and the dig is found as before."""
+@pytest.mark.parametrize("shift", [0.006, -0.002], ids=["sent-late", "stamped-before-its-inputs"])
+def test_a_command_sent_late_in_its_period_stays_in_its_slot(tmp_path, shift):
+    """One cycle's sent frames 6 ms late (a late start or a long compute, no live overrun), or stamped 2 ms before
+    the last input frames that cycle read (the cycle's time is its start; an input can arrive during it): nothing
+    skipped, no overrun in the replay, and the dig is found as before."""
     lines = SAND_LOG.read_text().splitlines()
     commands = [line for line in lines if line.endswith(" T") and " 0CFF20A0#" in line]
     stamp = commands[300][1:].split(")", 1)[0]  # the cycle's sent frames (command, status) share its stamp
-    out = [f"({float(stamp) + 0.006:.6f}){line.split(')', 1)[1]}" if line.endswith(" T") and line[1:].startswith(stamp)
+    out = [f"({float(stamp) + shift:.6f}){line.split(')', 1)[1]}" if line.endswith(" T") and line[1:].startswith(stamp)
            else line for line in lines]
     late = tmp_path / "late.log"
     late.write_text("\n".join(out) + "\n")
@@ -134,6 +136,7 @@ def test_a_command_sent_late_in_its_period_stays_in_its_slot(tmp_path):
     summary = replay(late, soil, env, worker=None)
     assert summary["controller"]["overruns"] == 0 and summary["controller"]["missed_deadlines"] == 0
     assert summary["digs_found"] == 1 and summary["log"]["skipped"] == {}
+    assert summary["log"]["cycles"] == sum(line.endswith(" T") and " 0CFF20A0#" in line for line in lines)
 
 
 def test_a_run_directory_spanning_a_controller_restart_replays_both_processes(tmp_path, worker):
