@@ -663,6 +663,19 @@ def test_the_first_cycle_is_due_one_period_after_the_start_up_work_not_before_it
     assert result["loop"]["overruns"] == 0 and result["loop"]["missed"] == 0 and result["loop"]["cycles"] >= 10
 
 
+def _loop_handles(rig, signum, handler, timeout: float = 5.0) -> bool:
+    """Wait (another thread) until the running loop has cycled 20 times with ``handler`` installed for ``signum``."""
+    import signal
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if rig.loop.counters["cycles"] >= 20 and signal.getsignal(signum) == handler:
+            return True
+        time.sleep(0.005)
+    return False
+
+
 def test_run_stops_cleanly_on_sigterm_and_restores_the_handlers():
     import os
     import signal
@@ -678,14 +691,9 @@ def test_run_stops_cleanly_on_sigterm_and_restores_the_handlers():
     sent = threading.Event()
 
     def terminate():
-        # only once the loop's own handler is in place (else SIGTERM would end pytest)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            if rig.loop.counters["cycles"] >= 20 and signal.getsignal(signal.SIGTERM) == rig.loop.request_stop:
-                os.kill(os.getpid(), signal.SIGTERM)
-                sent.set()
-                return
-            time.sleep(0.005)
+        if _loop_handles(rig, signal.SIGTERM, rig.loop.request_stop):  # else SIGTERM would end pytest
+            os.kill(os.getpid(), signal.SIGTERM)
+            sent.set()
 
     timer = threading.Thread(target=terminate, daemon=True)
     try:
@@ -716,14 +724,10 @@ def test_sigusr1_is_the_operators_rearm_and_is_refused_outside_fault():
     before = signal.getsignal(signal.SIGUSR1)
 
     def operator():
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline:
-            if rig.loop.counters["cycles"] >= 20 and signal.getsignal(signal.SIGUSR1) == rig.loop.request_rearm:
-                os.kill(os.getpid(), signal.SIGUSR1)  # not in FAULT: refused, counted
-                time.sleep(0.1)
-                os.kill(os.getpid(), signal.SIGTERM)
-                return
-            time.sleep(0.005)
+        if _loop_handles(rig, signal.SIGUSR1, rig.loop.request_rearm):
+            os.kill(os.getpid(), signal.SIGUSR1)  # not in FAULT: refused, counted
+            time.sleep(0.1)
+            os.kill(os.getpid(), signal.SIGTERM)
 
     timer = threading.Thread(target=operator, daemon=True)
     try:

@@ -60,7 +60,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from ..canbus import INPUT_MESSAGES, Decoder, Encoder, drain, send
+from ..canbus import Decoder, Encoder, drain, send
 from ..machine import kinematics
 from ..machine.estimator import InputEstimator
 from ..machine.filters import load_settings as load_filter_settings

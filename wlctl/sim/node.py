@@ -44,7 +44,6 @@ import math
 import signal
 import sys
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
