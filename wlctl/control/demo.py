@@ -4,8 +4,9 @@
                [--run-dir DIR]
 
 Each step runs ``node.tick()`` then ``loop.cycle()`` on one :class:`~wlctl.timing.VirtualClock`;
-the planning worker runs in its own process in wall time, so between digs the demo keeps the loop
-cycling in IDLE (virtual time) until the worker's result is back or ``wait_s`` has passed.
+the planning worker runs in its own process in wall time, so after each dig, back in IDLE, the demo
+waits (``PlanningWorker.settle``, at most ``wait_s``) for the worker's result without stepping, then
+steps once to hand it over: the run is the same however long the worker takes.
 Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
 before the dig against what it measured, and the payload (kg), excavation energy (J) and J/kg the
 simulator metered for the bucket's fill (the plant dig that started between APPROACH and CARRY with
@@ -199,10 +200,9 @@ def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str =
                 rig.step()
                 if rig.loop.dig_count >= k and rig.loop.state == State.IDLE:
                     break
-            deadline = time.monotonic() + wait_s
-            while worker is not None and worker.busy and time.monotonic() < deadline:
-                rig.step(10)
-                time.sleep(0.002)
+            if worker is not None and worker.busy:  # the machine waits in IDLE, not stepped: the run is the same
+                worker.settle(wait_s)                # however long the worker takes in wall time
+                rig.step()  # hands the result over
             res = next((r for r in rig.loop.results if r.job_id == k), None)
             entry = next((e for e in rig.loop.dig_log if e["index"] == k), {})
             theta = res.theta if res is not None else None
