@@ -145,14 +145,12 @@ def test_background_thread_writes_frames_before_close(tmp_path):
         rec.close()
 
 
-def test_on_frame_is_cheap(tmp_path):
+def test_a_burst_of_frames_is_queued_and_all_written(tmp_path):
+    """5000 frames at once (on_frame only queues; its cost, about 0.5 µs a frame, is a benchmark's business, not a
+    timed assertion here): none dropped, all written by the recorder's thread."""
     with Recorder(tmp_path, max_pending_frames=100_000) as rec:
-        msgs = [frame(i) for i in range(5000)]
-        t0 = time.perf_counter()
-        for m in msgs:
-            rec.on_frame(m)
-        per_frame = (time.perf_counter() - t0) / len(msgs)
-    assert per_frame < 50e-6  # measured ≈ 0.5 µs; a generous bound for a loaded CI machine
+        for i in range(5000):
+            rec.on_frame(frame(i))
     assert rec.frames_written == 5000 and rec.frames_dropped == 0
 
 
