@@ -145,3 +145,32 @@ def test_progress_redraws_one_bar_on_a_tty_and_prints_lines_otherwise():
     assert tty.getvalue().endswith("\r[####################] 2/2 dig 2/2 ... done\x1b[K\n")
     assert "[##########..........] 1/2 dig 1/2 ... done" in tty.getvalue()
     assert pipe.getvalue() == "dig 1/2 ... done\ndig 2/2 ... done\n"
+
+
+TIMING_KEYS = {"identify_s", "plan_s"}
+
+
+def _cpu_hogs(n: int):
+    """``n`` CPU-bound processes (busy loops at nice 0, above the worker's nice 10): the worker takes far longer."""
+    import subprocess
+    import sys
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def test_the_demo_is_the_same_for_a_seed_however_loaded_the_machine_is():
+    """Three digs twice with the same seed: once as it comes, once with both cores kept busy by other processes, so
+    the worker's results come back at other points of the run.  Every per-dig value but the worker's wall times
+    must be identical (the run waits for the worker in virtual time: demo.run_once)."""
+    quiet = demo.run(digs=3, soil="sand", seed=2)
+    hogs = _cpu_hogs(2)
+    try:
+        loaded = demo.run(digs=3, soil="sand", seed=2)
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    assert [r["error"] for r in quiet["digs"]] == [None] * 3, quiet["digs"]
+    for a, b in zip(quiet["digs"], loaded["digs"], strict=True):
+        assert {k: v for k, v in a.items() if k not in TIMING_KEYS} == {k: v for k, v in b.items() if k not in TIMING_KEYS}
+    assert quiet["loop"]["counters"] == loaded["loop"]["counters"]

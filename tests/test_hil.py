@@ -88,6 +88,7 @@ pytestmark = [
 ]
 
 from wlctl.canbus import BusConfig, Decoder, Encoder, open_bus  # noqa: E402  (after the marks: python-can's import)
+from wlctl.control.loop import IDENTIFICATION  # noqa: E402
 
 REPLAYS = 20  # JointAngles frames replayed (repeated alive counter)
 SHORT = 5  # JointAngles frames with DLC 7
@@ -461,9 +462,11 @@ def test_two_digs_identified_and_planned(hil):
     hil.need("digging")
     digs = hil.digs[:DIGS]
     assert [d["index"] for d in digs] == [1, 2]
-    for d in digs:
-        assert isinstance(d.get("theta"), dict) and d["theta"].get("gamma", 0) > 0, d
-        assert d.get("worker_error") is None, d
+    for d in digs:  # what every line promises (wlctl.control.loop.IDENTIFICATION) ...
+        assert d["identification"] in IDENTIFICATION, d
+        assert (d["identification"] == "identified") == isinstance(d["theta"], dict), d
+    for d in digs:  # ... and what this scenario needs: a worker that takes each dig (held while it starts up)
+        assert d["identification"] == "identified" and d["theta"]["gamma"] > 0 and d["worker_error"] is None, d
     assert digs[0]["plan"] == "template" and digs[1]["plan"].startswith("worker:"), [d["plan"] for d in digs]
     assert (hil.run_dir / digs[1]["csv"]).is_file()
     status = [f.values for f in hil.listener.since(hil.t["ctl1_started"], "ControllerStatus", hil.t["digs_done"])]
@@ -509,9 +512,10 @@ def test_injected_input_frames_rejected_and_counted(hil):
     hil.need("machine_back")
     decoder = hil.ctl1.doc["decoder"]
     assert decoder["wrong_dlc"] == SHORT, decoder
-    # a replay that arrived after the machine's next frame is a jump (alive_skipped) instead: at most a few
-    assert decoder["alive_repeated"] >= REPLAYS - 3, decoder
-    assert decoder["alive_repeated"] + decoder["alive_skipped"] <= REPLAYS + 2 * 3, decoder
+    # Each replay is rejected for its alive counter: as a repeat when it arrives before the machine's next frame, as
+    # a jump (alive_skipped) when the scheduler lets that frame in first.  How many land which way depends on the
+    # load, so only the sum is asserted.
+    assert decoder["alive_repeated"] + decoder["alive_skipped"] >= REPLAYS, decoder
 
 
 def test_bad_checksum_rejected_and_stops_the_machine(hil):
@@ -596,6 +600,7 @@ def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
     assert summary["controller"]["restarts"] == 1, summary["controller"]  # ctl1, then ctl2 on the same run directory
     for replayed, live in zip(summary["digs"][:DIGS], hil.digs[:DIGS]):
         assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)
+        assert live["identification"] == "identified", live  # test_two_digs_identified_and_planned says why not
         assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed
         for name, value in live["theta"].items():
             assert replayed["theta"][name] == pytest.approx(value, rel=1e-6, abs=1e-9), (name, replayed, live)

@@ -142,6 +142,24 @@ def test_late_result_is_counted_flagged_and_accepted(worker):
     assert result.late and worker.counters["late"] == before + 1  # counted once
 
 
+def test_a_job_submitted_while_the_worker_starts_is_held_and_delivered():
+    with PlanningWorker(config_for()) as w:
+        assert not w.ready  # launched, not yet polled: its "ready" cannot have been read
+        assert w.submit(1, RECORD, SOIL)
+        assert w.busy and w.counters["held"] == 1 and w.counters["not_ready_refused"] == 0
+        assert not w.submit(2, RECORD, SOIL) and w.counters["busy_refused"] == 1  # one job at a time, held or not
+        assert_good(wait_result(w), 1)
+        assert not w.busy and w.counters["completed"] == 1
+
+
+def test_a_held_job_is_failed_by_stop():
+    w = PlanningWorker(config_for()).start()
+    assert w.submit(1, RECORD, SOIL)
+    w.stop()
+    result = w.poll()
+    assert result is not None and result.job_id == 1 and not result.ok and "stopped" in result.error
+
+
 def test_killed_worker_is_detected_restarted_with_backoff_and_the_next_job_succeeds():
     with PlanningWorker(config_for(backoff_s=0.2)) as w:
         assert w.wait_ready(WAIT_S), w.last_error
@@ -153,16 +171,15 @@ def test_killed_worker_is_detected_restarted_with_backoff_and_the_next_job_succe
         assert result.job_id == 1 and not result.ok and "died" in result.error and "job 1" in result.error
         assert w.counters["worker_died"] == 1 and w.counters["job_failed"] == 0
         assert not w.busy and w.restart_delay_s == pytest.approx(0.2)
-        assert not w.submit(2, RECORD, SOIL)  # no worker yet: refused, the caller keeps its previous plan
-        assert w.counters["not_ready_refused"] == 1
         assert w.wait_ready(WAIT_S) and w.pid != first_pid and w.counters["restarts"] == 1
         assert w.last_exit == f"worker process {first_pid}: killed by SIGKILL"  # reaped, even if EOF came first
         os.kill(w.pid, signal.SIGKILL)  # a second failure before any completed job: twice the delay
         wait_until(w, lambda: w.counters["worker_died"] == 2)
-        assert w.restart_delay_s == pytest.approx(0.4)
-        assert w.wait_ready(WAIT_S) and w.counters["restarts"] == 2
-        assert w.submit(3, RECORD, SOIL)
-        assert_good(wait_result(w), 3)
+        assert w.restart_delay_s == pytest.approx(0.4) and not w.ready
+        assert w.submit(2, RECORD, SOIL)  # no worker yet: held, sent to the restarted worker when it is ready
+        assert w.busy and not w.job_started and w.counters["held"] == 1 and w.counters["not_ready_refused"] == 0
+        assert_good(wait_result(w), 2)
+        assert w.counters["restarts"] == 2
     assert w.exitcode == 0
 
 

@@ -224,10 +224,6 @@ def cmd_run(args) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     soil, env = _soil_and_env(args.soil)
-    if args.run_dir:
-        from .control.recorder import last_soil_estimate
-
-        soil = last_soil_estimate(args.run_dir) or soil  # restart: the last soil estimate recorded there
     settings = load_loop_settings()
     bus_settings = load_supervisor_settings()
     try:  # bus errors and bus-off later on: closed and re-opened with back-off by the supervisor, never raised
@@ -237,16 +233,20 @@ def cmd_run(args) -> int:
         return 1
     worker = recorder = None
     try:
-        if args.run_dir:
+        pile, digs_before = None, 0
+        if args.run_dir:  # a restart resumes from what the previous process recorded there (wlctl.control.rundir)
+            from .control import rundir
             from .control.recorder import Recorder
 
             recorder = Recorder(args.run_dir, channel=args.channel)
+            resumed = rundir.resume(args.run_dir, recorder, env.alpha)
+            soil, pile, digs_before = resumed.soil or soil, resumed.pile, resumed.digs_before
         if not args.no_worker:
             from .control.worker import PlanningWorker, WorkerConfig
 
-            worker = PlanningWorker(WorkerConfig.for_environment(env)).start()  # ready in ~1 s; jobs refused until then
+            worker = PlanningWorker(WorkerConfig.for_environment(env)).start()  # ready in ~1 s; a job waits till then
         loop = ControlLoop(bus, soil, env, clock=MonotonicClock(), settings=settings, worker=worker,
-                           recorder=recorder, digs_before=recorder.next_index - 1 if recorder is not None else 0)
+                           recorder=recorder, pile=pile, digs_before=digs_before)
         summary = loop.run(MonotonicClock(), duration=args.duration)
     finally:
         if worker is not None:

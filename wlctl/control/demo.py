@@ -6,7 +6,8 @@
 Each step runs ``node.tick()`` then ``loop.cycle()`` on one :class:`~wlctl.timing.VirtualClock`;
 the planning worker runs in its own process in wall time, so after each dig, back in IDLE, the demo
 waits (``PlanningWorker.settle``, at most ``wait_s``) for the worker's result without stepping, then
-steps once to hand it over: the run is the same however long the worker takes.
+steps once to hand it over, whether the worker was still busy or not: the run is the same however long the
+worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
 Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
 before the dig against what it measured, and the payload (kg), excavation energy (J) and J/kg the
 simulator metered for the bucket's fill (the plant dig that started between APPROACH and CARRY with
@@ -76,6 +77,9 @@ class VirtualRig:
         self.ctl_bus.shutdown()
 
 
+#: s of wall time the demo waits for a worker result between digs: far beyond the worker's own limits (start-up
+#: 60 s, a hung job killed after 60 s), which end a stuck job first, so the wait never decides the run.
+WAIT_S = 600.0
 PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: The comparison path each baseline ``path`` digs.  bezier: ``bezier_drive_curl``, which enters horizontally
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
@@ -122,6 +126,9 @@ class _MeteredRecorder:
     def submit_dig(self, index, record, result) -> None:
         self.recorder.submit_dig(index, record, {**result, **metered(self.rig, index)})
 
+    def submit_pile_event(self, event) -> None:
+        self.recorder.submit_pile_event(event)
+
     def close(self, timeout: float = 10.0) -> None:
         self.recorder.close(timeout)
 
@@ -164,7 +171,7 @@ def _dug_path(results, source: str | None) -> str | None:
 
 
 def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
-             run_dir: str | None = None, wait_s: float = 30.0, use_worker: bool = True, progress: Progress | None = None,
+             run_dir: str | None = None, wait_s: float = WAIT_S, use_worker: bool = True, progress: Progress | None = None,
              label: str = "") -> dict:
     """One closed-loop run of ``digs`` digs from soil ``estimate`` (None: the nominal of ``soil``), the worker's jobs
     returning ``worker_path`` ("optimal" or a comparison path).  ``{"digs": [row, ...], "loop": {...}}`` (rows: the
@@ -200,9 +207,11 @@ def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str =
                 rig.step()
                 if rig.loop.dig_count >= k and rig.loop.state == State.IDLE:
                     break
-            if worker is not None and worker.busy:  # the machine waits in IDLE, not stepped: the run is the same
-                worker.settle(wait_s)                # however long the worker takes in wall time
-                rig.step()  # hands the result over
+            # The machine waits in IDLE, not stepped, until the worker's result is in, then exactly one step hands
+            # it over, whether or not the worker was still busy: the run is the same however long it takes.
+            if worker is not None:
+                worker.settle(wait_s)
+            rig.step()
             res = next((r for r in rig.loop.results if r.job_id == k), None)
             entry = next((e for e in rig.loop.dig_log if e["index"] == k), {})
             theta = res.theta if res is not None else None
@@ -233,7 +242,7 @@ def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str =
     return out
 
 
-def run(digs: int = 5, soil: str = "sand", seed: int = 1, wait_s: float = 30.0, use_worker: bool = True,
+def run(digs: int = 5, soil: str = "sand", seed: int = 1, wait_s: float = WAIT_S, use_worker: bool = True,
         run_dir: str | None = None, path: str = "optimal", progress: TextIO | None = None) -> dict:
     """Run ``digs`` digs (and, for a baseline ``path``, the baseline run: module docstring).
 

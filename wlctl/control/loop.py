@@ -82,6 +82,10 @@ _ZERO3 = (0.0, 0.0, 0.0)
 _NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
          State.CARRY: State.DUMP, State.DUMP: State.IDLE}
 STATUS_MAX_COUNT = 64255
+#: What became of a dig's identification, the ``identification`` key of its digs.jsonl line: ``identified``
+#: (``theta`` identified from this dig), ``failed`` (the worker's job failed: ``worker_error``), ``no_worker``,
+#: ``worker_refused`` (busy with an older dig, or stopped), ``pending_at_stop`` (the process stopped first).
+IDENTIFICATION = ("identified", "failed", "no_worker", "worker_refused", "pending_at_stop")
 #: Overruns kept in ``ControlLoop.overrun_log`` (and ``status()["loop"]["last_overruns"]``).
 OVERRUN_LOG = 20
 
@@ -420,20 +424,26 @@ class ControlLoop:
             self._rx = _RecordingRx(self.bus, self.recorder)
         return self._rx
 
-    def _record_dig(self, index: int, worker_result=None) -> None:
-        """Hand dig ``index`` (record + result) to the recorder, with its worker result's soil estimate if any."""
+    def _record_dig(self, index: int, worker_result=None, identification: str | None = None) -> None:
+        """Hand dig ``index`` (record + result) to the recorder.  Its line says what became of the dig's
+        identification (``identification``, one of :data:`IDENTIFICATION`): with a worker result,
+        ``identified`` (``theta`` the soil estimate identified from this dig) or ``failed`` (no estimate,
+        ``worker_error`` says why); without one, the given reason and ``theta`` null."""
         record, result = self._unrecorded.pop(index)
         if worker_result is not None:
+            identification = "identified" if worker_result.theta is not None else "failed"
             result = {**result, "theta": worker_result.theta, "identify_s": worker_result.identify_s,
                       "plan_s": worker_result.plan_s, "plan_status": worker_result.plan_status,
                       "worker_error": worker_result.error}
+        else:
+            result = {**result, "theta": None}
         if self.recorder is not None:
-            self.recorder.submit_dig(index, record, result)
+            self.recorder.submit_dig(index, record, {**result, "identification": identification})
 
     def flush_records(self) -> None:
-        """Hand every dig still waiting for its worker result to the recorder as it is (no new soil estimate)."""
+        """Hand every dig still waiting for its worker result to the recorder as it is (``pending_at_stop``)."""
         for index in sorted(self._unrecorded):
-            self._record_dig(index)
+            self._record_dig(index, identification="pending_at_stop")
 
     # ------------------------------------------------------------------ one cycle
 
@@ -541,7 +551,7 @@ class ControlLoop:
         self.fault_time = now
         self.counters["faults"] += 1
         if self.state in (State.DIG, State.EXIT):  # a dig cut short: its record is dropped, the soil it moved is not
-            self._cut_pile()
+            self._cut_pile(complete=False)
         self.sampler.reset()
         self._enter(State.FAULT, now)
 
@@ -671,6 +681,8 @@ class ControlLoop:
         self._path_x, self._path_z = [sp.position[0]], [sp.position[1]]
         self._dig_soil = self.soil
         self.m_p = 0.0
+        if self.recorder is not None:
+            self.recorder.submit_pile_event({"event": "dig_started", "dig": self.dig_count + 1})
 
     def _sample(self, now: float, est) -> None:
         """One dig-record row against the map the dig started on (module docstring); the payload grows by
@@ -689,7 +701,7 @@ class ControlLoop:
         self.dig_count += 1
         record = self.sampler.record()
         pile_x0 = self.pile_x0
-        self._cut_pile()
+        self._cut_pile(complete=True)
         if record is None:
             self.counters["record_too_short"] += 1
             return
@@ -707,18 +719,27 @@ class ControlLoop:
             self._unrecorded[self.dig_count] = (record, {**entry, "soil": self._dig_soil.as_dict(), "t_end": now})
         if self.worker is None:
             self.counters["no_worker"] += 1
+            why = "no_worker"
         elif self.worker.submit(self.dig_count, record, self.soil, alpha=self.alpha):
             self._job_dig = self.dig_count
             return
         else:
             self.counters["worker_refused"] += 1
+            why = "worker_refused"
         if self.dig_count in self._unrecorded:
-            self._record_dig(self.dig_count)
+            self._record_dig(self.dig_count, identification=why)
 
-    def _cut_pile(self) -> None:
-        """Cut the pile map along the current dig's estimated tip path."""
-        if self._swept is not None and self.pile.cut(self._path_x, self._path_z) > 0.0:
+    def _cut_pile(self, complete: bool) -> None:
+        """Cut the pile map along the current dig's estimated tip path, and journal the cut (a restart rebuilds the
+        map from it: :mod:`wlctl.control.rundir`); ``complete``: the dig finished (False: a fault cut it short)."""
+        if self._swept is None:
+            return
+        if self.pile.cut(self._path_x, self._path_z) > 0.0:
             self.counters["pile_cuts"] += 1
+        if self.recorder is not None:
+            dig = self.dig_count if complete else self.dig_count + 1  # _finish_dig has counted a finished dig
+            self.recorder.submit_pile_event({"event": "cut", "dig": dig, "complete": complete,
+                                             "x_m": list(self._path_x), "z_m": list(self._path_z)})
         self._swept = None
 
     def _take_pending(self) -> None:

@@ -17,7 +17,8 @@ Run directory
     ├── digs/
     │   ├── dig-0001.csv     dig record of dig 1 (wlctl.soil.record format, ``#`` comment header)
     │   └── dig-0002.csv
-    └── digs.jsonl           one JSON object per dig, appended
+    ├── digs.jsonl           one JSON object per dig, appended
+    └── pile.jsonl           the pile map's journal: dig starts and the cuts (wlctl.control.rundir)
 
 * **CAN logs** are candump ``-L`` text (python-can's :class:`can.io.CanutilsLogWriter` through
   :class:`can.SizedRotatingLogger`), one frame per line,
@@ -133,6 +134,7 @@ CAN_DIR = "can"
 CAN_CURRENT = "can.log"
 DIGS_DIR = "digs"
 DIGS_JSONL = "digs.jsonl"
+PILE_JSONL = "pile.jsonl"  # the pile map's journal (wlctl.control.rundir)
 _CAN_NUMBERED = re.compile(r"^can-(\d+)\.log$")
 _DIG_CSV = re.compile(r"^dig-(\d+)(?:-\d+)?\.csv$")
 #: Keys the recorder sets in every JSON line.
@@ -579,8 +581,8 @@ class Recorder:
             return None
         return path.relative_to(self.directory).as_posix()
 
-    def _append_line(self, line: dict[str, Any]) -> bool:
-        path = self.directory / DIGS_JSONL
+    def _append_line(self, line: dict[str, Any], name: str = DIGS_JSONL) -> bool:
+        path = self.directory / name
         data = (json.dumps(line, allow_nan=False, ensure_ascii=False) + "\n").encode("utf-8")
         try:
             created = not path.exists()
@@ -624,6 +626,37 @@ class Recorder:
             self.next_index = max(self.next_index, index + 1)
             return line
 
+    def write_lost_dig(self, index: int, why: str) -> dict[str, Any] | None:
+        """Append the line of a dig that was never recorded (``identification`` "lost", no CSV, ``lost`` = ``why``);
+        blocks for the fsync.  Returns the line, or ``None`` if it could not be written."""
+        index = int(index)
+        with self._dig_lock:
+            line = json_line(index, float(self.clock()), None, {"theta": None, "identification": "lost", "lost": why})
+            if not self._append_line(line):
+                return None
+            self.next_index = max(self.next_index, index + 1)
+            return line
+
+    def submit_pile_event(self, event: Mapping[str, Any]) -> None:
+        """Queue one event of the pile map's journal (``pile.jsonl``: :mod:`wlctl.control.rundir`), written in order
+        with the digs and fsynced; returns at once (without a background thread: written now)."""
+        item = (None, None, {**event, "timestamp": float(self.clock())})
+        if self._thread is None or self._closed:
+            self._write_item(item)
+            return
+        self._digs.append(item)
+        self._wake.set()
+
+    def _write_item(self, item) -> None:
+        index, record, doc = item
+        if index is not None:
+            self._write_dig(index, record, doc)
+            return
+        with self._dig_lock:
+            converted: dict[str, str] = {}
+            line = _jsonable(doc, "", converted)
+            self._append_line({**line, "converted": converted} if converted else line, PILE_JSONL)
+
     def submit_dig(self, index: int, record: dig_record.DigRecord, result: Mapping[str, Any]) -> None:
         """Queue dig ``index`` for the background thread and return at once (for the control loop).
 
@@ -632,7 +665,7 @@ class Recorder:
         """
         item = (int(index), record, dict(result))
         if self._thread is None or self._closed:
-            self._write_dig(*item)
+            self._write_item(item)
             return
         self._digs.append(item)
         self._wake.set()
@@ -644,9 +677,9 @@ class Recorder:
             except IndexError:
                 return
             try:
-                self._write_dig(*item)
+                self._write_item(item)
             except Exception as exc:  # noqa: BLE001 - e.g. a malformed record from the caller
-                self._error(f"writing dig {item[0]}", exc)
+                self._error(f"writing dig {item[0]}" if item[0] is not None else "writing a pile event", exc)
 
     # ---- background thread and shutdown --------------------------------------------------------
     def _run(self) -> None:

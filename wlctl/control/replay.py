@@ -55,7 +55,8 @@ A run directory can hold the traffic of several controller processes (a service 
 ``RESTART_GAP_S`` in the recorded ControlCommand frames, ended by a command with Mode = Rearm (a live
 loop sends one every period, in every state; a new process starts by re-arming the machine).  From
 there a new loop is replayed, as ``wlctl run`` starts one: from the last soil estimate, its digs
-numbered on from the last recorded one, a new decoder, the start template plan and the linear pile,
+numbered on from the last recorded one, a new decoder, the start template plan and the pile map the
+previous process left (a live restart rebuilds it from ``pile.jsonl``: :mod:`wlctl.control.rundir`),
 on a period grid of its own (``controller.restarts``).  The worker is the same one (a live restart
 starts a new one, whose planner's first solve is cold: plan iterations may differ, the optimum not).
 
@@ -329,8 +330,9 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     writer = can.Logger(str(commands_path)) if commands_path is not None else None
     bus = ReplayBus(writer, clock)
 
-    def start(estimate, digs_before: int = 0) -> ControlLoop:
-        loop = ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before)
+    def start(estimate, digs_before: int = 0, pile=None) -> ControlLoop:
+        loop = ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before,
+                           pile=pile)
         loop.follow = bool(entered)  # a recorded run: the dig cycle's transitions where the recorded controller took them
         return loop
 
@@ -340,11 +342,11 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     try:
         for k, cycle in enumerate(cycles):
             loop = loops[-1]
-            if k in restarts:  # a restarted `wlctl run`: from the last soil estimate, digs numbered on (cli.cmd_run)
-                loop.flush_records()
+            if k in restarts:  # a restarted `wlctl run` (cli.cmd_run, wlctl.control.rundir): from the last soil
+                loop.flush_records()  # estimate, digs numbered on, the pile map the previous process cut
                 grid.restart(cycle.sent)  # the new process's time and period grid, before its schedule starts
                 last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.soil)
-                loop = start(last, loop.dig_log[-1]["index"] if loop.dig_log else loop.dig_count)
+                loop = start(last, loop.dig_log[-1]["index"] if loop.dig_log else loop.dig_count, loop.pile.copy())
                 loops.append(loop)
             elif cycle.sent is not None:
                 grid.place(cycle.sent)

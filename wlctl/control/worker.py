@@ -79,7 +79,7 @@ crashed, exits)                    in flight comes back as a ``Result`` with ``e
                                    back-off ``backoff_s``·2^(k−1), capped at ``backoff_max_s``,
                                    k = failures since the last completed job
 job late: running longer than      counted once when the deadline passes; the result is         ``late``
-``timeout_s`` after ``submit``     *accepted* when it arrives, with ``Result.late = True`` (the
+``timeout_s`` after it is sent     *accepted* when it arrives, with ``Result.late = True`` (the
                                    soil estimate is still the newest; the caller decides
                                    whether a plan is still usable for the coming dig)
 job hung: running longer than      the worker is killed (SIGKILL), the job comes back with      ``hung_killed``
@@ -93,9 +93,11 @@ plan with ``success`` False        returned as is (fallback template arrays, sta
                                    why); the caller decides
 identification not converged       returned as is (θ = best estimate, plan made for it)         ``identify_failed``
 ``submit`` while a job runs        refused, returns False                                       ``busy_refused``
-``submit`` while no worker is      refused, returns False                                       ``not_ready_refused``
-ready (starting, back-off,
-stopped)
+``submit`` while the worker        accepted and held: sent when the worker is ready (a dig      ``held``
+starts or restarts (not ready,     that ends before the worker is up is not lost); its
+back-off)                          deadlines count from then; stop() fails it
+``submit`` before ``start`` or     refused, returns False                                       ``not_ready_refused``
+after ``stop``
 start-up fails (Planner build      the worker reports ``fatal`` / is killed; ``last_error``     ``start_failed``
 raises, no ``ready`` within        says why; restart with back-off as above
 ``startup_timeout_s``)
@@ -142,7 +144,7 @@ log = logging.getLogger(__name__)
 START_METHODS: tuple[str, ...] = ("spawn", "forkserver")
 RECORD_COLUMNS: tuple[str, ...] = ("t", "d", "L_t", "rho", "alpha", "W_load", "F_T", "F_N")
 COUNTERS: tuple[str, ...] = (
-    "submitted", "completed", "busy_refused", "not_ready_refused", "late", "job_failed", "plan_failed",
+    "submitted", "held", "completed", "busy_refused", "not_ready_refused", "late", "job_failed", "plan_failed",
     "identify_failed", "worker_died", "hung_killed", "start_failed", "restarts", "stale_discarded", "protocol_error",
 )
 _HEADER = struct.Struct("!Q")
@@ -250,8 +252,10 @@ class Result:
 @dataclass
 class _Job:
     job_id: int | str
-    submitted: float  # time.monotonic()
+    submitted: float  # time.monotonic() of submit
     timeout_s: float
+    frame: bytes | None = None  # the job's frame, held while no worker is ready (sent when one is)
+    sent: float | None = None  # time.monotonic() the frame went to the worker: the deadlines count from here
     started: bool = False
     late: bool = False
 
@@ -408,7 +412,11 @@ class PlanningWorker:
     def submit(self, job_id: int | str, record: "DigRecord", prior: "SoilParams", *, alpha: float | None = None,
                x0=None, m_min: float | None = None, timeout_s: float | None = None, path: str | None = None,
                inject: str | None = None) -> bool:
-        """Queue IDENTIFY + PLAN of ``record`` from ``prior``; never blocks.  False (counted) if busy or not ready.
+        """Queue IDENTIFY + PLAN of ``record`` from ``prior``; never blocks.  False (counted) if busy or stopped.
+
+        While the worker is starting or restarting (not yet ``ready``) the job is held (counted ``held``) and
+        sent when it is ready, so a dig that ends before the worker is up is not lost; the deadlines
+        (``timeout_s``, ``kill_after_s``) count from when the job is sent.
 
         ``alpha``, ``x0``, ``m_min`` override the config's pile slope and the planner's start state and
         minimum payload for this job; ``timeout_s`` overrides the lateness deadline; ``path`` the config's
@@ -421,7 +429,7 @@ class PlanningWorker:
         if self._job is not None:
             self._counters["busy_refused"] += 1
             return False
-        if not self.ready:
+        if self._stopped or not self._started:
             self._counters["not_ready_refused"] += 1
             return False
         import numpy as np
@@ -436,10 +444,13 @@ class PlanningWorker:
             "path": self.config.path if path is None else path,
             "inject": inject,
         }
-        self._outbox += _frame(message)
-        self._job = _Job(job_id, time.monotonic(), float(self.config.timeout_s if timeout_s is None else timeout_s))
+        self._job = _Job(job_id, time.monotonic(), float(self.config.timeout_s if timeout_s is None else timeout_s),
+                         frame=_frame(message))
         self._counters["submitted"] += 1
-        self._flush()
+        if self.ready:
+            self._send_job()
+        else:
+            self._counters["held"] += 1
         return True
 
     def poll(self) -> Result | None:
@@ -607,8 +618,8 @@ class PlanningWorker:
             self._lost(f"worker not ready within startup_timeout_s = {self.config.startup_timeout_s} s")
             return
         job = self._job
-        if job is not None:
-            elapsed = now - job.submitted
+        if job is not None and job.sent is not None:
+            elapsed = now - job.sent
             if not job.late and elapsed > job.timeout_s:
                 job.late = True
                 self._counters["late"] += 1
@@ -619,6 +630,13 @@ class PlanningWorker:
                 self._expected_exit = "hung_killed"
                 proc.kill()
                 self._lost(f"job {job.job_id!r} hung: running {elapsed:.1f} s > kill_after_s = {kill_after} s; worker killed")
+
+    def _send_job(self) -> None:
+        """Send the held job's frame to the (ready) worker."""
+        job = self._job
+        self._outbox += job.frame
+        job.frame, job.sent = None, time.monotonic()
+        self._flush()
 
     def _flush(self) -> None:
         if not self._outbox or self._jobs_conn is None or self._eof:
@@ -664,6 +682,8 @@ class PlanningWorker:
                 self._ready = True
                 self.info = {k: v for k, v in message.items() if k != "type"}
                 log.info("planning worker ready: %s", self.info)
+                if self._job is not None and self._job.frame is not None:
+                    self._send_job()
             elif kind == "fatal":
                 self.last_error = f"worker start-up failed: {message.get('error')}"
                 self._counters["start_failed"] += 1
@@ -682,8 +702,9 @@ class PlanningWorker:
         if job is None or job.job_id != message.get("job_id"):
             self._counters["stale_discarded"] += 1
             return
-        elapsed = time.monotonic() - job.submitted
-        if not job.late and elapsed > job.timeout_s:
+        now = time.monotonic()
+        elapsed = now - job.submitted
+        if not job.late and now - job.sent > job.timeout_s:
             job.late = True
             self._counters["late"] += 1
         error = message.get("error")
@@ -737,7 +758,7 @@ class PlanningWorker:
             self._counters["worker_died"] += 1
         self.last_error = why
         log.warning("planning worker lost: %s", why)
-        if self._job is not None:
+        if self._job is not None and self._job.frame is None:  # a held job waits for the restarted worker
             self._fail_job(f"{why} while running job {self._job.job_id!r}")
         if code is None:
             proc.kill()  # EOF before the exit status: make sure it goes, reap it later
