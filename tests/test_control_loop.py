@@ -253,9 +253,12 @@ def test_a_full_dig_cycle_records_forces_and_stays_within_limits():
         assert r.loop.dig_count == 1 and len(r.loop.records) == 1
         rec = r.loop.records[0]
         assert len(rec) > 100 and np.all(rec.d >= 0) and rec.d.max() > 0.1
-        assert np.abs(rec.F_T).max() > 2000.0 and rec.W_load.max() > 0
+        assert np.abs(rec.F_T).max() > 2000.0
         # the machine really dug: the plant metered a dig with payload
         assert len(r.plant.digs) >= 1 and r.plant.digs[0].removed_kg > 50
+        # W_load is the weight (N) of the soil in the bucket: at the record's end about g = 9.81 m/s² times the
+        # payload the plant metered (the controller's estimate, from its map, is within a few per cent of it)
+        assert rec.W_load[-1] / 9.81 == pytest.approx(r.plant.digs[-1].payload_kg, rel=0.1)
         assert r.run_until(lambda: r.loop.state == State.IDLE, 3000), r.loop.status()
         assert r.loop.counters["no_worker"] == 1 and r.loop.state == State.IDLE
         r.step(20)

@@ -1,5 +1,6 @@
 """Soil identification: recovery, next-dig prediction under noise, ROMs, multistart, uncertainty."""
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -120,3 +121,25 @@ def test_gamma_identifiable_where_n_gamma_is_not_zero():
 def test_bad_options_are_rejected(kwargs):
     with pytest.raises(ValueError):
         IdentifyOptions(**kwargs)
+
+
+def _sse_slope(record, theta, name: str) -> float:
+    """d ln(Σ (F^T_pred − F^T_obs)²) / d ln(name) at ``theta``, by central differences."""
+    def sse(value):
+        f_t, _ = predict(record, theta.replace(**{name: value}), PAPER_ENV.w, PAPER_ENV.b)
+        return float(np.sum((f_t - record.F_T) ** 2))
+
+    x, h = getattr(theta, name), 1e-5
+    return (sse(x * (1 + h)) - sse(x * (1 - h))) / (2 * h * sse(x))
+
+
+def test_stage_3_fits_the_tangential_force():
+    """The paper's stage 3 (eq. 13) fits k_c, k_phi, n on F^T with the rest fixed, after stage 2 has moved C, gamma and
+    phi.  On a dig whose normal force carries a model error (F_N × 1.25) stage 1's n and k (fitted with F^N_obs·tanδ
+    in place of F·sinδ) are not the F^T optimum under stage 2's values; without the refinement the result must sit at
+    that optimum: the F^T residual stationary in n and k_phi."""
+    exact = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV)
+    record = dataclasses.replace(exact, F_N=1.25 * exact.F_N)
+    theta = identify(record, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(refine=False)).theta
+    for name in ("n", "k_phi"):
+        assert abs(_sse_slope(record, theta, name)) < 1e-3, name

@@ -8,6 +8,7 @@ import pytest
 from wlctl import cli, config
 from wlctl.soil import beta, geometry
 from wlctl.planning import settings as planner_settings
+from wlctl.planning import dynamics
 from wlctl.planning.dynamics import delta_limit
 from wlctl.planning.planner import Planner
 from wlctl.planning.template import fallback
@@ -162,3 +163,57 @@ def test_compare_cli_evaluates_plan_and_matched_paths(tmp_path):
         assert row["energy_per_kg"] > 0
     assert png.stat().st_size > 10_000
     assert cli.main(["compare", "--plan", str(tmp_path / "missing.json"), "--json", str(out)]) == 2
+
+
+# --------------------------------------------------------------------------- eq. 18 and the cost, by hand
+
+
+def test_excavation_power_out_of_the_soil_is_lifting_the_bucket_weight():
+    """Eq. (18) with the tip well above the pile (the soil forces vanish): P_r = F_B·ż_b, the power that lifts the
+    bucket's weight, with ż_b the vertical part of the tip velocity: v_b along the bucket at the tilt Φ plus r·ω at
+    Θ beyond it (eqs. 15–16), ż_b = v_b·sin Φ + r·ω·sin(Φ + Θ)."""
+    b = SETTINGS.bucket
+    for tilt, v_b, omega in ((0.4, 0.5, 0.3), (0.0, 0.2, -0.6), (0.65, 0.8, 0.9)):
+        state = [0.0, v_b, omega, tilt, 0.0, 0.8]  # x_b = 0: the pile is at z = 0 there, the tip 0.8 m above it
+        z_dot = v_b * np.sin(tilt) + b.r * omega * np.sin(tilt + b.Theta)
+        p_r = float(dynamics.power(state, SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, b))
+        # the smoothed depth there is ε²/(4·0.8 m) ≈ 3e-7 m: its soil forces add milliwatts
+        assert p_r == pytest.approx(b.F_B * z_dot, rel=0, abs=0.05), (tilt, v_b, omega)
+
+
+def test_excavation_power_level_in_the_soil_is_the_tangential_force_times_the_speed():
+    """Eq. (18) at tilt 0 without rotation, the tip in the soil: the bucket moves along T only, so P_r = F^T·v_b (the
+    bucket weight, vertical, does no work on a horizontal motion)."""
+    b = SETTINGS.bucket
+    state = [20.0, 0.4, 0.0, 0.0, 0.5, 0.2]
+    f_t, _ = dynamics.tip_forces(state, SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, b)
+    assert float(f_t) > 100.0
+    assert float(dynamics.power(state, SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, b)) == pytest.approx(float(f_t) * 0.4, rel=1e-12)
+
+
+def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
+    """The NLP's cost (nlp.py docstring): Σ_{i=1..N} (P_r(x_i)/P_ref)² + λ Σ_{k=1..N−1} ‖(u_k − u_{k−1})/ΔT‖².  Two
+    input sequences on the same states: their costs differ by exactly λ times the difference of their rate sums
+    (written out here); and the power part is the sum over the states."""
+    from wlctl.planning.nlp import ShootingNLP
+
+    nlp = ShootingNLP(SETTINGS, ENV.w, ENV.b, "ipopt")
+    scenario = Scenario(SOIL.as_dict(), ENV.w, ENV.b, ENV.alpha)
+    x, _, _ = fallback(scenario, SETTINGS)
+    n, dt = SETTINGS.N, SETTINGS.dt
+    rng = np.random.default_rng(3)
+    u1, u2 = rng.uniform(-1, 1, (n, 2)), rng.uniform(-1, 1, (n, 2))
+    p = nlp.parameters(SOIL.as_dict(), SETTINGS.x0, ENV.alpha, SETTINGS.m_min)
+
+    def cost(u):
+        return float(nlp.cost(nlp.pack(x, u), p))
+
+    def rate_sum(u):
+        return sum(((u[k, 0] - u[k - 1, 0]) / dt) ** 2 + ((u[k, 1] - u[k - 1, 1]) / dt) ** 2 for k in range(1, n))
+
+    lam = SETTINGS.lam
+    assert lam * abs(rate_sum(u1) - rate_sum(u2)) > 1e-3  # the rate term is not lost in the power sum's rounding
+    assert cost(u1) - cost(u2) == pytest.approx(lam * (rate_sum(u1) - rate_sum(u2)), rel=1e-9)
+    power_sum = sum((float(dynamics.power(list(x[i]), SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, SETTINGS.bucket))
+                     / SETTINGS.P_ref) ** 2 for i in range(1, n + 1))
+    assert cost(u1) == pytest.approx(power_sum + lam * rate_sum(u1), rel=1e-9)

@@ -301,3 +301,36 @@ def test_plant_is_deterministic_for_a_seed_and_resamples_the_soil_per_dig():
     run(fixed, dig_command, 1.7)
     assert fixed.digs[0].soil == nominal
     assert fixed.digs[0].soil["gamma"] * G > 0
+
+
+# --------------------------------------------------------------------------- independence of the truth
+
+
+def test_the_plant_digs_without_the_controllers_soil_model(monkeypatch):
+    """The simulator's truth is its own model (docs/simulator.md): no module of wlctl.sim holds a function of the
+    controller's FEE (wlctl.soil.fee, .forces, .beta), and with all of them made to raise the plant still digs, with
+    soil forces."""
+    import importlib
+    import pkgutil
+
+    import wlctl.sim
+    from wlctl.soil import beta, fee, forces
+
+    fee_functions = {id(f): f"{m.__name__}.{name}" for m in (fee, forces, beta) for name, f in vars(m).items()
+                     if callable(f) and getattr(f, "__module__", None) == m.__name__ and not isinstance(f, type)}
+    for info in pkgutil.iter_modules(wlctl.sim.__path__):
+        module = importlib.import_module(f"wlctl.sim.{info.name}")
+        held = [f"{name} = {fee_functions[id(v)]}" for name, v in vars(module).items() if id(v) in fee_functions]
+        assert not held, f"wlctl.sim.{info.name} uses the controller's soil model: {held}"
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the simulated plant called the controller's soil model")
+
+    for module in (fee, forces, beta):
+        for name, f in vars(module).items():
+            if id(f) in fee_functions:
+                monkeypatch.setattr(module, name, forbidden)
+    plant = SimulatedLoader(MODEL, SETTINGS, seed=4)
+    truth = run(plant, dig_command, 4.0)
+    (dig,) = plant.digs
+    assert dig.payload_kg > 200 and max(t.F_T for t in truth) > 1000.0

@@ -81,6 +81,8 @@ class ShootingNLP:
                 self.lbx += list(settings.u_lower); self.ubx += list(settings.u_upper)
         self.lbg, self.ubg = lbg, ubg
         nlp = {"x": ca.vertcat(*variables), "f": cost, "g": ca.vertcat(*g), "p": P}
+        #: The cost as a function of the decision vector and the parameters: cost(z, p) (dimensionless).
+        self.cost = ca.Function("cost", [nlp["x"], P], [cost])
         opts = {"expand": True, "print_time": False, "error_on_fail": False}
         if solver == "fatrop":
             opts.update({"structure_detection": "auto", "equality": equality, "debug": False,
