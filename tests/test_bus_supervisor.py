@@ -291,6 +291,31 @@ def test_recovery_on_the_virtual_bus(clock):
         machine.shutdown()
 
 
+def test_foreign_frames_filtered_are_counted_across_reopens(clock):
+    """open_bus wraps the virtual bus in a FilteredBus: its discarded foreign frames add up over the buses opened."""
+    channel = f"wlctl-test-{uuid.uuid4().hex}"
+    factory = Factory(clock, make=lambda: open_bus(BusConfig("virtual", channel), INPUT_MESSAGES))
+    machine = can.Bus(interface="virtual", channel=channel)
+    foreign = can.Message(arbitration_id=0x0CFF3080, is_extended_id=True, dlc=8, data=bytes(8))
+    sup = BusSupervisor(factory, FAST, clock=clock)
+    def down(timeout=None):
+        raise NET_DOWN
+
+    try:
+        for _ in range(2):
+            machine.send(foreign)
+            machine.send(cycle_frames(Encoder())[0])
+            assert [name for name, _, _ in drain(sup, Decoder())] == ["HydraulicPressures"]
+            sup.bus.recv = down
+            assert sup.recv(0.0) is None and sup.state == "down"  # fatal: closed at once
+            clock.t += FAST.reopen_backoff
+            assert sup.recv(0.0) is None and sup.state == "up"  # re-opened
+        assert sup.filtered == 2 and sup.status()["filtered"] == 2 and len(factory.buses) == 3
+    finally:
+        sup.shutdown()
+        machine.shutdown()
+
+
 # ------------------------------------------------------------------------------------------ open and shut
 
 

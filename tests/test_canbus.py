@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wlctl.canbus import (
+    DRAIN_CAP,
     INPUT_MESSAGES,
     OTHER_COUNTERS,
     OUTPUT_MESSAGES,
@@ -22,6 +23,7 @@ from wlctl.canbus import (
     DbcError,
     Decoder,
     Encoder,
+    FilteredBus,
     can_filters,
     checksum,
     dbc_path,
@@ -512,18 +514,66 @@ def test_command_reaches_the_machine_side(channel, controller):
         machine_side.shutdown()
 
 
+def _foreign(arbitration_id=FOREIGN_ID, extended=True):
+    return can.Message(arbitration_id=arbitration_id, is_extended_id=extended, dlc=8, data=bytes(8))
+
+
 def test_filters_drop_foreign_identifiers(machine, controller):
     enc, dec = Encoder(), Decoder()
     ours = cycle_frames(enc)
     machine.send(ours[0])
-    machine.send(can.Message(arbitration_id=FOREIGN_ID, is_extended_id=True, dlc=8, data=bytes(8)))
-    machine.send(can.Message(arbitration_id=frame_id("JointAngles") & 0x7FF, is_extended_id=False, dlc=8, data=bytes(8)))
+    machine.send(_foreign())
+    machine.send(_foreign(frame_id("JointAngles") & 0x7FF, extended=False))
     machine.send(ours[1])
-    got = []
-    for _ in range(4):  # software filtering may end a timeout-0 drain at a foreign frame (see drain)
-        got += drain(controller, dec)
+    got = drain(controller, dec)  # one drain: a foreign frame does not end it
     assert [name for name, _, _ in got] == ["HydraulicPressures", "JointAngles"]
     assert dec.rejected == 0  # the foreign frames never reached the decoder
+    assert isinstance(controller, FilteredBus) and controller.filtered == 2
+
+
+def test_a_foreign_frame_before_ours_does_not_stop_the_drain(machine, controller):
+    """What udp_multicast does every cycle: a bus receives its own sent frames (foreign to its filters) before the
+    other node's.  python-can's software filter returned None from recv(0) at the first of them."""
+    enc, dec = Encoder(), Decoder()
+    cycles = 50
+    for _ in range(cycles):
+        machine.send(_foreign(frame_id("ControlCommand")))  # the controller's own command, received back
+        for msg in cycle_frames(enc):
+            machine.send(msg)
+    got = drain(controller, dec)
+    assert len(got) == 3 * cycles and dec.accepted["JointAngles"] == cycles  # every frame of ours, in one drain
+    assert controller.filtered == cycles and dec.rejected == 0 and dec.counters["drain_capped"] == 0
+    assert drain(controller, dec) == []  # and the queue was empty
+
+
+def test_the_filtered_bus_waits_for_a_frame_of_ours_past_foreign_ones(machine, controller):
+    machine.send(_foreign())
+    assert controller.recv(0.01) is None and controller.filtered == 1  # only foreign frames: None at the timeout
+    machine.send(_foreign())
+    machine.send(cycle_frames(Encoder())[1])
+    assert controller.recv(0.01).arbitration_id == frame_id("JointAngles") and controller.filtered == 2
+    error = can.Message(arbitration_id=0x40, is_error_frame=True, dlc=8, data=bytes(8))
+    machine.send(error)  # error frames pass, as SocketCAN passes them (the decoder counts them)
+    assert controller.recv(0).is_error_frame
+
+
+def test_socketcan_filters_in_the_kernel_every_other_interface_in_a_filtered_bus(monkeypatch):
+    opened, real_bus = [], can.Bus
+
+    def fake_bus(**kwargs):
+        opened.append(kwargs)
+        return real_bus(interface="virtual", channel=f"wlctl-test-{uuid.uuid4().hex}")
+
+    monkeypatch.setattr(can, "Bus", fake_bus)
+    kernel = open_bus(BusConfig("socketcan", "can0"), ["ControlCommand"])
+    software = [open_bus(BusConfig(name, "x"), ["ControlCommand"]) for name in ("virtual", "udp_multicast", "pcan")]
+    try:
+        assert opened[0]["can_filters"] == can_filters(["ControlCommand"]) and not isinstance(kernel, FilteredBus)
+        assert all(o["can_filters"] is None for o in opened[1:]) and all(isinstance(b, FilteredBus) for b in software)
+        assert all(b.filters == can_filters(["ControlCommand"]) for b in software)
+    finally:
+        for b in (kernel, *software):
+            b.shutdown()
 
 
 def test_can_filters_match_exact_extended_identifiers():
@@ -564,15 +614,25 @@ def test_drain_waits_only_for_the_first_frame():
     assert bus.timeouts == [0.004, 0.0, 0.0, 0.0]
 
 
-def test_drain_reads_at_most_max_frames(machine, controller):
+def test_drain_reads_at_most_max_frames_and_counts_the_cap(machine, controller):
     enc = Encoder()
     for _ in range(4):
         for msg in cycle_frames(enc):
             machine.send(msg)
     dec = Decoder()
     assert len(drain(controller, dec, max_frames=5)) == 5
+    assert dec.counters["drain_capped"] == 1  # the rest stays queued for the next drain
     assert len(drain(controller, dec, max_frames=100)) == 7
-    assert dec.rejected == 0
+    assert dec.rejected == 0 and dec.counters["drain_capped"] == 1
+
+
+def test_the_default_cap_bounds_a_drain(machine, controller):
+    enc, dec = Encoder(), Decoder()
+    for _ in range(DRAIN_CAP // 3 + 1):
+        for msg in cycle_frames(enc):
+            machine.send(msg)
+    assert len(drain(controller, dec)) == DRAIN_CAP and dec.counters["drain_capped"] == 1
+    assert len(drain(controller, dec)) == 3 * (DRAIN_CAP // 3 + 1) - DRAIN_CAP and dec.counters["drain_capped"] == 1
 
 
 @pytest.mark.parametrize("timeout", [None, -0.001, math.inf, math.nan])

@@ -10,7 +10,9 @@
     send(bus, encoder.encode("ControlCommand", {"TravelSpeedCmd": 0.5, "BoomRateCmd": 0.0,
                                                  "BucketRateCmd": 0.1, "Mode": "Auto"}))
 
-In the control process the bus is a :class:`BusSupervisor` around that ``open_bus`` call::
+``open_bus`` gives SocketCAN kernel filters and every other interface (``virtual``, ``udp_multicast``)
+a :class:`FilteredBus`, so that ``drain`` reads until the queue is truly empty.  In the control process
+the bus is a :class:`BusSupervisor` around that ``open_bus`` call::
 
     bus = BusSupervisor(lambda: open_bus(BusConfig("socketcan", "can0"), INPUT_MESSAGES),
                         load_supervisor_settings())
@@ -19,7 +21,7 @@ Identifiers, layouts, resolutions and the alive-counter and checksum rules: ``dr
 and ``drivers/README.md``.
 """
 
-from .bus import BusConfig, can_filters, drain, open_bus, send
+from .bus import DRAIN_CAP, BusConfig, FilteredBus, can_filters, drain, open_bus, send
 from .codec import (
     INPUT_MESSAGES,
     OTHER_COUNTERS,
@@ -36,6 +38,7 @@ from .codec import (
 from .supervisor import BusSupervisor, SupervisorSettings, load_supervisor_settings
 
 __all__ = [
+    "DRAIN_CAP",
     "INPUT_MESSAGES",
     "OTHER_COUNTERS",
     "OUTPUT_MESSAGES",
@@ -45,6 +48,7 @@ __all__ = [
     "DbcError",
     "Decoder",
     "Encoder",
+    "FilteredBus",
     "SupervisorSettings",
     "can_filters",
     "checksum",

@@ -3,19 +3,23 @@
 * :class:`BusConfig` names the python-can interface and channel: ``socketcan`` on ``can0`` or
   ``vcan0`` in production, ``virtual`` (in-process) for tests and the demo.
 * :func:`open_bus` opens it with acceptance filters for exactly our identifiers (29-bit, full
-  mask): SocketCAN applies them in the kernel, hardware interfaces in the controller; interfaces
-  without either (``virtual``) filter in python-can.  Opening is start-up, so it may raise.
-* :func:`drain` reads what is queued, decodes it and never blocks beyond its timeout; :func:`send`
-  transmits without blocking.  Neither raises python-can or OS errors into the control cycle:
-  ``drain`` counts them as ``bus_error`` in the decoder's counters and logs them, ``send``
-  returns ``False`` and logs them.  Both take a :class:`~wlctl.canbus.supervisor.BusSupervisor`
-  as the bus (it swallows and counts the errors itself, closes and re-opens the bus).
+  mask).  SocketCAN applies them in the kernel.  Every other interface gets them from wlctl: the
+  python-can bus is opened without filters and wrapped in a :class:`FilteredBus` (python-can's own
+  software filtering, as ``virtual`` and ``udp_multicast`` do it, ends a ``recv(0)`` at the first
+  foreign frame).  Opening is start-up, so it may raise.
+* :func:`drain` reads what is queued until the bus has no more (at most :data:`DRAIN_CAP` frames),
+  decodes it and never blocks beyond its timeout; :func:`send` transmits without blocking.
+  Neither raises python-can or OS errors into the control cycle: ``drain`` counts them as
+  ``bus_error`` in the decoder's counters and logs them, ``send`` returns ``False`` and logs them.
+  Both take a :class:`~wlctl.canbus.supervisor.BusSupervisor` as the bus (it swallows and counts
+  the errors itself, closes and re-opens the bus).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -28,6 +32,14 @@ log = logging.getLogger(__name__)
 
 #: Full 29-bit mask: a filter matches one extended identifier exactly (priority included).
 EXTENDED_MASK = 0x1FFFFFFF
+#: Interfaces that apply acceptance filters below python-can (SocketCAN: in the kernel); every other one is wrapped
+#: in a :class:`FilteredBus`.
+KERNEL_FILTERED = frozenset({"socketcan"})
+#: Frames one :func:`drain` reads at most: 1000 frames are 3 s of the controller's input traffic (3 frames per
+#: 10 ms) and 10 s of the machine's (a ControlCommand per 10 ms), far more than a cycle ever finds queued; a
+#: saturated 250 kbit/s bus carries about 20 frames per 10 ms.  The cap only bounds a drain against a bus that
+#: delivers frames as fast as they are read.
+DRAIN_CAP = 1000
 
 
 @dataclass(frozen=True)
@@ -58,38 +70,86 @@ def can_filters(ids: Iterable[int | str]) -> list[dict]:
     return filters
 
 
-def open_bus(cfg: BusConfig, ids: Iterable[int | str]) -> can.BusABC:
+class FilteredBus:
+    """The python-can bus ``bus``, opened without filters, receiving only the frames ``filters`` accept
+    (:func:`can_filters`: exact 29-bit identifiers) and error frames, as SocketCAN's kernel filters pass them.
+
+    ``recv(timeout)`` discards foreign frames and returns ``None`` only when no frame of ours is queued (after
+    waiting at most ``timeout`` s for one, as python-can's ``recv``), so ``recv(0)`` returning ``None`` means the
+    queue is empty.  Each discarded frame counts in :attr:`filtered` (other nodes' traffic and, on
+    ``udp_multicast``, the bus's own sent frames, which every member of the group receives): it is not a
+    rejection.  ``send``, ``shutdown`` and every other attribute are the bus's.
+    """
+
+    def __init__(self, bus: can.BusABC, filters: list[dict]):
+        self.bus = bus
+        self.filters = filters  # as python-can's BusABC.filters
+        self._ids = frozenset(f["can_id"] for f in filters)
+        self.filtered = 0  # foreign frames discarded
+
+    def accepts(self, msg: can.Message) -> bool:
+        return msg.is_error_frame or (msg.is_extended_id and msg.arbitration_id in self._ids)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        wait = timeout
+        while True:
+            msg = self.bus.recv(wait)
+            if msg is None or self.accepts(msg):
+                return msg
+            self.filtered += 1
+            if deadline is not None:
+                wait = max(0.0, deadline - time.monotonic())
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+    def __enter__(self) -> FilteredBus:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.shutdown()
+
+    def __getattr__(self, name: str):
+        return getattr(self.bus, name)
+
+
+def open_bus(cfg: BusConfig, ids: Iterable[int | str]) -> can.BusABC | FilteredBus:
     """Open the bus of ``cfg``, receiving only the frames with the identifiers ``ids``
-    (29-bit identifiers or DBC message names, e.g. :data:`wlctl.canbus.codec.INPUT_MESSAGES`)."""
+    (29-bit identifiers or DBC message names, e.g. :data:`wlctl.canbus.codec.INPUT_MESSAGES`):
+    SocketCAN with kernel filters, any other interface in a :class:`FilteredBus`."""
     filters = can_filters(ids)
     if not filters:
         raise ValueError("no identifiers to receive (python-can would accept every frame)")
     kwargs = dict(cfg.options)
     if cfg.bitrate is not None:
         kwargs["bitrate"] = cfg.bitrate
-    return can.Bus(
+    kernel = cfg.interface in KERNEL_FILTERED
+    bus = can.Bus(
         interface=cfg.interface,
         channel=cfg.channel,
         receive_own_messages=cfg.receive_own_messages,
-        can_filters=filters,
+        can_filters=filters if kernel else None,
         **kwargs,
     )
+    return bus if kernel else FilteredBus(bus, filters)
 
 
 def drain(
-    bus: can.BusABC, decoder: Decoder, max_frames: int = 64, timeout: float = 0.0
+    bus: can.BusABC, decoder: Decoder, max_frames: int = DRAIN_CAP, timeout: float = 0.0
 ) -> list[tuple[str, dict[str, float], float]]:
     """Read and decode the queued frames: ``[(message name, values, timestamp s), ...]`` in arrival order.
 
-    Waits at most ``timeout`` seconds, once, for the first frame, then takes only what is already
-    queued, up to ``max_frames`` reads.  Rejected frames are counted by ``decoder`` and left out.
-    A python-can or OS error ends the drain: it is counted as ``bus_error`` (logged at warning on
-    the 1st, 2nd, 4th, 8th, … occurrence) and the frames read so far are returned.
-
-    With software filtering (the ``virtual`` interface) python-can's ``recv(0)`` returns ``None``
-    after discarding a foreign frame even when our frames are queued behind it
-    (hardbyte/python-can PR #1686); those are read by the next call.  Kernel and hardware filters
-    never hand foreign frames up, so production is not affected.
+    Waits at most ``timeout`` seconds, once, for the first frame, then reads what is queued until
+    ``recv(0)`` returns ``None`` (the queue is empty: :func:`open_bus` gives every interface
+    filters that do not return ``None`` on a foreign frame), or ``max_frames`` reads: a drain that
+    reaches the cap counts ``drain_capped`` in ``decoder`` and leaves the rest for the next call.
+    Rejected frames are counted by ``decoder`` and left out.  A python-can or OS error ends the
+    drain: it is counted as ``bus_error`` (logged at warning on the 1st, 2nd, 4th, 8th, …
+    occurrence) and the frames read so far are returned.
     """
     if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout >= 0):
         raise ValueError(f"timeout must be a finite number >= 0 s, got {timeout!r}")
@@ -111,6 +171,8 @@ def drain(
         decoded = decoder.decode(msg)
         if decoded is not None:
             out.append((decoded[0], decoded[1], msg.timestamp))
+    else:
+        decoder.count("drain_capped")
     return out
 
 

@@ -62,8 +62,9 @@ REJECT_REASONS: tuple[str, ...] = (
     "malformed",        # anything else the decoder could not handle (never expected)
 )
 #: Counters that are not rejections: frames missing in alive-counter gaps, (re)synchronisations
-#: (first frame of a message, first after a silence), receive errors of the bus layer.
-OTHER_COUNTERS: tuple[str, ...] = ("frames_lost", "resync", "bus_error")
+#: (first frame of a message, first after a silence), receive errors of the bus layer, drains that
+#: reached their cap (:func:`wlctl.canbus.drain`: frames left queued for the next one).
+OTHER_COUNTERS: tuple[str, ...] = ("frames_lost", "resync", "bus_error", "drain_capped")
 
 
 class DbcError(ValueError):
@@ -218,7 +219,7 @@ class Decoder:
         return sum(self._counters[r] for r in REJECT_REASONS)
 
     def count(self, reason: str, n: int = 1) -> int:
-        """Add ``n`` to the counter ``reason`` (used by the bus layer for ``bus_error``); its new value."""
+        """Add ``n`` to the counter ``reason`` (the bus layer's ``bus_error``, ``drain_capped``); its new value."""
         self._counters[reason] += n
         return self._counters[reason]
 

@@ -136,6 +136,7 @@ class BusSupervisor:
         self.state_changes = 0  # transitions up → down and down → up
         self.last_error: str | None = None  # the last bus error or failed re-open, for status and logs
         self.last_reopen_s: float | None = None  # s, how long the last factory call took
+        self._filtered = 0  # foreign frames the closed buses discarded (FilteredBus.filtered)
         self.bus: can.BusABC | None = factory() if open_now else None
         self.state = UP if self.bus is not None else DOWN
 
@@ -204,9 +205,15 @@ class BusSupervisor:
         """Clock time of the next re-open attempt (``None`` while up or after shutdown)."""
         return None if self.state == UP or self._closed else self._next_attempt
 
+    @property
+    def filtered(self) -> int:
+        """Foreign frames discarded in software by the buses opened so far (:class:`~wlctl.canbus.bus.FilteredBus`;
+        0 where the kernel filters)."""
+        return self._filtered + getattr(self.bus, "filtered", 0)
+
     def status(self) -> dict:
-        """State, state changes, counters and the last error, for the loop's status and logs."""
-        return {"state": self.state, "state_changes": self.state_changes, **self._counters,
+        """State, state changes, counters, foreign frames filtered and the last error, for the loop's status and logs."""
+        return {"state": self.state, "state_changes": self.state_changes, **self._counters, "filtered": self.filtered,
                 "last_error": self.last_error, "last_reopen_s": self.last_reopen_s}
 
     # ------------------------------------------------------------------ internals
@@ -250,6 +257,7 @@ class BusSupervisor:
     def _close(self) -> None:
         bus, self.bus = self.bus, None
         self._run = dict.fromkeys(self._run, 0)
+        self._filtered += getattr(bus, "filtered", 0)
         if bus is not None:
             try:
                 bus.shutdown()
