@@ -185,6 +185,99 @@ def test_lost_frames_within_the_timeout_do_not_stop(harness):
     assert h.node.decoder.counters["alive_skipped"] > 0 and sum(h.node.stops.values()) == 0
 
 
+# --------------------------------------------------------------------------- backlog: the newest command decides
+
+
+def _backlog(h, seconds: float, **command) -> None:
+    """The controller sends ``command`` every period for ``seconds`` while the node does not run (a stalled node
+    process, or frames held up on the way): they queue up at the node with their send times as arrival times."""
+    for _ in range(round(seconds / PERIOD)):
+        msg = h.command(**command)
+        msg.timestamp = h.clock.now()
+        assert send(h.ctl_bus, msg)
+        h.clock.advance(PERIOD)
+
+
+@pytest.mark.parametrize("then", ["Off", "silence", "stale"])
+def test_after_a_backlog_of_auto_commands_the_machine_acts_on_the_newest_and_stops_within_the_timeout(harness, then):
+    """300 Auto commands queued at the node (3 s: the node did not run), then a Mode Off, or silence, or silence for
+    so long that every queued command is stale.  The node reads them all in its next cycle and acts on the newest
+    only: the Off stops the motion in that cycle; after silence the newest Auto (10 ms old) is applied and the
+    machine stops on the timeout 50 ms after that command arrived; stale commands are never applied."""
+    h = harness
+    timeout = h.node.settings.command_timeout
+    h.arm()
+    for _ in range(100):
+        h.cycle(travel=0.5, boom=0.2)
+    assert h.plant.truth.speed > 0.4 and h.node.mode == "Auto"
+    rx0 = h.node.counters["rx_valid"]
+    _backlog(h, 3.0, travel=0.5, boom=0.2)
+    t_newest = h.clock.now() - PERIOD  # arrival of the newest Auto
+    if then == "stale":
+        h.clock.advance(timeout)
+    applied, _ = h.cycle(mode="Off") if then == "Off" else h.cycle(False)
+    c = h.node.counters
+    assert c["rx_valid"] == rx0 + 300 + (then == "Off")  # every queued frame read in that one cycle
+    fresh = 0 if then == "stale" else round(timeout / PERIOD) - 1  # arrived less than the timeout before: 4
+    assert c["stale_commands"] == 300 - fresh
+    assert c["superseded_commands"] == (fresh if then == "Off" else max(fresh - 1, 0))
+    if then == "Off":
+        assert applied == ZERO and h.node.mode == "Off" and h.node.fault is None
+    elif then == "stale":
+        assert applied == ZERO and h.node.stop_times == [(pytest.approx(h.clock.now() - PERIOD), "timeout")]
+    else:
+        assert applied == RateCommand(0.5, 0.2, 0.0)  # the newest command, fresh
+    after = [h.cycle(False)[0] for _ in range(100)]
+    if then == "silence":
+        [(t_stop, why)] = h.node.stop_times
+        assert why == "timeout" and t_stop - t_newest <= timeout + 1e-9
+        after = after[round(timeout / PERIOD) - 1:]
+    assert all(a == ZERO for a in after) and h.plant.truth.speed < 0.05  # never driven again: it ramps down
+
+
+class _Queued:
+    """A stand-in receive bus handing out frames with the given timestamps."""
+
+    def __init__(self, stamps, preserve_timestamps=None):
+        self.frames = [Encoder().encode("ControlCommand", {"TravelSpeedCmd": 0.0, "BoomRateCmd": 0.0,
+                                                            "BucketRateCmd": 0.0, "Mode": "Off"}) for _ in stamps]
+        for msg, t in zip(self.frames, stamps):
+            msg.timestamp = t
+        if preserve_timestamps is not None:
+            self.preserve_timestamps = preserve_timestamps
+
+    def recv(self, timeout=None):
+        return self.frames.pop(0) if self.frames else None
+
+
+def test_receive_timestamps_become_arrival_times_on_the_node_clock(monkeypatch):
+    """A wall-clock stamp (SocketCAN, udp_multicast) is moved by the node clock's offset to the wall clock; a
+    preserved stamp (the virtual bus of a virtual-time run) is the node's time already; neither lies after the read."""
+    from wlctl.sim import node as node_module
+
+    wall = 1.7e9
+    monkeypatch.setattr(node_module.time, "time", lambda: wall)
+    clock = VirtualClock(100.0)
+    rx = node_module._ArrivalTimeBus(_Queued([wall - 0.03, wall + 5.0]), clock)
+    assert [rx.recv(0).timestamp for _ in range(2)] == [pytest.approx(99.97, abs=1e-6), 100.0]
+    rx = node_module._ArrivalTimeBus(_Queued([99.5, 100.5], preserve_timestamps=True), clock)
+    assert [rx.recv(0).timestamp for _ in range(2)] == [99.5, 100.0]
+    assert rx.recv(0) is None and rx.filtered is None  # a bus without software filters
+
+
+def test_a_rearm_and_auto_in_one_cycle_arm_the_machine_a_stale_rearm_does_not(harness):
+    h = harness
+    _backlog(h, 0.1, mode="Rearm")
+    h.clock.advance(h.node.settings.command_timeout)  # the Rearms are stale now: no re-arm
+    applied, _ = h.cycle(boom=0.2)
+    assert applied == ZERO and h.node.fault == "startup" and h.node.counters["rearm"] == 0
+    assert h.node.counters["auto_refused"] == 1 and h.node.counters["stale_commands"] == 10
+    _backlog(h, PERIOD, mode="Rearm")
+    applied, _ = h.cycle(boom=0.2)  # a fresh Rearm and an Auto read in one cycle: armed, and the Auto applied
+    assert applied == RateCommand(0.0, 0.2, 0.0) and h.node.fault is None and h.node.counters["rearm"] == 1
+    assert h.node.counters["superseded_commands"] == 1
+
+
 # --------------------------------------------------------------------------- determinism
 
 
@@ -316,7 +409,8 @@ def test_main_sim_runs_in_real_time_on_a_virtual_bus(capsys):
     assert main_sim("virtual", f"sim-{uuid.uuid4()}", soil="gravel", seed=2, duration=0.2) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["counters"]["cycles"] == 20 and out["counters"]["tx_frames"] == 60
-    assert out["fault"] == "startup" and out["digs"] == []
+    assert out["fault"] == "startup" and out["digs"] == [] and out["stop_times"] == []
+    assert out["filtered"] == 0 and out["counters"]["stale_commands"] == 0  # a FilteredBus; nobody else on the bus
     assert main_sim("virtual", "x", soil="no-such-soil", duration=0.1) == 2
     assert "unknown truth soil" in capsys.readouterr().err
 

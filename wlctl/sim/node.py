@@ -5,9 +5,10 @@
 1. **send** HydraulicPressures, JointAngles, MachineMotion of the plant's current truth through its
    sensors (:meth:`SimulatedLoader.measure`), encoded by :class:`wlctl.canbus.Encoder` (alive
    counters, DBC quantisation), each stamped with the clock's time;
-2. **receive** what the controller sent since the last cycle (:func:`wlctl.canbus.drain` with the
-   node's :class:`~wlctl.canbus.Decoder`; the bus is opened for ``ControlCommand`` only, and received
-   frames are stamped with the node's clock so the decoder's silence rule runs in the node's time);
+2. **receive** everything the controller sent since the last cycle (:func:`wlctl.canbus.drain` with
+   the node's :class:`~wlctl.canbus.Decoder`, until the queue is empty; the bus is opened for
+   ``ControlCommand`` only).  Each frame carries its **arrival time** on the node's clock
+   (:class:`_ArrivalTimeBus`): the decoder's silence rule and a command's age run in the node's time;
 3. **safety and mode** (below) decide the applied command;
 4. **step** the plant one period under it.
 
@@ -17,7 +18,14 @@ Safety, as a machine ECU does it (drivers/README.md):
   stuck —, ``not_available``, ``error_indicator``, ``out_of_range``, ``wrong_dlc``, ``malformed``)
   stops the machine at once (``stop_on_invalid_frame``; ``alive_skipped`` only means frames were
   lost and is left to the timeout);
-* **no valid ControlCommand for** ``command_timeout`` (50 ms) stops it (``timeout``);
+* **no valid ControlCommand for** ``command_timeout`` (50 ms) stops it (``timeout``): measured from
+  the arrival of the newest valid command, not from when the node read it, so a backlog of old
+  commands read late does not keep the machine going.  A command that arrived ``command_timeout`` or
+  longer before the cycle is **stale**: it is counted (``stale_commands``) and not acted on;
+* **the newest command decides**: of the cycle's fresh valid commands only the newest sets the mode
+  and rates (the older ones are counted, ``superseded_commands``), except that a fresh **Rearm**
+  among them still clears the latch (it is an operator's request, not a setpoint: a Rearm followed by
+  Auto within one cycle arms the machine and applies the Auto frame);
 * a stop **latches**: the commanded rates go to zero (through the actuator lag and limits, so the
   rates ramp down), the reason is counted in :attr:`LoaderNode.stops` and kept in
   :attr:`LoaderNode.fault`, until a valid frame with ``Mode`` = **Rearm** clears it.  The node
@@ -25,7 +33,7 @@ Safety, as a machine ECU does it (drivers/README.md):
   a Rearm first.
 * ``Mode`` **Auto** applies the frame's rates only when no fault is latched (else it is refused and
   counted, ``auto_refused``); **Off**, **Manual** and **Rearm** apply no motion from the controller.
-  Within one cycle the valid frames are handled in order, then a rejection (if any), so a fault
+  Within one cycle the valid frames are handled first, then a rejection (if any), so a fault
   wins over a command received in the same cycle.
 
 Two ways to run, the same node code: :meth:`LoaderNode.run_virtual` with a :class:`VirtualClock`
@@ -44,6 +52,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -72,17 +81,34 @@ _EPS = 1e-9
 # --------------------------------------------------------------------------- receive side
 
 
-class _StampedBus:
-    """The node's receive side: frames re-stamped with the node's clock, so that the decoder's
-    silence rule runs in the node's (possibly virtual) time."""
+class _ArrivalTimeBus:
+    """The node's receive side: each frame's timestamp moved to the node's clock, so that the decoder's silence rule
+    and the commands' age (s) run in the node's (possibly virtual) time.
+
+    python-can stamps a received frame with the wall clock (``time.time()``: SocketCAN and ``udp_multicast`` with
+    the kernel's receive time), except a ``virtual`` bus with ``preserve_timestamps``, whose frames keep the
+    sender's stamp: in wlctl the time of the clock the sender shares with the node (the VirtualClock of a
+    virtual-time run, ``time.monotonic`` of threads in one process), taken as the arrival time as it is.  A
+    wall-clock stamp is moved by the offset between the node's clock and the wall clock at the read.  A stamp
+    after the read (the wall clock stepped back) is taken as the read's time: a clock step never makes a command
+    look younger than that.
+    """
 
     def __init__(self, bus, clock):
         self._bus, self._clock = bus, clock
+        self._wall = not getattr(bus, "preserve_timestamps", False)
+
+    @property
+    def filtered(self) -> int | None:
+        """Foreign frames the bus discarded (:class:`~wlctl.canbus.bus.FilteredBus`; None where the kernel filters)."""
+        return getattr(self._bus, "filtered", None)
 
     def recv(self, timeout=None):
         msg = self._bus.recv(timeout)
         if msg is not None:
-            msg.timestamp = self._clock.now()
+            now = self._clock.now()
+            stamp = msg.timestamp + (now - time.time()) if self._wall else msg.timestamp
+            msg.timestamp = min(stamp, now)
         return msg
 
 
@@ -118,6 +144,11 @@ def node_settings(settings: SimSettings | None = None, path: str | Path | None =
 # --------------------------------------------------------------------------- the node
 
 
+def _mode(vals: dict) -> str:
+    """The ``Mode`` of a decoded ControlCommand by name (an unknown value is Off)."""
+    return MODES.get(int(vals["Mode"]), "Off")
+
+
 class LoaderNode:
     """The machine ECU on the bus (module docstring).
 
@@ -134,7 +165,7 @@ class LoaderNode:
         self.clock = clock if clock is not None else VirtualClock()
         self._started = self.clock.now()
         self.settings = settings if settings is not None else NodeSettings()
-        self._rx = _StampedBus(bus, self.clock)
+        self._rx = _ArrivalTimeBus(bus, self.clock)
         self.record = record
         self.tx_log: list[tuple[float, int, bytes]] = []
         self.fault: str | None = "startup"  # latched stop reason; None = armed
@@ -143,8 +174,8 @@ class LoaderNode:
         self.applied = ZERO  # rates applied to the actuators this cycle
         self.last_valid_time: float | None = None
         self.stops = dict.fromkeys(STOP_REASONS, 0)
-        self.counters = {"cycles": 0, "tx_frames": 0, "tx_failed": 0, "rx_valid": 0, "rearm": 0, "auto_refused": 0,
-                         "overruns": 0, "reanchored": 0}
+        self.counters = {"cycles": 0, "tx_frames": 0, "tx_failed": 0, "rx_valid": 0, "stale_commands": 0,
+                         "superseded_commands": 0, "rearm": 0, "auto_refused": 0, "overruns": 0, "reanchored": 0}
         self.stop_times: list[tuple[float, str]] = []  # (time s, reason) of every stop
         self.late_log: deque[dict] = deque(maxlen=20)  # real time: the last late cycles (when, how late, last tick)
         self.tick_max_s = 0.0  # real time: the longest tick (its compute)
@@ -167,13 +198,11 @@ class LoaderNode:
             if self.record:
                 self.tx_log.append((now, msg.arbitration_id, bytes(msg.data)))
 
-        frames = drain(self._rx, self.decoder, max_frames=64)
+        frames = drain(self._rx, self.decoder)
         counters = self.decoder.counters
         rejected = [r for r in INVALID_REASONS if counters[r] > self._seen[r]]
         self._seen = counters
-        for name, vals, _ in frames:
-            if name == COMMAND:
-                self._command(vals, now)
+        self._commands([(vals, t) for name, vals, t in frames if name == COMMAND], now)
         if rejected and self.settings.stop_on_invalid_frame:
             self._stop(rejected[0], now)
         if self.fault is None and (self.last_valid_time is None
@@ -185,22 +214,38 @@ class LoaderNode:
         self.counters["cycles"] += 1
         return self.applied
 
-    def _command(self, vals: dict, now: float) -> None:
-        self.counters["rx_valid"] += 1
-        self.last_valid_time = now
-        mode = MODES.get(int(vals["Mode"]), "Off")
+    def _commands(self, commands: list[tuple[dict, float]], now: float) -> None:
+        """Act on the cycle's valid commands ``[(values, arrival time s)]``, oldest first (module docstring): the
+        stale ones are counted and dropped, a fresh Rearm clears the latch, the newest fresh one decides."""
+        self.counters["rx_valid"] += len(commands)
+        fresh = [(vals, t) for vals, t in commands if now - t < self.settings.command_timeout - _EPS]
+        self.counters["stale_commands"] += len(commands) - len(fresh)
+        if not fresh:
+            return
+        self.counters["superseded_commands"] += len(fresh) - 1
+        for vals, _ in fresh[:-1]:
+            if _mode(vals) == "Rearm":
+                self._rearm()
+        self._command(*fresh[-1])
+
+    def _command(self, vals: dict, arrived: float) -> None:
+        self.last_valid_time = arrived
+        mode = _mode(vals)
         self.mode = mode
         self.requested = ZERO
         if mode == "Rearm":
-            if self.fault is not None:
-                log.info("rearmed after %s", self.fault)
-                self.counters["rearm"] += 1
-                self.fault = None
+            self._rearm()
         elif mode == "Auto":
             if self.fault is not None:
                 self.counters["auto_refused"] += 1
             else:
                 self.requested = RateCommand(vals["TravelSpeedCmd"], vals["BoomRateCmd"], vals["BucketRateCmd"])
+
+    def _rearm(self) -> None:
+        if self.fault is not None:
+            log.info("rearmed after %s", self.fault)
+            self.counters["rearm"] += 1
+            self.fault = None
 
     def _stop(self, reason: str, now: float) -> None:
         self.requested = ZERO
@@ -254,11 +299,13 @@ class LoaderNode:
         self._stop_requested.set()
 
     def status(self) -> dict:
-        """Counters, stops and metering for logs and evaluation (JSON-ready)."""
+        """Counters, stops (with their times on the node's clock, s: ``time.monotonic`` in real time), foreign frames
+        filtered and metering for logs and evaluation (JSON-ready)."""
         p = self.plant
         return {
             "time_s": self.clock.now() - self._started, "fault": self.fault, "mode": self.mode, "counters": dict(self.counters),
-            "stops": {k: v for k, v in self.stops.items() if v}, "decoder": self.decoder.counters,
+            "stops": {k: v for k, v in self.stops.items() if v}, "stop_times": [list(stop) for stop in self.stop_times],
+            "decoder": self.decoder.counters, "filtered": self._rx.filtered,
             "digs": [d.as_json() for d in p.digs], "totals": vars(p.totals).copy(), "payload_kg": p.payload.mass,
             "tick_max_s": self.tick_max_s, "last_overruns": list(self.late_log),
         }
