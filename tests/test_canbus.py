@@ -31,6 +31,7 @@ from wlctl.canbus import (
     frame_id,
     load_database,
     open_bus,
+    require_private_network,
     send,
 )
 
@@ -565,6 +566,7 @@ def test_socketcan_filters_in_the_kernel_every_other_interface_in_a_filtered_bus
         return real_bus(interface="virtual", channel=f"wlctl-test-{uuid.uuid4().hex}")
 
     monkeypatch.setattr(can, "Bus", fake_bus)
+    monkeypatch.setattr("socket.if_nameindex", lambda: [(1, "lo")])  # as in tools/netns_run.py's namespace
     kernel = open_bus(BusConfig("socketcan", "can0"), ["ControlCommand"])
     software = [open_bus(BusConfig(name, "x"), ["ControlCommand"]) for name in ("virtual", "udp_multicast", "pcan")]
     try:
@@ -574,6 +576,17 @@ def test_socketcan_filters_in_the_kernel_every_other_interface_in_a_filtered_bus
     finally:
         for b in (kernel, *software):
             b.shutdown()
+
+
+def test_udp_multicast_is_refused_beside_a_network_interface(monkeypatch):
+    """No udp_multicast datagram may leave the machine: outside a namespace with only lo (tools/netns_run.py)
+    opening the bus is refused, before python-can creates a socket."""
+    monkeypatch.setattr("socket.if_nameindex", lambda: [(1, "lo"), (2, "eth0")])
+    monkeypatch.setattr(can, "Bus", lambda **kwargs: pytest.fail("a socket was created"))
+    with pytest.raises(can.CanInitializationError, match="private network namespace.*eth0"):
+        open_bus(BusConfig("udp_multicast", "239.74.163.2"), INPUT_MESSAGES)
+    with pytest.raises(can.CanInitializationError, match="netns_run"):
+        require_private_network()
 
 
 def test_can_filters_match_exact_extended_identifiers():

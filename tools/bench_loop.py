@@ -11,8 +11,11 @@ process.  The simulated loader (:class:`~wlctl.sim.node.LoaderNode`, ``run_realt
   in-process ``virtual`` bus.  It shares the loop's GIL, which a real gateway's machine does not:
   pessimistic for the loop;
 * ``--node process``: as ``wlctl sim`` in a process of its own, on python-can's ``udp_multicast``
-  bus (loopback, a fresh group per run): the machine outside the controller's interpreter, as on
-  a real bus.
+  bus (a fresh group per run): the machine outside the controller's interpreter, as on a real bus.
+  Only in a private network namespace, where no datagram can leave the machine; elsewhere it is
+  refused (exit 2)::
+
+      python tools/netns_run.py -- .venv/bin/python tools/bench_loop.py --node process
 
 Printed: the period error |period − target| p50/p99/max over every cycle, overruns and missed
 cycles (``CycleSchedule.stats()``), compute time, digs and worker counters.  Issue #6's target:
@@ -41,6 +44,16 @@ def main(argv=None) -> int:
     ap.add_argument("--no-worker", action="store_true")
     ap.add_argument("--json", help="write the figures here")
     a = ap.parse_args(argv)
+    if a.node == "process":
+        import can
+
+        from wlctl.canbus import require_private_network
+
+        try:
+            require_private_network()
+        except can.CanInitializationError as exc:
+            print(f"bench_loop: --node process: {exc}", file=sys.stderr)
+            return 2
 
     import dataclasses
     import os

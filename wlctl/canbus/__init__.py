@@ -21,7 +21,7 @@ Identifiers, layouts, resolutions and the alive-counter and checksum rules: ``dr
 and ``drivers/README.md``.
 """
 
-from .bus import DRAIN_CAP, BusConfig, FilteredBus, can_filters, drain, open_bus, send
+from .bus import DRAIN_CAP, BusConfig, FilteredBus, can_filters, drain, open_bus, require_private_network, send
 from .codec import (
     INPUT_MESSAGES,
     OTHER_COUNTERS,
@@ -58,5 +58,6 @@ __all__ = [
     "load_database",
     "load_supervisor_settings",
     "open_bus",
+    "require_private_network",
     "send",
 ]

@@ -1,7 +1,9 @@
 """The bus layer: a python-can ``Bus`` chosen by config, with acceptance filters, and bounded I/O.
 
 * :class:`BusConfig` names the python-can interface and channel: ``socketcan`` on ``can0`` or
-  ``vcan0`` in production, ``virtual`` (in-process) for tests and the demo.
+  ``vcan0`` in production, ``virtual`` (in-process) for tests and the demo, ``udp_multicast``
+  between processes where the kernel has no CAN (only inside a private network namespace:
+  :func:`require_private_network`, ``tools/netns_run.py``).
 * :func:`open_bus` opens it with acceptance filters for exactly our identifiers (29-bit, full
   mask).  SocketCAN applies them in the kernel.  Every other interface gets them from wlctl: the
   python-can bus is opened without filters and wrapped in a :class:`FilteredBus` (python-can's own
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -117,13 +120,28 @@ class FilteredBus:
         return getattr(self.bus, name)
 
 
+def require_private_network() -> None:
+    """Raise :class:`can.CanInitializationError` unless this process's network namespace has no interface but
+    ``lo``: ``udp_multicast`` then cannot send a datagram off the machine (``tools/netns_run.py`` runs a command
+    in such a namespace).  ``socket.if_nameindex`` lists the namespace's own interfaces (``/sys/class/net``
+    would show those of the namespace sysfs was mounted in)."""
+    others = sorted(name for _, name in socket.if_nameindex() if name != "lo")
+    if others:
+        raise can.CanInitializationError(
+            f"udp_multicast runs only in a private network namespace (only lo), not beside {', '.join(others)}: "
+            "python tools/netns_run.py -- COMMAND")
+
+
 def open_bus(cfg: BusConfig, ids: Iterable[int | str]) -> can.BusABC | FilteredBus:
     """Open the bus of ``cfg``, receiving only the frames with the identifiers ``ids``
     (29-bit identifiers or DBC message names, e.g. :data:`wlctl.canbus.codec.INPUT_MESSAGES`):
-    SocketCAN with kernel filters, any other interface in a :class:`FilteredBus`."""
+    SocketCAN with kernel filters, any other interface in a :class:`FilteredBus`.  ``udp_multicast``
+    only in a private network namespace (:func:`require_private_network`)."""
     filters = can_filters(ids)
     if not filters:
         raise ValueError("no identifiers to receive (python-can would accept every frame)")
+    if cfg.interface == "udp_multicast":
+        require_private_network()
     kwargs = dict(cfg.options)
     if cfg.bitrate is not None:
         kwargs["bitrate"] = cfg.bitrate
