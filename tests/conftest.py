@@ -31,19 +31,28 @@ def next_dig():
     return synthetic.dig_record(synthetic.NEXT_PATH, PAPER_SOIL, PAPER_ENV)
 
 
-# --------------------------------------------------------------------------- HIL tests (tests/test_hil.py)
+# --------------------------------------------------------------------------- tests that must run in CI
+
+#: marker → the option that makes a skipped test with that marker fail instead, and what the tests are.
+REQUIRED = {"hil": ("--require-hil", "HIL"), "netns": ("--require-netns", "two-process")}
 
 
 def pytest_addoption(parser):
     parser.addoption("--require-hil", action="store_true",
                      help="a skipped test marked hil fails instead (CI: the HIL tests must run, on real SocketCAN)")
+    parser.addoption("--require-netns", action="store_true",
+                     help="a skipped test marked netns fails instead (CI: the two-process test on udp_multicast in a "
+                          "network namespace must run; root)")
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield
     report = outcome.get_result()
-    if report.skipped and item.get_closest_marker("hil") is not None and item.config.getoption("--require-hil"):
-        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
-        report.outcome = "failed"
-        report.longrepr = f"--require-hil: HIL test skipped: {reason}"
+    if not report.skipped:
+        return
+    for marker, (option, what) in REQUIRED.items():
+        if item.get_closest_marker(marker) is not None and item.config.getoption(option):
+            reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+            report.outcome = "failed"
+            report.longrepr = f"{option}: {what} test skipped: {reason}"
