@@ -1,5 +1,7 @@
 """Shared fixtures: the paper's soil and environment, and synthetic dig records."""
 
+import os
+
 import pytest
 
 from wlctl.soil import synthetic
@@ -33,7 +35,9 @@ def next_dig():
 
 # --------------------------------------------------------------------------- tests that must run in CI
 
-#: marker → the option that makes a skipped test with that marker fail instead, and what the tests are.
+#: marker → the option that makes a skipped test with that marker fail instead, and what the tests are.  The
+#: environment variable WLCTL_REQUIRE (comma-separated markers, e.g. "netns") does the same, so that CI can run the
+#: README's test command unchanged (.ci/run).
 REQUIRED = {"hil": ("--require-hil", "HIL"), "netns": ("--require-netns", "two-process")}
 
 
@@ -51,8 +55,9 @@ def pytest_runtest_makereport(item, call):
     report = outcome.get_result()
     if not report.skipped:
         return
+    from_env = {m.strip() for m in os.environ.get("WLCTL_REQUIRE", "").split(",")}
     for marker, (option, what) in REQUIRED.items():
-        if item.get_closest_marker(marker) is not None and item.config.getoption(option):
+        if item.get_closest_marker(marker) is not None and (item.config.getoption(option) or marker in from_env):
             reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
             report.outcome = "failed"
             report.longrepr = f"{option}: {what} test skipped: {reason}"
