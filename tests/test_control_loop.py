@@ -12,7 +12,8 @@ import pytest
 
 from wlctl import config
 from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, frame_id, open_bus
-from wlctl.control.loop import ControlLoop, template_plan
+from wlctl.control.loop import ControlLoop
+from wlctl.control.plans import template_plan
 from wlctl.control.states import CommandRamp, DigSampler, Fault, LoopSettings, State
 from wlctl.machine import load_loader
 from wlctl.planning import settings as planner_settings
@@ -109,7 +110,7 @@ def test_loop_rearms_the_machine_and_moves_it_under_auto(rig):
     assert np.linalg.norm(moved[:2]) > 0.1  # the tip travels towards the plan's start
     st = rig.loop.status()
     assert st["loop"]["cycles"] == 155 and st["loop"]["overruns"] == 0
-    changes = sum(1 for (_, a), (_, b) in zip(rig.loop.state_log, rig.loop.state_log[1:]) if a != b)
+    changes = sum(1 for (_, a), (_, b) in zip(rig.loop.dig.state_log, rig.loop.dig.state_log[1:]) if a != b)
     assert rig.loop.counters["status_sent"] == 16 + changes  # every 100 ms, and in each cycle the state changed
     decoder = Decoder()
     states = [d[1]["State"] for d in map(decoder.decode, rig.status_frames) if d]
@@ -194,7 +195,7 @@ def test_bus_going_down_faults_the_loop_and_it_recovers_after_reopen_and_rearm(m
 
     sup = BusSupervisor(factory, SupervisorSettings(errors_before_down=3, reopen_backoff=0.5, reopen_backoff_factor=2.0,
                                                     reopen_backoff_max=1.0), clock=r.clock.now)
-    r.loop.bus = r.ctl_bus = sup
+    r.loop.io.bus = r.ctl_bus = sup
     try:
         assert r.run_until(lambda: r.loop.state == State.APPROACH, 300)
 
@@ -227,10 +228,10 @@ def _status_frames(rig):
 @pytest.fixture(autouse=True)
 def _listen_status(request, monkeypatch):
     """Capture ControllerStatus frames as the loop sends them."""
-    import wlctl.control.loop as loop_mod
+    import wlctl.control.io as io_mod
 
     frames = []
-    real_send = loop_mod.send
+    real_send = io_mod.send
     status_id = frame_id("ControllerStatus")
 
     def spy(bus, msg, timeout=0.0):
@@ -238,7 +239,7 @@ def _listen_status(request, monkeypatch):
             frames.append(msg)
         return real_send(bus, msg, timeout)
 
-    monkeypatch.setattr(loop_mod, "send", spy)
+    monkeypatch.setattr(io_mod, "send", spy)
     if "rig" in request.fixturenames:
         request.getfixturevalue("rig").status_frames = frames
     yield frames
@@ -248,10 +249,10 @@ def test_a_full_dig_cycle_records_forces_and_stays_within_limits():
     r = Rig(digs=1)
     try:
         assert r.run_until(lambda: r.loop.state == State.CARRY, 3000), r.loop.status()
-        states = [s for _, s in r.loop.state_log]
+        states = [s for _, s in r.loop.dig.state_log]
         assert states[:4] == [State.IDLE, State.APPROACH, State.DIG, State.EXIT]
-        assert r.loop.dig_count == 1 and len(r.loop.records) == 1
-        rec = r.loop.records[0]
+        assert r.loop.dig_count == 1 and len(r.loop.dig.records) == 1
+        rec = r.loop.dig.records[0]
         assert len(rec) > 100 and np.all(rec.d >= 0) and rec.d.max() > 0.1
         assert np.abs(rec.F_T).max() > 2000.0
         # the machine really dug: the plant metered a dig with payload
@@ -274,18 +275,18 @@ def test_a_bucket_curled_past_its_chord_in_the_soil_still_gives_a_valid_record()
     record clips it to RHO_MIN, and the FEE (the prediction error) evaluates the record."""
     from types import SimpleNamespace
 
-    from wlctl.control.loop import prediction_error
+    from wlctl.control.dig import prediction_error
     from wlctl.soil.forces import RHO_MIN
 
     r = Rig(digs=1)
     try:
         loop = r.loop
-        loop._sp = SimpleNamespace(position=(0.3, 0.1, 0.0), velocity=(0.0, 0.0, 0.0))
-        loop._start_dig(0.0)
+        loop.dig._sp = SimpleNamespace(position=(0.3, 0.1, 0.0), velocity=(0.0, 0.0, 0.0))
+        loop.dig._start_dig()
         for k, phi in enumerate(np.linspace(0.0, 1.2, 20)):
             est = SimpleNamespace(pose=(0.3 + 0.01 * k, 0.1, float(phi)), tip_rates=(0.1, 0.0, 0.0), F_T=1e4, F_N=5e3)
-            loop._sample(0.01 * k, est)
-        rec = loop.sampler.record()
+            loop.dig._sample(0.01 * k, est)
+        rec = loop.dig.sampler.record()
         assert rec.rho.min() == RHO_MIN and rec.rho.max() == pytest.approx(PLANNER.bucket.rho0)
         assert all(v is not None and np.isfinite(v) for v in prediction_error(rec, SOIL, ENV).values())
     finally:
@@ -293,17 +294,17 @@ def test_a_bucket_curled_past_its_chord_in_the_soil_still_gives_a_valid_record()
 
 
 def test_a_record_the_fee_cannot_evaluate_is_counted_and_the_dig_goes_on(monkeypatch):
-    import wlctl.control.loop as loop_mod
+    import wlctl.control.dig as dig_mod
 
     def bad(record, soil, env):
         raise ValueError("pile slope alpha must lie in [0, pi/2) rad")
 
-    monkeypatch.setattr(loop_mod, "prediction_error", bad)
+    monkeypatch.setattr(dig_mod, "prediction_error", bad)
     r = Rig(digs=1)
     try:
         assert r.run_until(lambda: r.loop.state == State.IDLE and r.loop.dig_count == 1, 5000), r.loop.status()
         assert r.loop.counters["prediction_failed"] == 1 and r.loop.counters["faults"] == 0
-        assert r.loop.dig_log[0]["nrmse_F_T"] is None and len(r.loop.records) == 1
+        assert r.loop.dig.dig_log[0]["nrmse_F_T"] is None and len(r.loop.dig.records) == 1
     finally:
         r.close()
 
@@ -343,14 +344,14 @@ def test_the_worker_identifies_and_plans_from_the_dig_and_the_next_dig_uses_it()
         assert r.loop.results, worker.counters
         result = r.loop.results[0]
         assert result.job_id == 1 and result.error is None and result.theta is not None
-        assert r.loop.plan.source == "template"  # taken only at the next dig start
+        assert r.loop.dig.plan.source == "template"  # taken only at the next dig start
         r.loop.digs_wanted = 2
         assert r.run_until(lambda: r.loop.state == State.DIG, 1000)
         if result.ok:
-            assert r.loop.plan.source == "worker:1" and r.loop.counters["plans_used"] == 1
+            assert r.loop.dig.plan.source == "worker:1" and r.loop.counters["plans_used"] == 1
         else:
-            assert r.loop.plan.source == "template" and r.loop.counters["plans_kept"] == 1
-        assert r.loop.soil == result.theta
+            assert r.loop.dig.plan.source == "template" and r.loop.counters["plans_kept"] == 1
+        assert r.loop.dig.soil == result.theta
         assert_within_limits(r.commands)
     finally:
         assert worker.stop() == 0
@@ -387,23 +388,23 @@ def test_three_dig_closed_loop_moves_the_pile_refills_the_bucket_and_stays_withi
     try:
         _run_digs(r, worker, 3)
         loop = r.loop
-        assert loop.dig_count == 3 and len(loop.dig_log) == 3
+        assert loop.dig_count == 3 and len(loop.dig.dig_log) == 3
         assert loop.counters["faults"] == 0 and sum(r.node.stops.values()) == 0
         assert loop.schedule.overruns == 0
         # the pile map follows the face each dig left: every plan is placed further in, and fills the bucket
-        starts = [e["pile_x0_m"] for e in loop.dig_log]
+        starts = [e["pile_x0_m"] for e in loop.dig.dig_log]
         assert starts[0] == 0.0 and starts[1] > 0.05 and starts[2] > starts[1] + 0.05, starts
         assert loop.counters["pile_cuts"] == 3
         # the plant's payload of each controller dig (APPROACH to CARRY; the approach may scrape the floor the
         # previous dig left, which the plant meters as a small dig of its own: the bucket at the last one's end)
-        windows = [t for t, s in loop.state_log if s in (State.APPROACH, State.CARRY)]
+        windows = [t for t, s in loop.dig.state_log if s in (State.APPROACH, State.CARRY)]
         payload = [[d.payload_kg for d in r.plant.digs if a <= d.t_start < b][-1] for a, b in zip(windows[::2], windows[1::2])]
         assert len(payload) == 3 and min(payload) > 100.0, payload
         # every dig after the first ran on a plan from the worker (or its kept predecessor), for the identified soil
-        assert [e["plan"] for e in loop.dig_log][0] == "template"
-        assert all(e["plan"].startswith("worker:") for e in loop.dig_log[1:])
-        assert loop.dig_log[1]["soil"] == loop.results[0].theta
-        assert all(e["nrmse_F_T"] is not None and e["nrmse_F_N"] is not None for e in loop.dig_log)
+        assert [e["plan"] for e in loop.dig.dig_log][0] == "template"
+        assert all(e["plan"].startswith("worker:") for e in loop.dig.dig_log[1:])
+        assert loop.dig.dig_log[1]["soil"] == loop.results[0].theta
+        assert all(e["nrmse_F_T"] is not None and e["nrmse_F_N"] is not None for e in loop.dig.dig_log)
         assert_within_limits(r.commands)
     finally:
         r.close()
@@ -419,7 +420,7 @@ def test_three_dig_soil_estimate_converges_from_a_wrong_prior():
     so it is only required not to get worse by more than 0.05."""
     import dataclasses
 
-    from wlctl.control.loop import prediction_error
+    from wlctl.control.dig import prediction_error
     from wlctl.control.worker import PlanningWorker, WorkerConfig
 
     def error(e):
@@ -432,12 +433,12 @@ def test_three_dig_soil_estimate_converges_from_a_wrong_prior():
     try:
         assert worker.wait_ready(60.0), worker.last_error
         _run_digs(r, worker, 3)
-        e1, e3 = r.loop.dig_log[0], r.loop.dig_log[2]
+        e1, e3 = r.loop.dig.dig_log[0], r.loop.dig.dig_log[2]
         assert e1["soil"] == prior and e3["soil"] != prior
         assert error(e3) < 0.5 * error(e1) and e3["nrmse_F_T"] < e1["nrmse_F_T"], (e1, e3)
         assert e3["nrmse_F_N"] < e1["nrmse_F_N"] + 0.05, (e1, e3)
-        by_prior = [prediction_error(rec, prior, ENV) for rec in r.loop.records[1:]]
-        assert all(error(e) < error(p) for e, p in zip(r.loop.dig_log[1:], by_prior)), (r.loop.dig_log[1:], by_prior)
+        by_prior = [prediction_error(rec, prior, ENV) for rec in r.loop.dig.records[1:]]
+        assert all(error(e) < error(p) for e, p in zip(r.loop.dig.dig_log[1:], by_prior)), (r.loop.dig.dig_log[1:], by_prior)
     finally:
         r.close()
         worker.stop()
@@ -466,7 +467,7 @@ def test_worker_killed_mid_plan_leaves_the_loop_on_the_previous_plan_and_the_wor
             r.step(5)
             time.sleep(0.002)
         assert worker.job_started, worker.counters
-        previous_plan = r.loop.plan
+        previous_plan = r.loop.dig.plan
         os.kill(worker.pid, signal.SIGKILL)
         cycles = r.loop.counters["cycles"]
         deadline = time.monotonic() + 10.0
@@ -482,7 +483,7 @@ def test_worker_killed_mid_plan_leaves_the_loop_on_the_previous_plan_and_the_wor
         # the next dig starts on the previous plan and soil estimate
         r.loop.digs_wanted = 2
         assert r.run_until(lambda: r.loop.state == State.DIG, 2000), r.loop.status()
-        assert r.loop.plan is previous_plan and r.loop.plan.source == "template" and r.loop.soil == SOIL
+        assert r.loop.dig.plan is previous_plan and r.loop.dig.plan.source == "template" and r.loop.dig.soil == SOIL
         assert r.loop.counters["plans_kept"] == 1 and r.loop.counters["plans_used"] == 0
         assert r.loop.counters["faults"] == 0 and r.loop.schedule.overruns == 0
         # the worker restarts (after its back-off) and is ready for the next job
@@ -794,9 +795,9 @@ def test_a_restarted_loop_numbers_its_first_dig_on_and_counts_nothing_it_did_not
     rig = Rig(digs_before=2)
     try:
         assert rig.run_until(lambda: rig.loop.state == State.DIG, 2000), rig.loop.status()
-        assert rig.loop.counters["digs_without_new_plan"] == 0 and rig.loop.pile_log == [0.0]
+        assert rig.loop.counters["digs_without_new_plan"] == 0 and rig.loop.dig.pile_log == [0.0]
         assert rig.run_until(lambda: rig.loop.dig_count == 3, 3000), rig.loop.status()
-        assert [e["index"] for e in rig.loop.dig_log] == [3]
+        assert [e["index"] for e in rig.loop.dig.dig_log] == [3]
     finally:
         rig.close()
 

@@ -149,8 +149,8 @@ def test_a_move_over_its_time_limit_faults_motion_stops_safely_and_rearms(frig, 
     r, loop = frig, frig.loop
     r.run_to(state, 2000)
     timeout = 0.2  # s; every move streams for at least 0.5 s, so this one cannot finish in time
-    loop.settings = replace(LOOP, move_timeout=timeout)
-    t0 = loop._move_t0
+    loop.dig.settings = replace(LOOP, move_timeout=timeout)  # the dig controller times its moves
+    t0 = loop.dig._move_t0
     assert r.run_until(lambda: loop.state == State.FAULT, 100), loop.status()
     assert timeout - EPS <= loop.fault_time - t0 <= timeout + PERIOD + EPS
     assert loop.counters["moves_timed_out"] == 1 and loop.counters["faults"] == 1
@@ -158,8 +158,8 @@ def test_a_move_over_its_time_limit_faults_motion_stops_safely_and_rearms(frig, 
     assert_safe_stop(r, Fault.MOTION)
     assert loop.counters["moves_timed_out"] == 1  # counted once, not every cycle in FAULT
     if state == State.EXIT:  # the unfinished dig is dropped, not counted nor recorded
-        assert loop.dig_count == 0 and loop.records == [] and loop.sampler.rows == 0
-    loop.settings = LOOP
+        assert loop.dig_count == 0 and loop.dig.records == [] and loop.dig.sampler.rows == 0
+    loop.dig.settings = LOOP
     assert_rearms_and_digs(r)
     assert loop.counters["moves_timed_out"] == 1
 
@@ -168,17 +168,17 @@ def test_a_move_over_its_time_limit_faults_motion_stops_safely_and_rearms(frig, 
 def test_a_setpoint_ruckig_cannot_compute_faults_motion_stops_safely_and_rearms(frig, state):
     r, loop = frig, frig.loop
     r.run_to(state, 2000, moving=True)
-    otg = loop.streamer._otg
+    otg = loop.dig.streamer._otg
 
     def failing(inp, out):
         raise RuckigError("injected")
 
-    loop.streamer._otg = type("FailingRuckig", (), {"update": staticmethod(failing)})()
+    loop.dig.streamer._otg = type("FailingRuckig", (), {"update": staticmethod(failing)})()
     r.step()
     assert loop.state == State.FAULT and loop.fault == Fault.MOTION
-    assert loop.counters["setpoint_failed"] == 1 and loop.streamer.errors == 1 and loop.counters["faults"] == 1
-    assert loop.dig_count == 0 and loop.sampler.rows == 0
-    loop.streamer._otg = otg
+    assert loop.counters["setpoint_failed"] == 1 and loop.dig.streamer.errors == 1 and loop.counters["faults"] == 1
+    assert loop.dig_count == 0 and loop.dig.sampler.rows == 0
+    loop.dig.streamer._otg = otg
     assert_safe_stop(r, Fault.MOTION)
     assert loop.counters["setpoint_failed"] == 1  # no setpoint is computed in FAULT
     assert_rearms_and_digs(r)
@@ -204,7 +204,7 @@ def test_estimator_errors_outside_idle_fault_estimator_counted_every_cycle(frig,
     r.step()
     assert loop.state == State.FAULT and loop.fault == Fault.ESTIMATOR and loop.estimate is None
     assert loop.counters["estimator_errors"] == 1 and loop.counters["faults"] == 1
-    assert loop.sampler.rows == 0 and loop.dig_count == 0  # a dig in progress is dropped
+    assert loop.dig.sampler.rows == 0 and loop.dig_count == 0  # a dig in progress is dropped
     r.step(fails - 1)
     assert loop.counters["estimator_errors"] == fails and loop.counters["faults"] == 1  # one fault, every cycle counted
     assert_safe_stop(r, Fault.ESTIMATOR)
@@ -220,7 +220,7 @@ def test_estimator_errors_in_idle_are_counted_but_do_not_fault(frig):
     assert loop.counters["estimator_errors"] == fails
     assert loop.state == State.IDLE and loop.fault == Fault.NONE and loop.counters["faults"] == 0
     assert all(c == ZERO3 for _, c, _ in r.commands) and loop.mode == "Auto"  # armed, standing still
-    assert [s for _, s in loop.state_log] == [State.IDLE]
+    assert [s for _, s in loop.dig.state_log] == [State.IDLE]
     r.run_to(State.APPROACH, 10)  # the estimator is back: the dig cycle starts
     assert loop.counters["estimator_errors"] == fails and loop.counters["faults"] == 0
 
@@ -456,18 +456,18 @@ def test_no_new_plan_from_the_worker_keeps_the_previous_plan_for_the_next_dig(ca
     r = FaultRig(digs=1)
     r.loop.worker = worker
     try:
-        plan = r.loop.plan
+        plan = r.loop.dig.plan
         assert r.run_until(lambda: r.loop.dig_count == 1 and r.loop.state == State.IDLE, 3000), r.loop.status()
         (job_id, record, prior, alpha), = worker.submitted
-        assert job_id == 1 and record is r.loop.records[0] and prior == SOIL and alpha == r.loop.alpha
+        assert job_id == 1 and record is r.loop.dig.records[0] and prior == SOIL and alpha == r.loop.env.alpha
         r.step(5)
         r.loop.digs_wanted = 2
         r.run_to(State.DIG, 1000)
         counters = r.loop.counters
         assert {k: counters[k] for k in expected} == expected
         assert counters["plans_used"] == 0 and counters["no_worker"] == 0 and counters["faults"] == 0
-        assert r.loop.plan is plan and r.loop.plan.source == "template"  # the second dig streams the previous plan
-        assert r.loop.soil == soil and len(r.loop.pile_log) == 2
+        assert r.loop.dig.plan is plan and r.loop.dig.plan.source == "template"  # the second dig streams the previous plan
+        assert r.loop.dig.soil == soil and len(r.loop.dig.pile_log) == 2
         assert len(r.loop.results) == (0 if case == "refused" else 1)
         assert_within_limits(r.commands)
     finally:

@@ -58,14 +58,14 @@ def two_digs_then_restart(tmp_path_factory):
         try:
             _dig(rig, 1)
             _dig(rig, 2)
-            run = {"run_dir": run_dir, "first_map": rig.loop.pile.copy()}
+            run = {"run_dir": run_dir, "first_map": rig.loop.dig.pile.copy()}
             if variant != "uninterrupted":
                 _, recorder, run["resumed"] = _restart(rig, run_dir, variant == "rebuilt")
                 run["resumed_map"] = run["resumed"].pile.copy()  # the loop cuts its map (this object) in dig 3
             _dig(rig, 3)
             rig.loop.flush_records()
             rig.loop.recorder.close()
-            run.update(dig3=rig.loop.dig_log[-1], payload=float(rig.plant.digs[-1].payload_kg))
+            run.update(dig3=rig.loop.dig.dig_log[-1], payload=float(rig.plant.digs[-1].payload_kg))
             out[variant] = run
         finally:
             rig.close()

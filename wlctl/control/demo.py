@@ -98,7 +98,7 @@ def metered(rig: VirtualRig, index: int) -> dict:
     """The simulator's metering of controller dig ``index`` (1-based), over the plant digs that started between the
     dig's APPROACH and CARRY (the approach may scrape the floor a previous dig left, which the plant meters as a
     dig of its own): the payload in the bucket at the last one's end (kg), their excavation energy summed (J)."""
-    log = rig.loop.state_log
+    log = rig.loop.dig.state_log
     approaches = [i for i, (_, s) in enumerate(log) if s == State.APPROACH]
     if len(approaches) < index:
         return {}
@@ -213,7 +213,7 @@ def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str =
                 worker.settle(wait_s)
             rig.step()
             res = next((r for r in rig.loop.results if r.job_id == k), None)
-            entry = next((e for e in rig.loop.dig_log if e["index"] == k), {})
+            entry = next((e for e in rig.loop.dig.dig_log if e["index"] == k), {})
             theta = res.theta if res is not None else None
             row = {"index": k, "theta": theta.as_dict() if theta is not None else None,
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),

@@ -42,7 +42,8 @@ same cycle in every replay.  The commands log and the summary are therefore byte
 two replays of the same log (the summary holds no wall-clock times).
 
 A recorded ``wlctl run`` also holds its ControllerStatus frames, sent in every cycle its state
-changed.  The replayed loop then *follows* them (``ControlLoop.follow``): each transition of the
+changed.  The replayed loop then *follows* them (:class:`RecordedTransitions`, the dig controller's
+transition policy): each transition of the
 dig cycle (IDLE → APPROACH → DIG → EXIT → CARRY → DUMP → IDLE) is taken, with its entry actions, in
 the cycle the recorded controller took it, not on the loop's own conditions, so one lost or
 corrupted frame cannot put the replay a cycle out of step with the machine in the log.  Faults are
@@ -80,6 +81,7 @@ import can
 from ..canbus import INPUT_MESSAGES, Decoder, frame_id, load_database
 from ..soil.params import SoilParams
 from ..timing import VirtualClock
+from .dig import own_conditions
 from .loop import ControlLoop
 from .recorder import can_log_files, read_digs, theta_of
 from .states import LoopSettings, State
@@ -289,6 +291,17 @@ class _Grid:
         self.anchor_sent, self.anchor_t, self.last_sent = sent, self.clock.t, sent
 
 
+class RecordedTransitions:
+    """The dig cycle's transition policy in a replay of a recorded run: a state is entered when the recorded
+    controller entered it (``next``: the state it entered in the cycle being replayed, set before each cycle)."""
+
+    def __init__(self):
+        self.next: State | None = None
+
+    def __call__(self, target: State, ready: bool) -> bool:
+        return self.next == target
+
+
 class ReplayBus:
     """The loop's bus in a replay: ``recv`` hands out the current cycle's frames, ``send`` logs what is sent."""
 
@@ -330,10 +343,12 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     writer = can.Logger(str(commands_path)) if commands_path is not None else None
     bus = ReplayBus(writer, clock)
 
+    # a recorded run: the dig cycle's transitions where the recorded controller took them
+    policy = RecordedTransitions() if entered else own_conditions
+
     def start(estimate, digs_before: int = 0, pile=None) -> ControlLoop:
-        loop = ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before,
-                           pile=pile)
-        loop.follow = bool(entered)  # a recorded run: the dig cycle's transitions where the recorded controller took them
+        return ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before,
+                           pile=pile, policy=policy)
         return loop
 
     loops = [start(soil)]
@@ -345,13 +360,15 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
             if k in restarts:  # a restarted `wlctl run` (cli.cmd_run, wlctl.control.rundir): from the last soil
                 loop.flush_records()  # estimate, digs numbered on, the pile map the previous process cut
                 grid.restart(cycle.sent)  # the new process's time and period grid, before its schedule starts
-                last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.soil)
-                loop = start(last, loop.dig_log[-1]["index"] if loop.dig_log else loop.dig_count, loop.pile.copy())
+                last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.dig.soil)
+                dig_log = loop.dig.dig_log
+                loop = start(last, dig_log[-1]["index"] if dig_log else loop.dig_count, loop.dig.pile.copy())
                 loops.append(loop)
             elif cycle.sent is not None:
                 grid.place(cycle.sent)
             bus.pending = list(cycle.frames)
-            loop.recorded_next = entered.get(k)
+            if policy is not own_conditions:
+                policy.next = entered.get(k)
             if k in rearm_at and loop.state == State.FAULT and loop.rearm():
                 rearms += 1
             loop.cycle()
@@ -387,7 +404,7 @@ def _digs(loop: ControlLoop, worker) -> list[dict]:
     """The summary rows of the digs ``loop`` finished (its records and the worker's results)."""
     results = {r.job_id: r for r in loop.results}
     rows = []
-    for entry, record in zip(loop.dig_log, loop.records):  # both appended for every dig with a record
+    for entry, record in zip(loop.dig.dig_log, loop.dig.records):  # both appended for every dig with a record
         res = results.get(entry["index"])
         rows.append({"index": entry["index"], "plan": entry["plan"], "pile_x0_m": entry["pile_x0_m"],
                      "nrmse_F_T": entry["nrmse_F_T"], "nrmse_F_N": entry["nrmse_F_N"],

@@ -1,0 +1,348 @@
+"""The dig cycle: the controller's state machine, its moves, the Ruckig stream of the plan, the dig record.
+
+:class:`DigController` (ros2_control's *controller*, the ruckig input → update → output pattern):
+``update(now, estimate, may_start)`` once per cycle gives the joint-rate command (travel m/s, boom and
+bucket rad/s) of the cycle, before limiting and ramping (:class:`~wlctl.control.loop.ControlLoop` does
+that).  States (:class:`~wlctl.control.states.State`):
+
+IDLE → APPROACH (to the plan's start, placed on the pile map; the last ``approach_standoff`` m
+horizontally) → DIG (the plan streamed through :class:`~wlctl.motion.streamer.TipStreamer` →
+:func:`~wlctl.motion.streamer.joint_rate_command`, one record row per cycle) → EXIT (lift and curl
+out of the pile, rows while still in it) → CARRY (back out: the dig is finished, its
+:class:`FinishedDig` handed out by :meth:`DigController.take_finished`) → DUMP → IDLE; FAULT from
+anywhere (:meth:`DigController.abort`), left only by :meth:`DigController.rearm`.
+
+A worker result offered with :meth:`DigController.offer` (soil estimate, plan) is taken at the next
+APPROACH; without one the previous plan is kept (counted).  Faults of its own (a move that times out,
+a machine that does not follow, a setpoint Ruckig cannot compute) abort the dig (FAULT MOTION) and are
+handed to the manager by :meth:`DigController.take_fault`.
+
+Transitions are taken on the controller's own conditions, or, replaying a recorded run
+(:mod:`wlctl.control.replay`), where a transition ``policy`` says: ``policy(target, ready) -> bool``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..motion.streamer import TipStreamer, joint_rate_command
+from ..soil.identify import predict  # here, not in the cycle: its first import loads scipy (~100 ms)
+from ..soil.params import G
+from .pilemap import PileMap
+from .plans import TipPlan
+from .states import DigSampler, Fault, LoopSettings, State
+
+log = logging.getLogger(__name__)
+
+ZERO3 = (0.0, 0.0, 0.0)
+#: The dig cycle: the state each state leads to.
+NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
+        State.CARRY: State.DUMP, State.DUMP: State.IDLE}
+COUNTERS = ("plans_used", "plans_kept", "digs_without_new_plan", "record_too_short", "moves_timed_out",
+            "moves_off_target", "dig_off_track", "setpoint_failed", "pile_cuts", "prediction_failed")
+
+
+def own_conditions(target: State, ready: bool) -> bool:
+    """The default transition policy: enter ``target`` when the controller's own condition is ``ready``."""
+    return ready
+
+
+@dataclass(frozen=True)
+class FinishedDig:
+    """A dig that reached CARRY with a record: its number, record, and log entry (soil, plan, placement, nRMSE)."""
+
+    index: int
+    record: object  # wlctl.soil.record.DigRecord
+    entry: dict
+    t_end: float  # s, the loop's clock
+
+
+def _within(pose, goal, tolerance) -> bool:
+    return all(abs(p - g) <= tol for p, g, tol in zip(pose, goal, tolerance))
+
+
+class DigController:
+    """The dig cycle (module docstring).  ``soil`` the first soil estimate, ``env`` the machine (w, b) and pile
+    slope; ``plan`` the first plan; ``pile`` the pile map's surface (default the linear pile); ``digs_before``
+    the digs a previous process recorded (the next dig is number ``digs_before + 1``); ``journal`` receives the
+    pile map's events (:mod:`wlctl.control.rundir`); ``policy`` the transition policy."""
+
+    def __init__(self, model, soil, env, settings: LoopSettings, limits, bucket, plan: TipPlan, *, pile=None,
+                 digs_before: int = 0, journal=lambda event: None, policy=own_conditions, clock_now: float = 0.0):
+        self.model, self.soil, self.env, self.settings, self.limits = model, soil, env, settings, limits
+        self.policy = policy
+        self.journal = journal
+        self.streamer = TipStreamer(limits, settings.period)
+        self.sampler = DigSampler(settings.max_dig_samples)
+        self.map = PileMap(env.alpha, bucket, settings.slope_span, settings.slope_max, pile)
+        self.plan = plan
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self.state = State.IDLE
+        self.state_log: list[tuple[float, State]] = [(clock_now, self.state)]
+        self.dig_count = self._digs_before = int(digs_before)
+        self.m_p = 0.0  # kg, estimated payload (γ·w·swept area along the estimated pose during the dig)
+        self.records: list = []  # DigRecord of every finished dig
+        self.dig_log: list[dict] = []  # per dig: soil used, plan, pile_x0, predicted-vs-measured nRMSE
+        self.pile_x0 = self.map.place(plan)
+        self.pile_log: list[float] = [self.pile_x0]  # pile_x0 of dig 1, 2, ...
+        self._dig_soil = soil
+        self._pending = None  # a worker result waiting for the next APPROACH
+        self._finished: FinishedDig | None = None
+        self._fault = Fault.NONE
+        self._sp = None  # last setpoint
+        self._move_goal, self._move_t0, self._arrived_at = ZERO3, 0.0, None
+        self._dump_since: float | None = None
+
+    # ------------------------------------------------------------------ the manager's side
+
+    @property
+    def pile(self):
+        """The pile map's surface (:class:`wlctl.soil.surface.Pile`)."""
+        return self.map.pile
+
+    @property
+    def plan_start(self) -> tuple[float, float, float]:
+        """The start of the current plan on the pile map (pile frame: shifted by ``pile_x0``)."""
+        x, z, phi = self.plan.start
+        return (x + self.pile_x0, z, phi)
+
+    def offer(self, result) -> None:
+        """A worker result (soil estimate, plan) to take at the next APPROACH."""
+        self._pending = result
+
+    def take_finished(self) -> FinishedDig | None:
+        """The dig finished in this cycle (once), or None."""
+        done, self._finished = self._finished, None
+        return done
+
+    def take_fault(self) -> Fault:
+        """The fault the controller raised in this cycle (once), or Fault.NONE."""
+        fault, self._fault = self._fault, Fault.NONE
+        return fault
+
+    def abort(self, fault: Fault, now: float) -> None:
+        """Enter FAULT: a dig cut short drops its record, but the soil it moved is cut from the map."""
+        log.warning("%.3f s: FAULT %s in %s", now, fault.name, self.state.name)
+        if self.state in (State.DIG, State.EXIT):
+            self._cut_pile(complete=False)
+        self.sampler.reset()
+        self._enter(State.FAULT, now)
+
+    def rearm(self, now: float) -> None:
+        """Leave FAULT for IDLE (the manager checked that it may)."""
+        self._enter(State.IDLE, now)
+
+    def update(self, now: float, est, may_start: bool) -> tuple[float, float, float]:
+        """The command of this cycle for estimate ``est`` (None: not available); ``may_start``: a dig may begin."""
+        state = self.state
+        if state == State.FAULT or est is None:
+            return ZERO3
+        if state == State.IDLE:
+            if not self._advance(may_start, now, est):
+                return ZERO3
+            state = State.APPROACH  # the approach starts in this cycle
+        if state == State.DIG:
+            sp = self._streamer_step(now)
+            if sp is None:
+                return ZERO3
+            if not _within(est.pose, sp.position, self.settings.tracking_limit):
+                return self._motion_fault("dig_off_track", now)  # the machine does not follow the plan
+            self._sample(now, est)
+            cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits.position_gain)
+            self._advance(sp.done, now, est)
+            return cmd
+        cmd, finished = self._move(now, est)  # APPROACH, EXIT, CARRY and DUMP are moves
+        if self.state != state:  # the move faulted
+            return cmd
+        if state == State.EXIT and self.map.in_soil(est.pose[0], est.pose[1]):
+            self._sample(now, est)
+        if state == State.DUMP:
+            if finished and self._dump_since is None:
+                self._dump_since = now
+            finished = self._dump_since is not None and now - self._dump_since >= self.settings.dump_hold
+        self._advance(finished, now, est)
+        return cmd
+
+    # ------------------------------------------------------------------ transitions
+
+    def _enter(self, state: State, now: float) -> None:
+        if state != self.state:
+            log.debug("%.3f s: %s -> %s", now, self.state.name, state.name)
+        self.state = state
+        self.state_log.append((now, state))
+
+    def _motion_fault(self, counter: str, now: float) -> tuple[float, float, float]:
+        self.counters[counter] += 1
+        self._fault = Fault.MOTION
+        self.abort(Fault.MOTION, now)
+        return ZERO3
+
+    def _advance(self, ready: bool, now: float, est) -> bool:
+        """Enter the next state of the dig cycle if the policy says so (by default: if ``ready``), with that
+        state's entry actions.  True if it did."""
+        target = NEXT[self.state]
+        if not self.policy(target, ready):
+            return False
+        sp, s = self._sp, self.settings
+        if target == State.APPROACH:
+            self._take_pending()
+            self._start_approach(est, now)
+        elif target == State.DIG:
+            self._start_dig()
+        elif target == State.EXIT:
+            x, z, phi = sp.position
+            self._start_move(sp.position, sp.velocity, (x, z + s.exit_lift, max(phi, s.exit_tilt)), now, speed=0.4)
+        elif target == State.CARRY:
+            self._finish_dig(now)
+            self._start_move(sp.position, sp.velocity, s.carry_pose, now, speed=0.6)
+        elif target == State.DUMP:
+            self._start_move(sp.position, sp.velocity, s.dump_pose, now, speed=0.6)
+            self._dump_since = None
+        else:  # IDLE: the bucket is empty
+            self.m_p = 0.0
+        self._enter(target, now)
+        return True
+
+    # ------------------------------------------------------------------ moves
+
+    def _start_move(self, position, velocity, goal, now: float, speed: float, via=None) -> None:
+        """Stream a jerk-limited move from ``position`` to ``goal`` (pile frame), at about ``speed`` m/s,
+        through the pose ``via`` (stopping there) if given."""
+        times, points, here = [], [], position
+        for point in ((via, goal) if via is not None else (goal,)):
+            leg = max(math.dist(here[:2], point[:2]) / speed, abs(point[2] - here[2]) / speed, 0.5)
+            times.append((times[-1] if times else 0.0) + leg)
+            points.append(point)
+            here = point
+        self.streamer.start(times, points, [ZERO3] * len(points), position, velocity)
+        self._move_goal = tuple(float(v) for v in goal)
+        self._move_t0 = now
+        self._arrived_at = None
+
+    def _start_approach(self, est, now: float) -> None:
+        """To the plan's start, the last ``approach_standoff`` m horizontally (clear of the map's soil: PileMap.place)."""
+        x, z, phi = self.plan_start
+        self._start_move(est.pose, est.tip_rates, (x, z, phi), now, speed=0.4,
+                         via=(x - self.settings.approach_standoff, z, phi))
+
+    def _streamer_step(self, now: float):
+        """The next setpoint, or None (and FAULT MOTION) if Ruckig could not compute one."""
+        sp = self.streamer.step()
+        if not sp.ok:
+            self._motion_fault("setpoint_failed", now)
+            return None
+        self._sp = sp
+        return sp
+
+    def _move(self, now: float, est) -> tuple[tuple[float, float, float], bool]:
+        sp = self._streamer_step(now)
+        if sp is None:
+            return ZERO3, False
+        s = self.settings
+        cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits.position_gain)
+        finished = False
+        if sp.done:
+            if self._arrived_at is None:
+                self._arrived_at = now
+            close = _within(est.pose, self._move_goal, s.approach_tolerance)
+            settled = now - self._arrived_at >= s.settle_time
+            if settled and not close and not _within(est.pose, self._move_goal, s.tracking_limit):
+                return self._motion_fault("moves_off_target", now), False  # stopped, stuck, not in Auto
+            finished = close or settled
+        if not finished and now - self._move_t0 > s.move_timeout:
+            return self._motion_fault("moves_timed_out", now), False
+        return cmd, finished
+
+    # ------------------------------------------------------------------ the dig and its record
+
+    def _start_dig(self) -> None:
+        plan, sp = self.plan, self._sp
+        positions = plan.positions[1:].copy()
+        positions[:, 0] += self.pile_x0
+        self.streamer.start(plan.t[1:], positions, plan.velocities[1:], sp.position, sp.velocity)
+        self.sampler.reset()
+        self.map.start_dig(sp.position[0], sp.position[1])
+        self._dig_soil = self.soil
+        self.m_p = 0.0
+        self.journal({"event": "dig_started", "dig": self.dig_count + 1})
+
+    def _sample(self, now: float, est) -> None:
+        """One dig-record row against the map the dig started on (wlctl.control.pilemap); the payload grows by
+        γ·w·(area the tip swept since the last sample)."""
+        x_b, z_b, phi = est.pose
+        d, l_t, rho, alpha, area = self.map.sample(x_b, z_b, phi)
+        self.m_p += self.soil.gamma * self.env.w * area
+        self.sampler.add(now, d, l_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)
+
+    def _finish_dig(self, now: float) -> None:
+        self.dig_count += 1
+        record = self.sampler.record()
+        pile_x0 = self.pile_x0
+        self._cut_pile(complete=True)
+        if record is None:
+            self.counters["record_too_short"] += 1
+            return
+        self.records.append(record)
+        entry = {"index": self.dig_count, "soil": self._dig_soil, "plan": self.plan.source, "pile_x0_m": pile_x0,
+                 "payload_estimate_kg": self.m_p}
+        try:
+            entry.update(prediction_error(record, self._dig_soil, self.env))
+        except ValueError as exc:  # a record the FEE cannot evaluate: logged and counted, the dig goes on to the worker
+            self.counters["prediction_failed"] += 1
+            entry.update(nrmse_F_T=None, nrmse_F_N=None)
+            log.warning("dig %d: no prediction error: %s", self.dig_count, exc)
+        self.dig_log.append(entry)
+        self._finished = FinishedDig(self.dig_count, record, entry, now)
+
+    def _cut_pile(self, complete: bool) -> None:
+        """Cut the pile map along the current dig's estimated tip path, and journal the cut (a restart rebuilds the
+        map from it: :mod:`wlctl.control.rundir`); ``complete``: the dig finished (False: a fault cut it short)."""
+        cut = self.map.cut()
+        if cut is None:
+            return
+        path_x, path_z, removed = cut
+        if removed > 0.0:
+            self.counters["pile_cuts"] += 1
+        dig = self.dig_count if complete else self.dig_count + 1  # _finish_dig has counted a finished dig
+        self.journal({"event": "cut", "dig": dig, "complete": complete, "x_m": list(path_x), "z_m": list(path_z)})
+
+    # ------------------------------------------------------------------ plans from the worker
+
+    def _take_pending(self) -> None:
+        """Between digs: use a worker result if one came back, else keep the previous soil estimate and plan."""
+        result, self._pending = self._pending, None
+        self._take_result(result)
+        if self.dig_count > self._digs_before or self.counters["pile_cuts"] > 0:  # this process has cut its map
+            self.pile_x0 = self.map.place(self.plan)
+            self.pile_log.append(self.pile_x0)
+
+    def _take_result(self, result) -> None:
+        if result is None:
+            if self.dig_count > self._digs_before:  # a dig of this process ended without a new plan
+                self.counters["digs_without_new_plan"] += 1
+            return
+        if result.theta is not None:
+            self.soil = result.theta
+        if result.ok and result.t is not None:
+            try:
+                self.plan = TipPlan.from_states(result.t, result.x, self.map.bucket, f"worker:{result.job_id}")
+                self.counters["plans_used"] += 1
+                return
+            except ValueError as exc:
+                log.warning("worker plan %r unusable: %s", result.job_id, exc)
+        self.counters["plans_kept"] += 1
+
+
+def prediction_error(record, soil, env) -> dict:
+    """nRMSE of the forces ``soil`` predicts for ``record`` (before the dig) against those measured in it:
+    RMSE over the channel's peak |measured|, keys ``nrmse_F_T``, ``nrmse_F_N`` (about 1 ms for 1000 samples)."""
+    out = {}
+    f_t, f_n = predict(record, soil, env.w, env.b)
+    for key, pred, meas in (("nrmse_F_T", f_t, record.F_T), ("nrmse_F_N", f_n, record.F_N)):
+        peak = float(np.max(np.abs(meas)))
+        out[key] = float(np.sqrt(np.mean((pred - meas) ** 2)) / peak) if peak > 0 else None
+    return out

@@ -1,0 +1,158 @@
+"""The control process's hardware interface (ros2_control's): the machine's frames in, commands and status out.
+
+:class:`MachineIO` owns the bus side of one cycle:
+
+* :meth:`~MachineIO.read` drains and decodes the queued input frames (:func:`wlctl.canbus.drain`, strict
+  :class:`~wlctl.canbus.Decoder`), keeps the newest values per message and, for the two watched inputs
+  (HydraulicPressures, JointAngles: :data:`~wlctl.control.states.WATCHED_INPUTS`), counts the periods
+  without one (the watchdog: :meth:`~MachineIO.input_fault`);
+* :meth:`~MachineIO.write_command` and :meth:`~MachineIO.write_status` encode and send ``ControlCommand``
+  and ``ControllerStatus``; a ControlCommand that cannot be sent is counted, and a run of them is the
+  COMMAND_NOT_SENT fault (:attr:`~MachineIO.commands_unsent`);
+* the recorder (if any) gets every received frame as it is read and every sent frame with its cycle's
+  time in the received frames' time base (:func:`log_offset`).
+
+Nothing here raises into the cycle: bus errors are counted by :func:`~wlctl.canbus.drain` and
+:func:`~wlctl.canbus.send`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import can
+
+from ..canbus import Decoder, Encoder, drain, send
+from .states import WATCHED_INPUTS, Fault, LoopSettings
+
+COUNTERS = ("tx_failed", "status_sent", "stale_flushed")
+
+
+def log_offset(clock) -> float:
+    """s to add to ``clock`` times to stamp sent frames in the CAN log in the received frames' time base: a real
+    bus (SocketCAN) stamps frames with the wall clock, a virtual-time run's node with the virtual clock."""
+    return 0.0 if getattr(clock, "virtual", False) else time.time() - clock.now()
+
+
+class _RecordingRx:
+    """``recv()`` of ``bus`` handing every received frame to ``recorder.on_frame`` (the drains read through it)."""
+
+    def __init__(self, bus, recorder):
+        self.bus, self.recorder = bus, recorder
+
+    def recv(self, timeout=None):
+        msg = self.bus.recv(timeout)
+        if msg is not None:
+            self.recorder.on_frame(msg)
+        return msg
+
+
+class MachineIO:
+    """The bus side of the control process (module docstring)."""
+
+    def __init__(self, bus, settings: LoopSettings, decoder: Decoder | None = None, encoder: Encoder | None = None,
+                 recorder=None, clock=None):
+        self.bus = bus
+        self.settings = settings
+        self.decoder = decoder if decoder is not None else Decoder()
+        self.encoder = encoder if encoder is not None else Encoder()
+        self.recorder = recorder
+        self.log_offset = log_offset(clock) if clock is not None else 0.0
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self.latest: dict[str, dict[str, float]] = {}
+        self._seen = dict.fromkeys((name for name, _ in WATCHED_INPUTS), False)
+        self._missing = dict.fromkeys((name for name, _ in WATCHED_INPUTS), 0)
+        self._unsent_run = 0  # consecutive ControlCommand frames not sent
+        self._rx = None
+
+    # ---- read
+
+    def _rx_bus(self):
+        """The bus to drain: ``bus`` itself, or with a recorder a tap giving it every received frame."""
+        if self.recorder is None:
+            return self.bus
+        if self._rx is None or self._rx.bus is not self.bus or self._rx.recorder is not self.recorder:
+            self._rx = _RecordingRx(self.bus, self.recorder)
+        return self._rx
+
+    def read(self) -> dict[str, dict[str, float]]:
+        """This cycle's input: the newest decoded values per message name (absent: none arrived); the watchdog
+        counts a period without each watched input."""
+        latest = self.latest
+        latest.clear()
+        for name, values, _ in drain(self._rx_bus(), self.decoder):
+            latest[name] = values
+        for name in self._missing:
+            if name in latest:
+                self._seen[name] = True
+                self._missing[name] = 0
+            else:
+                self._missing[name] += 1
+        return latest
+
+    def discard(self) -> None:
+        """Read and drop what is queued (recorded; the wind-down after a stop request)."""
+        for _ in drain(self._rx_bus(), self.decoder):
+            pass
+
+    def flush_stale(self, limit: int = 100_000) -> None:
+        """Discard the frames queued on the bus before the loop starts, unrecorded and counted (``stale_flushed``):
+        what the machine sent while the process started up (seconds in a slow start) is no input of the first cycle.
+        The first cycle then starts on fresh frames, and so does a replay of the recorded log."""
+        for _ in range(limit):
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError):
+                break
+            if msg is None:
+                break
+            self.counters["stale_flushed"] += 1
+
+    @property
+    def inputs_ok(self) -> bool:
+        """Every watched input seen, and none missing in the last period."""
+        return all(self._seen.values()) and all(v == 0 for v in self._missing.values())
+
+    def input_fault(self) -> Fault:
+        """A watched input missing for ``input_timeout_cycles`` periods, or never seen in ``startup_timeout_cycles``."""
+        s = self.settings
+        limit = {True: s.input_timeout_cycles, False: s.startup_timeout_cycles}
+        lost = [code for name, code in WATCHED_INPUTS if self._missing[name] >= limit[self._seen[name]]]
+        if not lost:
+            return Fault.NONE
+        return lost[0] if len(lost) == 1 else Fault.BOTH_MISSING
+
+    @property
+    def commands_unsent(self) -> bool:
+        """``input_timeout_cycles`` ControlCommands in a row not sent: the machine's ECU has stopped on its command
+        timeout meanwhile (FAULT COMMAND_NOT_SENT)."""
+        return self._unsent_run >= self.settings.input_timeout_cycles
+
+    # ---- write
+
+    def _record_sent(self, msg, now: float) -> None:
+        if self.recorder is not None:
+            self.recorder.on_frame(msg, tx=True, timestamp=now + self.log_offset)
+
+    def write_command(self, cmd, mode: str, now: float) -> None:
+        """Send ``ControlCommand`` (travel m/s, boom rad/s, bucket rad/s; ``mode`` a Mode name) stamped ``now``."""
+        msg = self.encoder.encode("ControlCommand", {"TravelSpeedCmd": cmd[0], "BoomRateCmd": cmd[1],
+                                                     "BucketRateCmd": cmd[2], "Mode": mode})
+        msg.timestamp = now
+        if not send(self.bus, msg):
+            self.counters["tx_failed"] += 1
+            self._unsent_run += 1
+            return
+        self._unsent_run = 0
+        self._record_sent(msg, now)
+
+    def write_status(self, values: dict, now: float) -> bool:
+        """Send ``ControllerStatus`` with ``values`` (its signals) stamped ``now``; True if it went out."""
+        msg = self.encoder.encode("ControllerStatus", values)
+        msg.timestamp = now
+        if not send(self.bus, msg):
+            self.counters["tx_failed"] += 1
+            return False
+        self.counters["status_sent"] += 1
+        self._record_sent(msg, now)
+        return True

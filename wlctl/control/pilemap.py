@@ -1,0 +1,93 @@
+"""The controller's world model: its own height map of the pile, cut by every dig (docs/control.md, "The pile map").
+
+The map is a :class:`wlctl.soil.surface.Pile` (the same implementation as the simulator's truth surface). It
+starts as the linear pile of the soil config (slope α, toe at x = 0), or as a restarted controller's
+rebuilt map (:mod:`wlctl.control.rundir`), and is cut along the *estimated* tip path at the end of every
+dig, so it holds the floor and the face each dig leaves.
+
+A dig record row (t, d, L_t, ρ, α, W_load, F_T, F_N) is measured against the map the dig started on:
+d = (h(x_b) − z_b)⁺ and L_t marched on the map (the planner's bucket constants ρ₀ and blade length),
+ρ = ρ₀ − Φ clipped to the FEE's [RHO_MIN, π − RHO_MIN], α the map's local slope at x_b (a secant over
+``slope_span``, clipped to [0, ``slope_max``]: the FEE needs 0 ≤ α < π/2, and a cut wall is steep).
+The soil the dig has swept so far (m² below the map, times γ·w the payload: the removed-area form of
+eq. 17) is what :meth:`PileMap.sample` returns as the new area of each step.
+
+Placing a plan.  The planner plans on the linear pile with its toe at 0.  :meth:`PileMap.place` gives the
+shift x0 (m) at which a plan's tip path sweeps as much soil on the map as on the planner's pile, moved
+back if needed so the plan's start and the final, horizontal leg of the approach lie clear of the map's
+soil.
+"""
+
+from __future__ import annotations
+
+from ..soil import geometry
+from ..soil.surface import Pile
+from .plans import TipPlan
+
+
+class PileMap:
+    """The pile map (module docstring); ``bucket`` the planner's bucket constants (rho0, blade_length)."""
+
+    def __init__(self, alpha: float, bucket, slope_span: float, slope_max: float, pile: Pile | None = None):
+        self.alpha = float(alpha)
+        self.bucket = bucket
+        self.slope_span, self.slope_max = float(slope_span), float(slope_max)
+        self.pile = pile if pile is not None else Pile(alpha=self.alpha)
+        self._swept: Pile | None = None  # the map cut so far by the current dig (payload)
+        self.path_x: list[float] = []  # the current dig's estimated tip path (m)
+        self.path_z: list[float] = []
+
+    @property
+    def digging(self) -> bool:
+        """A dig's path is being collected (between :meth:`start_dig` and :meth:`cut`)."""
+        return self._swept is not None
+
+    def in_soil(self, x_b: float, z_b: float) -> bool:
+        return self.pile.depth(x_b, z_b) > 0.0
+
+    def start_dig(self, x_b: float, z_b: float) -> None:
+        """A dig starts with the tip at (x_b, z_b) (m)."""
+        self._swept = self.pile.copy()
+        self.path_x, self.path_z = [x_b], [z_b]
+
+    def sample(self, x_b: float, z_b: float, tilt: float) -> tuple[float, float, float, float, float]:
+        """One record row's geometry at the tip pose (m, m, rad), against the map the dig started on: (d m,
+        L_t m, ρ rad, α rad clipped to [0, slope_max], m² swept below the map since the previous sample)."""
+        b = self.bucket
+        d, l_t, rho, slope = self.pile.record_geometry(x_b, z_b, tilt, b.rho0, b.blade_length, self.slope_span)
+        self.path_x.append(x_b)
+        self.path_z.append(z_b)
+        area = self._swept.cut(self.path_x[-2:], self.path_z[-2:])
+        return d, l_t, rho, min(max(slope, 0.0), self.slope_max), area
+
+    def cut(self) -> tuple[list[float], list[float], float] | None:
+        """End the dig: cut the map along its estimated tip path.  (path x m, path z m, area removed m²), or None
+        if no dig was on."""
+        if self._swept is None:
+            return None
+        self._swept = None
+        return self.path_x, self.path_z, self.pile.cut(self.path_x, self.path_z)
+
+    def place(self, plan: TipPlan, tolerance: float = 1e-3, floor: float = 0.02) -> float:
+        """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: x0, m.
+
+        The plan's tip path shifted by x0 sweeps on the map the area it sweeps on the linear pile (so it
+        collects the payload it was planned for): bisection to ``tolerance`` m, the swept area growing as
+        the path moves into the pile.  But no further in than a clear approach allows: the plan's start
+        (x_s, z_s) no further than the first x where the map rises above z_s + ``floor`` (m; the floor a
+        previous dig left at the start's height, to within its tracking error, may be scraped).  0 on the
+        untouched pile.
+        """
+        pile = self.pile
+        px, pz = plan.positions[:, 0], plan.positions[:, 1]
+        want = Pile.from_heights(pile.x, geometry.pile_height(pile.x, self.alpha)).swept_area(px, pz)
+        x_s, z_s, _ = plan.start
+        lo, hi = pile.x[0] - px.min(), min(pile.x[-1] - px.max(), pile.first_above(z_s + floor) - x_s)
+        if hi <= lo or pile.swept_area(px + hi, pz) <= want:
+            return float(hi)
+        if lo <= 0.0 <= hi and abs(pile.swept_area(px, pz) - want) <= 1e-9 * want:
+            return 0.0  # the map is the planner's pile where the plan digs
+        while hi - lo > tolerance:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if pile.swept_area(px + mid, pz) < want else (lo, mid)
+        return float(hi)
