@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 
 from wlctl.machine import kinematics, load_loader, statics
-from wlctl.machine.estimator import PRESSURE_SIGNALS, InputEstimator
+from dataclasses import replace
+
+from wlctl.canbus.messages import MachineInputs
+from wlctl.machine.estimator import InputEstimator
 from wlctl.machine.filters import load_settings
 
 MODEL = load_loader()
@@ -13,10 +16,8 @@ POSE = (3.2, -0.5, 0.25)  # s (m), boom angle, bucket angle (rad): a digging pos
 
 
 def frames(pressures, joints=POSE, rates=(0.0, 0.0, 0.0)):
-    s, th1, th2 = joints
-    return {"MachineMotion": {"TravelDistance": s, "TravelSpeed": rates[0]},
-            "JointAngles": {"BoomAngle": th1, "BucketAngle": th2, "BoomRate": rates[1], "BucketRate": rates[2]},
-            "HydraulicPressures": dict(zip(PRESSURE_SIGNALS, pressures))}
+    """One cycle's machine inputs: every joint (value, rate) and the four pressures."""
+    return MachineInputs(tuple(zip(joints, rates)), tuple(pressures))
 
 
 def test_noise_free_tip_force_and_pose_are_exact():
@@ -67,18 +68,18 @@ def test_missing_frames_are_predicted_not_lost():
     est = InputEstimator(MODEL, SETTINGS)
     p = statics.pressures_for_tip_force(MODEL, POSE[1], POSE[2], 3000.0, 2000.0)
     est.update(frames(p))
-    only_joints = {k: v for k, v in frames(p).items() if k != "HydraulicPressures"}
+    only_joints = replace(frames(p), pressures=None)
     for _ in range(5):
         e = est.update(only_joints)
     assert np.isfinite(e.F_T) and e.F_T == pytest.approx(3000.0, rel=1e-6)
-    e = est.update({})
+    e = est.update(MachineInputs((None, None, None), None))
     assert all(np.isfinite(e.pose))
 
 
 def test_not_ready_until_every_channel_was_seen():
     est = InputEstimator(MODEL, SETTINGS)
     p = statics.pressures_for_tip_force(MODEL, POSE[1], POSE[2], 3000.0, 2000.0)
-    partial = {k: v for k, v in frames(p).items() if k != "MachineMotion"}
+    partial = replace(frames(p), joints=(None, *frames(p).joints[1:]))  # no travel (MachineMotion) yet
     assert not est.update(partial).ready
     assert est.update(frames(p)).ready
 

@@ -65,15 +65,15 @@ class FaultRig(Rig):
         self.node.bus = self.dropper
         self.listener = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
         self.estimator_fails = 0
-        self.estimator_inputs: list[dict] = []  # the decoded frames handed to the estimator, per cycle
+        self.estimator_inputs: list = []  # the MachineInputs handed to the estimator, per cycle
         real_update = self.loop.estimator.update
 
-        def update(frames, payload=0.0):
-            self.estimator_inputs.append({name: dict(values) for name, values in frames.items()})
+        def update(inputs, payload=0.0):
+            self.estimator_inputs.append(inputs)
             if self.estimator_fails > 0:
                 self.estimator_fails -= 1
                 raise ValueError("injected estimator failure")
-            return real_update(frames, payload=payload)
+            return real_update(inputs, payload=payload)
 
         self.loop.estimator.update = update
         self._status: list[dict] = []
@@ -281,14 +281,14 @@ def test_rejected_pressure_frames_are_counted_dropped_and_fault_after_three_peri
     assert after[reason] - before[reason] == sent
     assert loop.decoder.rejected - rejected == sent
     # dropped: no pressure values reached the estimator, the estimate holds plausible pressures
-    assert all("HydraulicPressures" not in frames for frames in r.estimator_inputs[fed:])
-    assert all("JointAngles" in frames for frames in r.estimator_inputs[fed:])
+    assert all(inputs.pressures is None for inputs in r.estimator_inputs[fed:])
+    assert all(inputs.joints[1] is not None and inputs.joints[2] is not None for inputs in r.estimator_inputs[fed:])
     assert max(loop.estimate.pressures) < 30e6  # far below the corrupted values (≥ 62 MPa)
     assert not loop.rearm()  # the input is still missing
     r.dropper.corrupt.clear()
     r.step(3)
     assert loop.inputs_ok and loop.state == State.FAULT  # valid frames again, but FAULT until re-armed
-    assert "HydraulicPressures" in r.estimator_inputs[-1]
+    assert r.estimator_inputs[-1].pressures is not None
     assert_rearms_and_digs(r)
 
 

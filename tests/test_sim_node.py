@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, open_bus, send
+from wlctl.canbus.messages import machine_inputs
 from wlctl.config import ConfigError
 from wlctl.machine import statics
 from wlctl.machine.estimator import InputEstimator
@@ -354,9 +355,9 @@ def test_input_estimator_recovers_the_truth_tip_force_within_the_sensor_noise():
                 {"travel": 0.4, "boom": 0.08, "bucket": 0.3} if t < 2.6 else {"boom": 0.25, "bucket": 0.5}
             truth = h.plant.truth  # what this cycle's frames encode
             _, frames = h.cycle(**cmd)
-            e = est.update(frames, payload=truth.payload)
-            e0 = ideal_est.update(perfect.measure(truth.joints, truth.joint_rates, truth.hydraulics.pressures),
-                                  payload=truth.payload)
+            e = est.update(machine_inputs(frames), payload=truth.payload)
+            e0 = ideal_est.update(machine_inputs(perfect.measure(truth.joints, truth.joint_rates,
+                                                                 truth.hydraulics.pressures)), payload=truth.payload)
             J = _jacobian(truth.joints[1], truth.joints[2], truth.hydraulics.pressures, truth.payload)
             rows.append((t, truth.F_T, truth.F_N, e.F_T, e.F_N, e0.F_T, e0.F_N, *(J @ bias[:6]),
                          *np.sqrt((J[:, :4] ** 2).sum(axis=1)) * sens.pressure_noise,

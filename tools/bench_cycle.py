@@ -20,7 +20,8 @@ import numpy as np
 
 from wlctl.canbus import Decoder, Encoder
 from wlctl.machine import load_loader, statics
-from wlctl.machine.estimator import PRESSURE_SIGNALS, InputEstimator
+from wlctl.canbus.messages import PRESSURE_SIGNALS, machine_inputs
+from wlctl.machine.estimator import InputEstimator
 from wlctl.machine.filters import load_settings
 
 
@@ -51,7 +52,7 @@ def main() -> None:
             if decoded is not None:
                 frames[decoded[0]] = decoded[1]
         t1 = time.perf_counter_ns()
-        estimator.update(frames, payload=100.0)
+        estimator.update(machine_inputs(frames), payload=100.0)
         t2 = time.perf_counter_ns()
         decode_us.append((t1 - t0) / 1e3)
         total_us.append((t2 - t0) / 1e3)

@@ -23,6 +23,7 @@ import time
 import can
 
 from ..canbus import Decoder, Encoder, drain, send
+from ..canbus.messages import COMMAND, STATUS, MachineInputs, command_values, machine_inputs, status_values
 from .states import WATCHED_INPUTS, Fault, LoopSettings
 
 COUNTERS = ("tx_failed", "status_sent", "stale_flushed")
@@ -75,9 +76,9 @@ class MachineIO:
             self._rx = _RecordingRx(self.bus, self.recorder)
         return self._rx
 
-    def read(self) -> dict[str, dict[str, float]]:
-        """This cycle's input: the newest decoded values per message name (absent: none arrived); the watchdog
-        counts a period without each watched input."""
+    def read(self) -> MachineInputs:
+        """This cycle's input: the newest machine values (absent: none arrived); the watchdog counts a period
+        without each watched input."""
         latest = self.latest
         latest.clear()
         for name, values, _ in drain(self._rx_bus(), self.decoder):
@@ -88,7 +89,7 @@ class MachineIO:
                 self._missing[name] = 0
             else:
                 self._missing[name] += 1
-        return latest
+        return machine_inputs(latest)
 
     def discard(self) -> None:
         """Read and drop what is queued (recorded; the wind-down after a stop request)."""
@@ -136,8 +137,7 @@ class MachineIO:
 
     def write_command(self, cmd, mode: str, now: float) -> None:
         """Send ``ControlCommand`` (travel m/s, boom rad/s, bucket rad/s; ``mode`` a Mode name) stamped ``now``."""
-        msg = self.encoder.encode("ControlCommand", {"TravelSpeedCmd": cmd[0], "BoomRateCmd": cmd[1],
-                                                     "BucketRateCmd": cmd[2], "Mode": mode})
+        msg = self.encoder.encode(COMMAND, command_values(cmd, mode))
         msg.timestamp = now
         if not send(self.bus, msg):
             self.counters["tx_failed"] += 1
@@ -146,9 +146,10 @@ class MachineIO:
         self._unsent_run = 0
         self._record_sent(msg, now)
 
-    def write_status(self, values: dict, now: float) -> bool:
-        """Send ``ControllerStatus`` with ``values`` (its signals) stamped ``now``; True if it went out."""
-        msg = self.encoder.encode("ControllerStatus", values)
+    def write_status(self, state: int, cycle_time_max: float, fault: int, digs: int, overruns: int, now: float) -> bool:
+        """Send ``ControllerStatus`` (state and fault codes, longest cycle s, dig and overrun counts) stamped ``now``;
+        True if it went out."""
+        msg = self.encoder.encode(STATUS, status_values(state, cycle_time_max, fault, digs, overruns))
         msg.timestamp = now
         if not send(self.bus, msg):
             self.counters["tx_failed"] += 1

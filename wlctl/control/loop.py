@@ -277,10 +277,8 @@ class ControlLoop:
             self._write_status(now)
 
     def _write_status(self, now: float) -> None:
-        values = {"State": int(self.state), "CycleTimeMax": min(round(self.schedule.compute_max, 6), 1.0),
-                  "FaultCode": int(self.fault), "DigCount": min(self.dig_count, STATUS_MAX_COUNT),
-                  "OverrunCount": min(self.schedule.overruns, STATUS_MAX_COUNT)}
-        if self.io.write_status(values, now):
+        if self.io.write_status(int(self.state), min(round(self.schedule.compute_max, 6), 1.0), int(self.fault),
+                                min(self.dig_count, STATUS_MAX_COUNT), min(self.schedule.overruns, STATUS_MAX_COUNT), now):
             self._status_state = self.state
 
     def _book_fault(self, fault: Fault, now: float) -> None:

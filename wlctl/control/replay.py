@@ -78,7 +78,8 @@ from pathlib import Path
 
 import can
 
-from ..canbus import INPUT_MESSAGES, Decoder, frame_id, load_database
+from ..canbus import INPUT_MESSAGES, Decoder, frame_id
+from ..canbus.messages import COMMAND, STATUS, command_of, status_state
 from ..soil.params import SoilParams
 from ..timing import VirtualClock
 from .dig import own_conditions
@@ -96,9 +97,6 @@ RESTART_GAP_S = 0.5
 #: Periods a recorded command may be sent before its slot on the period grid and still count in it (its process's
 #: first command, the grid's anchor, may itself have been sent late in its period).
 GRID_TOLERANCE = 0.2
-#: ControlCommand Mode values → names (the DBC's value table).
-MODES = {int(v): str(name) for v, name in
-         load_database().get_message_by_name("ControlCommand").get_signal_by_name("Mode").choices.items()}
 #: How many skipped lines / frames the report lists one by one (all are counted).
 REPORT_ITEMS = 20
 
@@ -206,7 +204,7 @@ class Cycle:
 def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle], str]:
     """The controller cycles of the log (module docstring) and how they were cut: "recorded" or "grid"."""
     inputs = {frame_id(name) for name in INPUT_MESSAGES}
-    command, status = frame_id("ControlCommand"), frame_id("ControllerStatus")
+    command, status = frame_id(COMMAND), frame_id(STATUS)
     if any(not m.is_rx and m.arbitration_id == command for m in frames):
         decoder, commands = Decoder(), Decoder()
         cycles, current = [], Cycle()
@@ -216,13 +214,13 @@ def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle],
             elif m.arbitration_id == command and not m.is_rx:
                 current.sent = m.timestamp
                 decoded = commands.decode(m)
-                current.mode = MODES.get(int(decoded[1]["Mode"])) if decoded is not None else None
+                current.mode = command_of(decoded[1])[1] if decoded is not None else None
                 cycles.append(current)
                 current = Cycle()
             elif m.arbitration_id == status and not m.is_rx and cycles:
                 decoded = decoder.decode(m)
                 if decoded is not None:
-                    cycles[-1].recorded_states.append(int(decoded[1]["State"]))
+                    cycles[-1].recorded_states.append(status_state(decoded[1]))
         if current.frames:
             cycles.append(current)
         return cycles, "recorded"

@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from .. import config
+from ..canbus.messages import JOINTS, PRESSURES
 
 
 class State(enum.IntEnum):
@@ -43,8 +44,7 @@ class Fault(enum.IntEnum):
 
 
 #: Signals of the two safety-relevant input messages: (message name, fault code when it alone is missing).
-WATCHED_INPUTS: tuple[tuple[str, Fault], ...] = (("HydraulicPressures", Fault.PRESSURES_MISSING),
-                                                  ("JointAngles", Fault.JOINTS_MISSING))
+WATCHED_INPUTS: tuple[tuple[str, Fault], ...] = ((PRESSURES, Fault.PRESSURES_MISSING), (JOINTS, Fault.JOINTS_MISSING))
 
 #: Keys of the optional ``[loop]`` table of controller.toml → LoopSettings field.
 _TOML_KEYS = {

@@ -1,7 +1,7 @@
-"""One cycle of the input side: decoded frames → filtered joints and pressures → tip pose, rates and forces.
+"""One cycle of the input side: the machine's inputs → filtered joints and pressures → tip pose, rates and forces.
 
 ``InputEstimator.update`` runs every 10 ms on the control loop's hot path (no allocation-heavy
-work): the newest decoded values of each input message (``wlctl.canbus``) feed the joint filter
+work): the cycle's newest machine values (:class:`wlctl.canbus.messages.MachineInputs`) feed the joint filter
 (travel distance/speed, boom and bucket angle/rate) and the pressure filter (four hinge-cylinder
 pressures) of :mod:`.filters`; the filtered values go through the kinematics (tip pose and
 rates) and the quasi-static equilibrium (tip forces F^T, F^N in the T–N bucket frame, hinge
@@ -15,13 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..canbus.messages import MachineInputs
 from . import kinematics, statics
 from .filters import FilterSettings, joint_filter, pressure_filter
 from .model import LoaderModel
-
-PRESSURE_SIGNALS = ("LiftHeadPressure", "LiftRodPressure", "TiltHeadPressure", "TiltRodPressure")
-JOINT_SIGNALS = (("MachineMotion", "TravelDistance", "TravelSpeed"), ("JointAngles", "BoomAngle", "BoomRate"),
-                 ("JointAngles", "BucketAngle", "BucketRate"))
 
 
 @dataclass(frozen=True)
@@ -53,20 +50,20 @@ class InputEstimator:
         self._last: Estimate | None = None
         self.statics_errors = 0  # cycles whose joint estimate did not close the linkage (last estimate kept)
 
-    def update(self, frames: dict[str, dict[str, float]], payload: float = 0.0) -> Estimate:
-        """Advance one period with the newest decoded values per message (absent messages: predicted only).
+    def update(self, inputs: MachineInputs, payload: float = 0.0) -> Estimate:
+        """Advance one period with the cycle's newest machine values (a joint or the pressures absent: predicted
+        only).
 
         ``payload`` (kg) is the soil mass assumed in the bucket for the tip-force solve (the
         statics has two equations, so tip force and payload cannot both be unknown).
         """
-        present = np.array([name in frames for name, _, _ in JOINT_SIGNALS])
-        for i, (name, value, rate) in enumerate(JOINT_SIGNALS):
-            if present[i]:
-                self._joint_z[i] = frames[name][value], frames[name][rate]
+        present = np.array([joint is not None for joint in inputs.joints])
+        for i, joint in enumerate(inputs.joints):
+            if joint is not None:
+                self._joint_z[i] = joint
         self.joints.step(self._joint_z, present)
-        if "HydraulicPressures" in frames:
-            values = frames["HydraulicPressures"]
-            self._pressure_z[:] = [values[name] for name in PRESSURE_SIGNALS]
+        if inputs.pressures is not None:
+            self._pressure_z[:] = inputs.pressures
             self.pressures.step(self._pressure_z)
         else:
             self.pressures.step(None)

@@ -60,6 +60,7 @@ from pathlib import Path
 import can
 
 from ..canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, drain, open_bus, send
+from ..canbus.messages import COMMAND, command_of
 from ..config import ConfigError
 from ..machine.model import load_loader
 from ..timing import MonotonicClock, VirtualClock
@@ -68,8 +69,6 @@ from .plant import SimSettings, SimulatedLoader, load_settings, read_table
 
 log = logging.getLogger(__name__)
 
-COMMAND = "ControlCommand"
-MODES = {0: "Off", 1: "Manual", 2: "Auto", 3: "Rearm"}
 #: Rejections of a ControlCommand frame that stop the machine at once (``stop_on_invalid_frame``).
 INVALID_REASONS = ("error_frame", "remote_frame", "not_extended", "unknown_id", "wrong_dlc", "bad_checksum",
                    "alive_repeated", "not_available", "error_indicator", "out_of_range", "malformed")
@@ -146,7 +145,7 @@ def node_settings(settings: SimSettings | None = None, path: str | Path | None =
 
 def _mode(vals: dict) -> str:
     """The ``Mode`` of a decoded ControlCommand by name (an unknown value is Off)."""
-    return MODES.get(int(vals["Mode"]), "Off")
+    return command_of(vals)[1]
 
 
 class LoaderNode:
@@ -239,7 +238,7 @@ class LoaderNode:
             if self.fault is not None:
                 self.counters["auto_refused"] += 1
             else:
-                self.requested = RateCommand(vals["TravelSpeedCmd"], vals["BoomRateCmd"], vals["BucketRateCmd"])
+                self.requested = RateCommand(*command_of(vals)[0])
 
     def _rearm(self) -> None:
         if self.fault is not None:

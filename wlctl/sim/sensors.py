@@ -27,17 +27,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..canbus import load_database
+from ..canbus.messages import CHANNELS, JOINTS, MOTION, PRESSURES
 from ..machine import kinematics, statics
 from ..machine.model import Cylinder, LoaderModel
 
-PRESSURE_SIGNALS = ("LiftHeadPressure", "LiftRodPressure", "TiltHeadPressure", "TiltRodPressure")
-#: Channel order of the noise and bias draws.
-CHANNELS: tuple[tuple[str, str], ...] = (
-    *(("HydraulicPressures", s) for s in PRESSURE_SIGNALS),
-    ("JointAngles", "BoomAngle"), ("JointAngles", "BucketAngle"),
-    ("JointAngles", "BoomRate"), ("JointAngles", "BucketRate"),
-    ("MachineMotion", "TravelDistance"), ("MachineMotion", "TravelSpeed"),
-)
 #: Step of the central differences for the cylinder-length derivatives (rad).
 DIFF_STEP = 1e-6
 
@@ -189,7 +182,7 @@ class Sensors:
         s_dot, t1_dot, t2_dot = rates
         truth = (*pressures, t1, t2, t1_dot, t2_dot, s, s_dot)
         z = self.rng.standard_normal(len(CHANNELS))
-        out: dict[str, dict[str, float]] = {"HydraulicPressures": {}, "JointAngles": {}, "MachineMotion": {}}
+        out: dict[str, dict[str, float]] = {PRESSURES: {}, JOINTS: {}, MOTION: {}}
         for i, (message, signal) in enumerate(CHANNELS):
             lo, hi = self._range[i]
             value = truth[i] + self.bias[i] + self._noise[i] * z[i]
