@@ -83,7 +83,7 @@ def _rewrite(path, row, column, value):
     return header_index + row + 1  # 1-based line number
 
 
-@pytest.mark.parametrize("column,value,why", [("F_N", "nan", "not finite"), ("d", "-0.1", ">= 0"),
+@pytest.mark.parametrize("column,value,why", [("F_N", "nan", "not finite"), ("d", "-0.1", "must lie in [0, 10] m"),
                                               ("rho", "abc", "not a number")])
 def test_bad_rows_exit_2_naming_line_and_column(tmp_path, dig_csv, capsys, column, value, why):
     line = _rewrite(dig_csv, 5, column, value)

@@ -43,7 +43,7 @@ def assert_rejected(text, line, column, why):
 
 def record_strategy():
     finite = st.floats(-1e6, 1e6, allow_nan=False)
-    nonneg = st.floats(0.0, 1e6)
+    nonneg = st.floats(0.0, 10.0)  # d, L_t within their physical range (wlctl.soil.ranges)
 
     @st.composite
     def build(draw):
@@ -156,13 +156,19 @@ def test_no_header(text):
 @pytest.mark.parametrize(
     ("column", "value", "why"),
     [
-        ("d", "-0.001", "must be >= 0"),
-        ("L_t", "-1", "must be >= 0"),
-        ("W_load", "-5e3", "must be >= 0"),
-        ("rho", "0", r"\[0.01, pi - 0.01\]"),
-        ("rho", "3.2", r"\[0.01, pi - 0.01\]"),
-        ("alpha", "-0.1", r"\[0, pi/2\)"),
-        ("alpha", "1.5708", r"\[0, pi/2\)"),
+        ("t", "1e11", r"must lie in \[-1e\+10, 1e\+10\] s, got 100000000000.0"),
+        ("d", "-0.001", r"must lie in \[0, 10\] m, got -0.001"),
+        ("d", "1e6", r"must lie in \[0, 10\] m, got 1000000.0"),
+        ("L_t", "-1", r"must lie in \[0, 10\] m"),
+        ("W_load", "-5e3", r"must lie in \[0, 1e\+07\] N"),
+        ("W_load", "2e7", r"must lie in \[0, 1e\+07\] N"),
+        ("rho", "0", r"\[0.01, 3.13159\] rad"),
+        ("rho", "3.2", r"\[0.01, 3.13159\] rad"),
+        ("rho", "57", r"\[0.01, 3.13159\] rad, got 57.0 \(an angle in degrees\?"),
+        ("alpha", "-0.1", r"\[0, 1.5708\) rad"),
+        ("alpha", "1.5708", r"\[0, 1.5708\) rad"),
+        ("F_T", "1e12", r"\[-1e\+07, 1e\+07\] N"),
+        ("F_N", "-1.5e7", r"\[-1e\+07, 1e\+07\] N"),
     ],
 )
 def test_out_of_range_value_names_its_line_and_column(column, value, why):
@@ -182,6 +188,20 @@ def test_wrong_number_of_cells_names_the_line():
     text = csv_text(rows(12)).splitlines()
     text[5] += ",1.0"
     assert_rejected("\n".join(text), 6, None, "9 cells, header has 8")
+
+
+def test_a_utf8_byte_order_mark_before_the_header_is_accepted(tmp_path):
+    text = csv_text(rows(12))
+    path = tmp_path / "bom.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert_same(read(path), parse(text))
+
+
+def test_a_file_that_is_not_utf8_is_rejected_naming_the_file(tmp_path):
+    path = tmp_path / "latin1.csv"
+    path.write_bytes("# caf\u00e9\n".encode("latin-1") + csv_text(rows(12)).encode())
+    with pytest.raises(RecordError, match=rf"^{re.escape(str(path))}: not UTF-8 text \(byte 5"):
+        read(path)
 
 
 def test_unreadable_file(tmp_path):

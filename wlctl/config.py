@@ -17,7 +17,8 @@ A soil file holds a ``[soil]`` table (θ, SI) and an optional ``[environment]`` 
     b_m = 0.03
     alpha_rad = 0.785
 
-A soil is named by a path or by the stem of a file in the packaged ``configs/soils``.
+A soil is named by a path or by the stem of a file in the packaged ``configs/soils``.  Every value must lie in its
+physical range (:mod:`wlctl.soil.ranges`, docs/model.md "Input ranges").
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from .soil import ranges
 from .soil.params import Environment, SoilParams
 
 #: Config key of each soil parameter.
@@ -68,14 +70,18 @@ def load_toml(path: Path) -> dict:
             return tomllib.load(fh)
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); TOML files are UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
 
 
-def _table(doc: dict, table: str, keys: dict[str, str], path: Path) -> dict[str, float]:
-    if table not in doc:
+def _table(doc: dict, table: str, keys: dict[str, str], path: Path, limits=None) -> dict[str, float]:
+    """``{name: value}`` of ``[table]``, whose keys are exactly ``keys`` (name → config key): finite numbers, each
+    within ``limits[name]`` where given (a :class:`~wlctl.soil.ranges.Range`); :class:`ConfigError` names the key."""
+    section = doc.get(table)
+    if not isinstance(section, dict):
         raise ConfigError(f"{path}: missing [{table}] table")
-    section = doc[table]
     unknown = sorted(set(section) - set(keys.values()))
     if unknown:
         raise ConfigError(f"{path}: [{table}] has unknown key(s) {', '.join(unknown)}; expected {', '.join(keys.values())}")
@@ -83,8 +89,10 @@ def _table(doc: dict, table: str, keys: dict[str, str], path: Path) -> dict[str,
     for name, key in keys.items():
         if key not in section:
             raise ConfigError(f"{path}: [{table}] is missing {key}")
-        if not isinstance(section[key], (int, float)) or isinstance(section[key], bool):
-            raise ConfigError(f"{path}: [{table}] {key} must be a number")
+        limit = (limits or {}).get(name, ranges.FINITE)
+        problem = limit.problem(section[key])
+        if problem is not None:
+            raise ConfigError(f"{path}: [{table}] {key} {problem}")
         values[name] = float(section[key])
     return values
 
@@ -94,8 +102,8 @@ def load_soil(name_or_path: str | Path) -> tuple[SoilParams, Environment | None]
     path = soil_path(name_or_path)
     doc = load_toml(path)
     try:
-        soil = SoilParams(**_table(doc, "soil", SOIL_KEYS, path))
-        env = Environment(**_table(doc, "environment", ENVIRONMENT_KEYS, path)) if "environment" in doc else None
+        soil = SoilParams(**_table(doc, "soil", SOIL_KEYS, path, ranges.RANGES))
+        env = Environment(**_table(doc, "environment", ENVIRONMENT_KEYS, path, ranges.RANGES)) if "environment" in doc else None
     except ValueError as exc:
         if isinstance(exc, ConfigError):
             raise

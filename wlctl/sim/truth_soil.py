@@ -104,10 +104,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError, SOIL_KEYS, config_dir, load_toml
+from ..config import ENVIRONMENT_KEYS, SOIL_KEYS, ConfigError, _table, config_dir, default_environment, load_toml
 from ..soil.beta import InadmissibleGeometry
 from ..soil.forces import RHO_MIN, SAMPLE_FIELDS
 from ..soil.params import BOUNDS, G, PARAM_NAMES, Environment, SoilParams
+from ..soil.ranges import RANGES, check
 from ..soil.synthetic import RHO0
 
 #: β ≥ max(α, 0) + BETA_MARGIN: the failure plane must be steeper than the surface (rad).
@@ -428,36 +429,27 @@ class TruthSoil:
 
 
 def load_truth_soil(name_or_path: str | Path) -> TruthSoil:
-    """Read a truth soil file (``[soil]`` θ + truth keys, optional ``[variability]`` and ``[environment]``)."""
+    """Read a truth soil file (``[soil]`` θ + truth keys, optional ``[variability]`` and ``[environment]``), every
+    value within its physical range (:mod:`wlctl.soil.ranges`)."""
     path = truth_soil_path(name_or_path)
     doc = load_toml(path)
+    section = doc.get("soil")
+    if isinstance(section, dict) and section and set(section) <= set(SOIL_KEYS.values()):
+        extra = sorted(set(TRUTH_KEYS.values()) - set(SOIL_KEYS.values()))
+        raise ConfigError(f"{path}: a controller soil file (FEE parameters only), not a truth soil file: the simulator's "
+                          f"(configs/soils/truth/*.toml) [soil] also has {', '.join(extra)}")
     try:
-        section = doc["soil"]
-        unknown = sorted(set(section) - set(TRUTH_KEYS.values()))
-        if unknown:
-            raise ConfigError(f"{path}: [soil] has unknown key(s) {', '.join(unknown)}")
-        values = {}
-        for name, key in TRUTH_KEYS.items():
-            if key not in section:
-                raise ConfigError(f"{path}: [soil] is missing {key}")
-            value = section[key]
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{path}: [soil] {key} must be a number")
-            values[name] = float(value)
-        params = TruthParams(**values)
-        variability = doc.get("variability", {})
+        params = TruthParams(**_table(doc, "soil", TRUTH_KEYS, path, RANGES))
         rel_std = dict(DEFAULT_REL_STD)
-        for key, value in variability.items():
+        for key, value in doc.get("variability", {}).items():
             name = key.removesuffix("_rel_std")
             if not key.endswith("_rel_std") or name not in TRUTH_NAMES:
                 raise ConfigError(f"{path}: [variability] has unknown key {key}; expected <parameter>_rel_std")
-            rel_std[name] = float(value)
-        env_doc = doc.get("environment", {"w_m": 1.69, "b_m": 0.03, "alpha_rad": 0.785})
-        env = Environment(w=float(env_doc["w_m"]), b=float(env_doc["b_m"]), alpha=float(env_doc["alpha_rad"]))
+            rel_std[name] = check("rel_std", value, f"[variability] {key}")
+        env = (Environment(**_table(doc, "environment", ENVIRONMENT_KEYS, path, RANGES)) if "environment" in doc
+               else default_environment())
         return TruthSoil(name=str(doc.get("name", path.stem)), params=params, env=env, rel_std=rel_std,
                          source=str(doc.get("source", "")))
-    except KeyError as exc:
-        raise ConfigError(f"{path}: missing {exc}") from None
     except ValueError as exc:
         if isinstance(exc, ConfigError):
             raise

@@ -7,10 +7,13 @@ t         s     sample time
 d         m     penetration depth (vertical, tip below surface)
 L_t       m     blade length in contact with soil
 rho       rad   rake angle of the effective blade, in [0.01, π − 0.01]
-alpha     rad   pile slope at the tip
+alpha     rad   pile slope at the tip, in [0, π/2)
 W_load    N     weight of the soil already in the bucket
 F_T, F_N  N     measured tangential / normal tip force (T–N frame)
 ========  ====  =================================================
+
+Every value must be finite and within its column's physical range (:data:`wlctl.soil.ranges.RANGES`, docs/model.md
+"Input ranges"); a UTF-8 byte-order mark before the header is accepted.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .forces import RHO_MIN, SAMPLE_FIELDS
+from .forces import SAMPLE_FIELDS
+from .ranges import RANGES
 
 COLUMNS: tuple[str, ...] = ("t", *SAMPLE_FIELDS, "F_T", "F_N")
 MIN_ROWS = 10
@@ -73,6 +77,7 @@ def _fail(source: str, line: int | None, column: str | None, why: str) -> Record
 
 def parse(text: str, source: str = "<record>") -> DigRecord:
     """Parse and validate dig-record CSV text; raise :class:`RecordError` naming line and column."""
+    text = text.removeprefix("\ufeff")  # a UTF-8 byte-order mark (spreadsheet exports) is not part of the header
     lines = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")]
     if not lines:
         raise _fail(source, None, None, "no header row")
@@ -98,12 +103,9 @@ def parse(text: str, source: str = "<record>") -> DigRecord:
                 raise _fail(source, line_no, column, f"not a number: {cell!r}") from None
             if not np.isfinite(value):
                 raise _fail(source, line_no, column, f"not finite: {cell!r}")
-            if column in ("d", "L_t", "W_load") and value < 0:
-                raise _fail(source, line_no, column, f"must be >= 0, got {value}")
-            if column == "rho" and not RHO_MIN <= value <= np.pi - RHO_MIN:
-                raise _fail(source, line_no, column, f"must lie in [{RHO_MIN}, pi - {RHO_MIN}] rad, got {value}")
-            if column == "alpha" and not 0 <= value < np.pi / 2:
-                raise _fail(source, line_no, column, f"must lie in [0, pi/2) rad, got {value}")
+            problem = RANGES[column].problem(value)
+            if problem is not None:
+                raise _fail(source, line_no, column, problem)
             data[r, j] = value
     if np.any(np.diff(data[:, 0]) <= 0):
         bad = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0]) + 1
@@ -118,6 +120,8 @@ def read(path: str | Path) -> DigRecord:
         text = path.read_text()
     except OSError as exc:
         raise RecordError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise RecordError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); a dig record is UTF-8 CSV") from None
     return parse(text, str(path))
 
 
