@@ -120,3 +120,26 @@ def test_gamma_identifiable_where_n_gamma_is_not_zero():
 def test_bad_options_are_rejected(kwargs):
     with pytest.raises(ValueError):
         IdentifyOptions(**kwargs)
+
+
+def test_a_fit_to_forces_that_are_zero_throughout_is_not_a_success(reference_dig):
+    zero = np.zeros(len(reference_dig))
+    result = identify(reference_dig.with_forces(zero, zero), PAPER_ENV.w, PAPER_ENV.b, GUESS)
+    assert not result.success and all(stage.success for stage in result.stages)  # the optimiser itself converged
+    assert [p.split(" is zero")[0] for p in result.fit_problems] == ["the measured F_T", "the measured F_N"]
+    assert result.as_json()["success"] is False and result.as_json()["fit_problems"] == list(result.fit_problems)
+
+
+def test_a_fit_that_explains_nothing_of_the_forces_is_not_a_success(reference_dig):
+    """Forces alternating +-1 kN from sample to sample: no smooth model follows them, the best is about zero force
+    (RMSE = the measured RMS), so the fit is meaningless on both channels whatever the parameters."""
+    flip = 1e3 * (-1.0) ** np.arange(len(reference_dig))
+    result = identify(reference_dig.with_forces(flip, flip), PAPER_ENV.w, PAPER_ENV.b, GUESS)
+    assert not result.success
+    assert len(result.fit_problems) == 2 and all("explains almost nothing" in p for p in result.fit_problems)
+    assert min(result.rmse.values()) >= 0.9 * 1e3  # the measured RMS is 1 kN on both channels
+
+
+def test_a_good_fit_reports_no_fit_problem(reference_dig):
+    result = identify(reference_dig, PAPER_ENV.w, PAPER_ENV.b, GUESS)
+    assert result.success and result.fit_problems == ()

@@ -16,6 +16,9 @@ first is the current estimate (the nominal soil for stage 1), the others are dra
 within the bounds from ``numpy.random.default_rng(seed)``; the lowest cost wins, so repeated
 runs with the same seed are bit-identical.
 
+A fit that explains (almost) nothing of the measured forces (:func:`fit_problems`: a channel zero throughout, or
+an RMSE of at least :data:`MEANINGLESS_FIT` of the measured RMS) is reported with ``success`` False and says why.
+
 Uncertainty: the covariance σ²·(JᵀJ)⁺ of the stage-4 residual at the solution (σ² from the
 residual, degrees of freedom m − rank), with the pseudo-inverse taken over the numerically
 non-zero singular values.  A parameter with weight in the null space is reported as not
@@ -47,6 +50,9 @@ STAGE_PARAMS: dict[int, tuple[str, ...]] = {
 #: Singular values below this fraction of the largest mark non-identifiable directions.
 RANK_TOL = 1e-9
 _NULL_WEIGHT = 1e-3
+#: A fit with an RMSE of at least this fraction of the measured force's RMS on a channel explains less than
+#: 1 − 0.9² = 19 % of its mean square: no better than predicting zero force, so not a soil estimate.
+MEANINGLESS_FIT = 0.9
 _LSQ = dict(method="trf", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=100)
 
 
@@ -110,10 +116,12 @@ class IdentificationResult:
     notes: tuple[str, ...]
     n_samples: int
     wall_s: float
+    fit_problems: tuple[str, ...] = ()  # why the fit is meaningless (:func:`fit_problems`); empty: it is not
 
     @property
     def success(self) -> bool:
-        return all(stage.success for stage in self.stages)
+        """Every stage converged and the fit means something (no :attr:`fit_problems`)."""
+        return all(stage.success for stage in self.stages) and not self.fit_problems
 
     def as_json(self) -> dict:
         return {
@@ -121,7 +129,7 @@ class IdentificationResult:
             "environment": {"w": self.w, "b": self.b},
             "stages": [s.as_json() for s in self.stages], "rmse": self.rmse, "nrmse": self.nrmse,
             "stderr": self.stderr, "k_eq": self.k_eq, "k_eq_stderr": self.k_eq_stderr,
-            "notes": list(self.notes), "success": self.success, "n_samples": self.n_samples, "wall_s": self.wall_s,
+            "notes": list(self.notes), "fit_problems": list(self.fit_problems), "success": self.success, "n_samples": self.n_samples, "wall_s": self.wall_s,
         }
 
 
@@ -220,7 +228,24 @@ def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
         stderr=stderr, k_eq=soil.k_c / b + soil.k_phi, k_eq_stderr=k_eq_stderr,
         notes=tuple(_notes(problem, soil, free_names, stderr, k_eq_stderr, b, options)),
         n_samples=len(record), wall_s=time.perf_counter() - t_start,
+        fit_problems=tuple(fit_problems(record, {"F_T": rmse_t, "F_N": rmse_n})),
     )
+
+
+def fit_problems(record: DigRecord, rmse: dict[str, float]) -> list[str]:
+    """Why a fit of ``record`` with RMSE ``rmse`` (N, per channel) is meaningless, or []: a channel whose measured
+    force is zero throughout has nothing to fit; one whose RMSE is at least :data:`MEANINGLESS_FIT` of the
+    measured RMS is fitted no better than by zero force."""
+    problems = []
+    for channel in ("F_T", "F_N"):
+        rms = float(np.sqrt(np.mean(getattr(record, channel) ** 2)))
+        if rms == 0.0:
+            problems.append(f"the measured {channel} is zero in every sample: there is no force to fit")
+        elif rmse[channel] >= MEANINGLESS_FIT * rms:
+            problems.append(f"the fit explains almost nothing of {channel}: its RMSE {rmse[channel]:.4g} N is "
+                            f"{100 * rmse[channel] / rms:.0f} % of the measured RMS {rms:.4g} N "
+                            f"(>= {100 * MEANINGLESS_FIT:.0f} %: no better than zero force)")
+    return problems
 
 
 def _uncertainty(problem: _Problem, theta: np.ndarray, free_names: Sequence[str], b: float):
@@ -269,9 +294,15 @@ def _notes(problem, soil, free_names, stderr, k_eq_stderr, b, options) -> list[s
             notes.append(f"{name} is not identifiable from this dig (no independent influence on the forces)")
         lo, hi = options.bounds[name]
         value = getattr(soil, name)
-        if np.isclose(value, lo, rtol=0, atol=1e-9 * (hi - lo)) or np.isclose(value, hi, rtol=0, atol=1e-9 * (hi - lo)):
+        if at_bound(value, (lo, hi)):
             notes.append(f"{name} = {value:.6g} is at its bound [{lo:g}, {hi:g}]")
     return notes
+
+
+def at_bound(value: float, bounds: tuple[float, float]) -> bool:
+    """Whether an identified ``value`` sits on one of its ``bounds`` (lo, hi), to 1e-9 of their span."""
+    lo, hi = bounds
+    return bool(np.isclose(value, lo, rtol=0, atol=1e-9 * (hi - lo)) or np.isclose(value, hi, rtol=0, atol=1e-9 * (hi - lo)))
 
 
 def predict(record: DigRecord, theta: SoilParams, w: float, b: float, rule: str = DEFAULT_RULE):
