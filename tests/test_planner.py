@@ -1,6 +1,7 @@
 """Planner: plans satisfy their own constraints (checked independently), repeatability, warm starts, failure handling."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -117,9 +118,37 @@ def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_
 
 
 def test_a_soil_outside_the_failure_angle_model_at_any_delta_is_refused(planner):
-    phi = delta_limit(0.0, ENV.alpha, SETTINGS.bucket, SETTINGS.x_lower[3]) + 0.01  # too large even at delta = 0
-    plan = planner.plan(SOIL.replace(delta=0.3, phi=phi).as_dict(), ENV.alpha)
+    alpha = 0.0  # a flat pile: the model's limit on phi is then 0.52 rad, a physical soil (wlctl.soil.ranges)
+    phi = delta_limit(0.0, alpha, SETTINGS.bucket, SETTINGS.x_lower[3]) + 0.01  # too large even at delta = 0
+    plan = planner.plan(SOIL.replace(delta=0.3, phi=phi).as_dict(), alpha)
     assert not plan.success and "failure-angle model" in plan.status and plan.fallback
+
+
+@pytest.mark.parametrize("theta,alpha,m_min,message", [
+    ({"gamma": 1.6e9}, ENV.alpha, None, r"theta.gamma must lie in \[50, 6000\] kg/m\^3"),  # the solver never ended
+    ({"phi": 31.0}, ENV.alpha, None, r"theta.phi must lie in \[0, 1\] rad, got 31.0 \(an angle in degrees"),
+    ({}, math.nan, None, "alpha must be finite"),
+    ({}, ENV.alpha, math.nan, "must be finite: m_min"),  # the solver never ended
+])
+def test_the_solver_is_never_started_on_impossible_numbers(planner, theta, alpha, m_min, message):
+    with pytest.raises(ValueError, match=message):
+        planner.plan(SOIL.replace(**theta).as_dict(), alpha, m_min=m_min)
+
+
+@pytest.mark.parametrize("edit,message", [
+    (("N = 50", "N = 1000000"), r"need N in \[2, 1000\]"),  # an NLP that takes hours to build
+    (("N = 50", "N = 2.5"), r"\[horizon\] N must be a whole number, got 2.5"),
+    (("max_iter = 150", 'max_iter = "150"'), r"\[solver\] max_iter must be a whole number"),
+    (("m_min_kg = 150.0", "m_min_kg = nan"), "must be finite: m_min"),
+    (("r_m = 0.6", "r_m = inf"), "must be finite: bucket.r"),
+])
+def test_bad_planner_configs_are_refused_naming_the_value(tmp_path, edit, message):
+    path = tmp_path / "planner.toml"
+    text = (config.config_dir() / "planner.toml").read_text()
+    assert edit[0] in text
+    path.write_text(text.replace(edit[0], edit[1], 1))
+    with pytest.raises(config.ConfigError, match=message):
+        planner_settings.load(path)
 
 
 @pytest.mark.parametrize("name", ["paper", "sand", "gravel", "dirt"])

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..soil import ranges
 from ..soil.params import PARAM_NAMES
 from .dynamics import delta_limit
 from .energy import EnergyReport, energy
@@ -72,10 +73,14 @@ class Planner:
         self._last: dict | None = None  # decision vector and multipliers of the last good plan
 
     def plan(self, theta: dict, alpha: float, x0=None, m_min: float | None = None, warm_start: bool = True) -> Plan:
-        """Plan the next dig for soil ``theta`` (name → SI value) on a pile of slope ``alpha`` (rad)."""
+        """Plan the next dig for soil ``theta`` (name → SI value) on a pile of slope ``alpha`` (rad).
+
+        ``ValueError`` for a θ or α outside its physical range (:mod:`wlctl.soil.ranges`) or a non-finite x0 or
+        m_min: the solver is never started on them (on NaN or absurd values it can iterate without end)."""
         settings = self.settings.with_(x0=tuple(map(float, x0 if x0 is not None else self.settings.x0)),
                                        m_min=float(self.settings.m_min if m_min is None else m_min))
-        theta = {name: float(theta[name]) for name in PARAM_NAMES}
+        theta = {name: ranges.check(name, theta[name], f"theta.{name}") for name in PARAM_NAMES}
+        alpha = ranges.check("alpha", alpha, "alpha")
         theta, note = self._within_beta_rule(theta, float(alpha), settings)
         scenario = Scenario(theta, self.w, self.b, float(alpha))
         if note is None:

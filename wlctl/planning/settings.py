@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,11 @@ STATE_UNITS: tuple[str, ...] = ("kg", "m/s", "rad/s", "rad", "m", "m")
 INPUT_NAMES: tuple[str, ...] = ("u_l", "u_r")
 INPUT_UNITS: tuple[str, ...] = ("m/s^2", "rad/s^2")
 SOLVERS: tuple[str, ...] = ("fatrop", "ipopt")
+
+#: Largest horizon and solver iteration count accepted: the NLP's size and a solve's time grow with them (the paper:
+#: N = 50, 150 iterations), and past these a plan takes minutes to hours on the ECU.
+MAX_N = 1000
+MAX_ITER = 10000
 
 _STATE_KEYS = ("payload_kg", "v_b_m_per_s", "omega_b_rad_per_s", "tilt_rad", "x_b_m", "z_b_m")
 _INPUT_KEYS = ("u_l_m_per_s2", "u_r_rad_per_s2")
@@ -62,8 +67,10 @@ class PlannerSettings:
     check: CheckTolerances
 
     def __post_init__(self) -> None:
-        if self.N < 2 or self.dt <= 0:
-            raise ValueError(f"need N >= 2 and dt > 0, got N={self.N}, dt={self.dt}")
+        if not (2 <= self.N <= MAX_N and self.dt > 0):
+            raise ValueError(f"need N in [2, {MAX_N}] and dt > 0 s, got N={self.N}, dt={self.dt}")
+        if not 1 <= self.max_iter <= MAX_ITER:
+            raise ValueError(f"need max_iter in [1, {MAX_ITER}], got {self.max_iter}")
         for name, lo, hi, size in (("state", self.x_lower, self.x_upper, 6), ("input", self.u_lower, self.u_upper, 2)):
             if len(lo) != size or len(hi) != size or not np.all(np.asarray(lo) <= np.asarray(hi)):
                 raise ValueError(f"{name} bounds must be {size} (low, high) pairs with low <= high")
@@ -71,8 +78,15 @@ class PlannerSettings:
             raise ValueError(f"x0 must be 6 finite numbers {STATE_NAMES}, got {self.x0}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
-        if self.m_min < 0 or self.lam < 0 or self.P_ref <= 0:
-            raise ValueError("need m_min >= 0, lambda >= 0 and P_ref > 0")
+        numbers = {"dt": self.dt, "m_min": self.m_min, "lambda": self.lam, "P_ref": self.P_ref, "tol": self.tol,
+                   **{f"bucket.{f.name}": getattr(self.bucket, f.name) for f in fields(self.bucket)},
+                   **{f"check.{f.name}": getattr(self.check, f.name) for f in fields(self.check)}}
+        bad = [name for name, value in numbers.items() if not np.isfinite(value)]
+        if bad:  # the solver can iterate without end on NaN (NaN bounds fail the low <= high check above)
+            raise ValueError(f"must be finite: {', '.join(bad)}")
+        if not (self.m_min >= 0 and self.lam >= 0 and self.P_ref > 0):
+            raise ValueError(f"need m_min >= 0 kg, lambda >= 0 and P_ref > 0 W, got m_min {self.m_min}, "
+                             f"lambda {self.lam}, P_ref {self.P_ref}")
 
     @property
     def t_f(self) -> float:
@@ -100,6 +114,12 @@ def _pair(section: dict, key: str, path: Path) -> tuple[float, float]:
     return float(value[0]), float(value[1])
 
 
+def _whole(value, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{key} must be a whole number, got {value!r}")
+    return value
+
+
 def load(path: str | Path | None = None) -> PlannerSettings:
     """Planner settings from a TOML file (default: the packaged ``configs/planner.toml``)."""
     path = Path(path) if path else config.config_dir() / "planner.toml"
@@ -110,7 +130,7 @@ def load(path: str | Path | None = None) -> PlannerSettings:
         us = [_pair(bounds, k, path) for k in _INPUT_KEYS]
         bucket, smoothing, check, solver = doc["bucket"], doc["smoothing"], doc["check"], doc["solver"]
         return PlannerSettings(
-            N=int(doc["horizon"]["N"]), dt=float(doc["horizon"]["dt_s"]),
+            N=_whole(doc["horizon"]["N"], "[horizon] N"), dt=float(doc["horizon"]["dt_s"]),
             x_lower=tuple(lo for lo, _ in xs), x_upper=tuple(hi for _, hi in xs),
             u_lower=tuple(lo for lo, _ in us), u_upper=tuple(hi for _, hi in us),
             m_min=float(doc["task"]["m_min_kg"]), x0=tuple(float(v) for v in doc["task"]["x0"]),
@@ -118,7 +138,7 @@ def load(path: str | Path | None = None) -> PlannerSettings:
             bucket=BucketModel(Theta=float(bucket["Theta_rad"]), r=float(bucket["r_m"]), F_B=float(bucket["F_B_N"]),
                                rho0=float(bucket["rho0_rad"]), blade_length=float(bucket["blade_length_m"]),
                                depth_eps=float(smoothing["depth_eps_m"])),
-            solver=str(solver["name"]), max_iter=int(solver["max_iter"]), tol=float(solver["tol"]),
+            solver=str(solver["name"]), max_iter=_whole(solver["max_iter"], "[solver] max_iter"), tol=float(solver["tol"]),
             check=CheckTolerances(bound=float(check["bound_tol"]), dynamics=float(check["dynamics_tol"]),
                                   exit=float(check["exit_tol_m"]), payload=float(check["payload_tol_kg"])),
         )
