@@ -129,6 +129,52 @@ def test_a_failing_baseline_conversion_keeps_the_previous_plan_and_counts_it(mon
     assert run["loop"]["counters"]["worker_failed"] == 1
 
 
+TRUTH_SAND = (config.config_dir() / "soils" / "truth" / "sand.toml").read_text()
+
+
+def test_a_soil_file_is_a_truth_soil_and_a_copy_of_a_shipped_one_runs_as_its_name(tmp_path):
+    """``demo --soil FILE``: FILE is the simulator's truth soil; its ``name = "sand"`` starts the controller from
+    configs/soils/sand.toml, in the file's environment: the same digs as ``--soil sand``."""
+    copy = tmp_path / "my-sand.toml"
+    copy.write_text(TRUTH_SAND)
+    by_file, by_name = (demo.run(digs=1, soil=soil) for soil in (str(copy), "sand"))
+    assert (by_file["soil"], by_file["nominal"]) == (str(copy), "sand") and by_name["nominal"] == "sand"
+    assert by_file["digs"][0]["theta"] is not None
+    for key in ("theta", "payload_kg", "energy_J", "nrmse_F_T", "nrmse_F_N"):
+        assert by_file["digs"][0][key] == by_name["digs"][0][key], key
+
+
+def test_a_truth_soil_file_of_no_shipped_name_starts_from_the_papers_soil_on_its_own_pile(tmp_path):
+    path = tmp_path / "quarry.toml"
+    path.write_text(TRUTH_SAND.replace('name = "sand"', 'name = "quarry"').replace("alpha_rad = 0.785", "alpha_rad = 0.6"))
+    rig = demo.VirtualRig(str(path), seed=1)
+    try:
+        assert rig.loop.soil == SOIL  # configs/soils/paper.toml
+        assert rig.loop.env.alpha == 0.6 and rig.plant.soil.env.alpha == 0.6 and rig.plant.soil.name == "quarry"
+    finally:
+        rig.close()
+    assert demo.demo_soil(str(path)).nominal_from == "paper"
+
+
+def test_the_table_says_what_it_shows_and_marks_values_on_their_identification_bound():
+    from wlctl.soil.params import BOUNDS
+
+    row = {"index": 1, "plan": "worker:1", "theta": {"k_phi": 2e5, "n": BOUNDS["n"][1], "delta": BOUNDS["delta"][0],
+                                                    "C": 700.0},
+           "nrmse_F_T": 0.2, "nrmse_F_N": 0.3, "payload_kg": 190.0, "energy_per_kg": 36.0, "identify_s": 1.0,
+           "plan_s": 0.1}
+    lines = demo.format_table({"digs": [row], "loop": {}, "soil": "sand", "nominal": "sand"}).splitlines()
+    header, cells = lines[0].split(), lines[1].split()
+    assert header[:6] == ["dig", "plan", "k_phi", "n", "delta", "C"]
+    assert cells[2:6] == ["2e+05", "1.500*", "0.000*", "700.0"]  # n and delta on a bound, k_phi and C inside
+    legend = lines[2]
+    assert "k_phi [N/m^(n+2)], n [-], delta [rad], C [Pa]: the soil the worker identified from the dig" in legend
+    assert "* = on its identification bound (k_phi [0, 5e+06], n [0.1, 1.5], delta [0, 0.785], C [0, 2500])" in legend
+    assert "plan: the plan the dig was dug on (template: the start template; worker:J: the plan made after dig J)" \
+        in legend
+    assert lines[3].startswith("truth soil sand, first estimate configs/soils/sand.toml;")
+
+
 class _Tty(io.StringIO):
     def isatty(self):
         return True

@@ -1,7 +1,12 @@
 """Closed-loop demo: the simulated loader and the control loop on one in-process virtual bus, in virtual time.
 
-    wlctl demo [--digs N] [--soil sand] [--path optimal|bezier|linear|stepwise] [--seed S] [--json OUT.json]
-               [--run-dir DIR]
+    wlctl demo [--digs N] [--soil gravel|sand|dirt|TRUTH.toml] [--path optimal|bezier|linear|stepwise] [--seed S]
+               [--json OUT.json] [--run-dir DIR]
+
+``--soil`` (:func:`demo_soil`): a name sets the simulator's truth soil ``configs/soils/truth/NAME.toml`` and the
+controller's first estimate ``configs/soils/NAME.toml``; a file is a truth soil file (the keys of
+``configs/soils/truth/*.toml``), the controller starting from the shipped soil of the file's ``name``, else the
+paper's, on the file's pile (its ``[environment]``).
 
 Each step runs ``node.tick()`` then ``loop.cycle()`` on one :class:`~wlctl.timing.VirtualClock`;
 the planning worker runs in its own process in wall time, so after each dig, back in IDLE, the demo
@@ -27,6 +32,7 @@ import logging
 import math
 import time
 import uuid
+from dataclasses import dataclass
 from typing import TextIO
 
 import numpy as np
@@ -37,6 +43,9 @@ from ..machine.model import load_loader
 from ..planning import settings as planner_settings
 from ..sim.node import LoaderNode, node_settings
 from ..sim.plant import SimulatedLoader, load_settings
+from ..sim.truth_soil import TruthSoil, load_truth_soil, truth_soil_path
+from ..soil.identify import at_bound
+from ..soil.params import BOUNDS, UNITS, Environment, SoilParams
 from ..timing import VirtualClock
 from .loop import ControlLoop
 from .recorder import Recorder, last_soil_estimate
@@ -45,23 +54,61 @@ from .states import State
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class DemoSoil:
+    """What the demo's ``soil`` sets up (:func:`demo_soil`): the simulator's truth soil, and the controller's first
+    estimate (``nominal``, from the controller soil file ``nominal_from``) and environment (w, b, α)."""
+
+    label: str  # the name or path given
+    truth: TruthSoil
+    nominal: SoilParams
+    env: Environment
+    nominal_from: str
+
+
+def demo_soil(soil: "str | DemoSoil") -> DemoSoil:
+    """The demo's soil from a name or a path (a :class:`DemoSoil` is returned as it is).
+
+    * a name (gravel, sand, dirt): the truth soil ``configs/soils/truth/NAME.toml``, the controller starting from
+      ``configs/soils/NAME.toml`` (its θ and environment);
+    * a path: a *truth* soil file (the keys of ``configs/soils/truth/*.toml``); the controller starts from the shipped
+      controller soil named as the file's ``name`` (``name = "sand"``: ``configs/soils/sand.toml``), else from the
+      paper's soil, in the truth file's environment (the pile the simulator builds).  A copy of a shipped truth file
+      therefore runs exactly as its name does.
+
+    :class:`~wlctl.config.ConfigError` names the file and key of a bad soil (a controller soil file is refused with
+    a message saying it is one).
+    """
+    if isinstance(soil, DemoSoil):
+        return soil
+    path = truth_soil_path(soil)
+    truth = load_truth_soil(path)
+    soils = config.config_dir() / "soils"
+    if path == soils / "truth" / f"{soil}.toml":  # a name: its controller soil file
+        nominal, env = config.load_soil(soil)
+        return DemoSoil(str(soil), truth, nominal, env or truth.env, str(soil))
+    named = truth.name if (soils / f"{truth.name}.toml").is_file() else "paper"
+    nominal, _ = config.load_soil(named)
+    return DemoSoil(str(soil), truth, nominal, truth.env, named)
+
+
 class VirtualRig:
     """A LoaderNode and a ControlLoop on a fresh virtual channel, stepped alternately on one VirtualClock."""
 
-    def __init__(self, soil: str = "sand", seed: int = 1, worker=None, digs: int | None = None, estimate=None,
-                 recorder=None):
+    def __init__(self, soil: "str | DemoSoil" = "sand", seed: int = 1, worker=None, digs: int | None = None,
+                 estimate=None, recorder=None):
+        setup = demo_soil(soil)
         channel = f"demo-{uuid.uuid4()}"
         opts = {"preserve_timestamps": True}
         self.clock = VirtualClock()
         model, sim = load_loader(), load_settings()
+        self.plant = SimulatedLoader(model, sim, soil=setup.truth, seed=seed)  # before the buses: it checks the seed
         self.node_bus = open_bus(BusConfig("virtual", channel, options=opts), ["ControlCommand"])
         self.ctl_bus = open_bus(BusConfig("virtual", channel, options=opts), INPUT_MESSAGES)
-        self.plant = SimulatedLoader(model, sim, soil=soil, seed=seed)
         self.node = LoaderNode(self.plant, self.node_bus, Encoder(), Decoder(), self.clock, node_settings(sim))
-        nominal, env = config.load_soil(soil)
-        self.loop = ControlLoop(self.ctl_bus, estimate if estimate is not None else nominal, env, clock=self.clock,
-                                model=model, planner_settings=planner_settings.load(), worker=worker, digs=digs,
-                                recorder=recorder)
+        self.loop = ControlLoop(self.ctl_bus, estimate if estimate is not None else setup.nominal, setup.env,
+                                clock=self.clock, model=model, planner_settings=planner_settings.load(), worker=worker,
+                                digs=digs, recorder=recorder)
         self.cycle_s: list[float] = []  # wall time of each loop.cycle() (s): its compute, virtual time costs none
 
     def step(self, n: int = 1) -> None:
@@ -87,7 +134,8 @@ JSON_DIG_KEYS = ("index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "ener
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
 #: period in s (virtual time: exactly the period); cycle_compute_p99_s the wall time of loop.cycle(), s
 JSON_LOOP_KEYS = ("period_p99_s", "overruns", "cycle_compute_p99_s", *LOOP_COUNTERS)
-KEY_PARAMS = ("k_phi", "n", "delta", "C")
+#: The identified parameters the table shows: name → (column width, number format).
+KEY_PARAMS = {"k_phi": (10, ".4g"), "n": (6, ".3f"), "delta": (6, ".3f"), "C": (8, ".1f")}
 
 
 def metered(rig: VirtualRig, index: int) -> dict:
@@ -163,12 +211,12 @@ def _dug_path(results, source: str | None) -> str | None:
     return next((r.path for r in results if str(r.job_id) == job), None)
 
 
-def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
+def run_once(digs: int, soil: "str | DemoSoil" = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
              run_dir: str | None = None, wait_s: float = 30.0, use_worker: bool = True, progress: Progress | None = None,
              label: str = "") -> dict:
-    """One closed-loop run of ``digs`` digs from soil ``estimate`` (None: the nominal of ``soil``), the worker's jobs
-    returning ``worker_path`` ("optimal" or a comparison path).  ``{"digs": [row, ...], "loop": {...}}`` (rows: the
-    module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines."""
+    """One closed-loop run of ``digs`` digs in ``soil`` (:func:`demo_soil`) from soil ``estimate`` (None: its
+    nominal), the worker's jobs returning ``worker_path`` ("optimal" or a comparison path).  ``{"digs": [row, ...],
+    "loop": {...}}`` (rows: the module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines."""
     worker = recorder = None
     try:
         if run_dir:
@@ -176,7 +224,7 @@ def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str =
         if use_worker:
             from .worker import PlanningWorker, WorkerConfig
 
-            _, env = config.load_soil(soil)
+            env = demo_soil(soil).env
             worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path)).start()
             if not worker.wait_ready(60.0):  # the loop runs on (template plan, refusals counted); say why
                 log.warning("planning worker not ready after 60 s: %s", worker.last_error)
@@ -233,11 +281,12 @@ def run_once(digs: int, soil: str = "sand", seed: int = 1, *, worker_path: str =
     return out
 
 
-def run(digs: int = 5, soil: str = "sand", seed: int = 1, wait_s: float = 30.0, use_worker: bool = True,
+def run(digs: int = 5, soil: "str | DemoSoil" = "sand", seed: int = 1, wait_s: float = 30.0, use_worker: bool = True,
         run_dir: str | None = None, path: str = "optimal", progress: TextIO | None = None) -> dict:
     """Run ``digs`` digs (and, for a baseline ``path``, the baseline run: module docstring).
 
-    Returns :func:`run_once`'s ``{"digs", "loop"}`` of the optimal run with ``soil``, ``seed``, ``path``,
+    Returns :func:`run_once`'s ``{"digs", "loop"}`` of the optimal run with ``soil`` (as given: a name or a truth
+    soil file, :func:`demo_soil`), ``nominal`` (the controller soil the first estimate came from), ``seed``, ``path``,
     ``start_estimate``, ``wall_s`` (s) and, for a baseline, ``"baseline": {"path": comparison path name, "digs",
     "loop"}``.  ``progress``: a stream for the progress bar (None: quiet).
     """
@@ -245,13 +294,14 @@ def run(digs: int = 5, soil: str = "sand", seed: int = 1, wait_s: float = 30.0, 
         raise ValueError(f"path {path!r}: choose from {', '.join(PATHS)}")
     if path != "optimal" and not use_worker:
         raise ValueError(f"path {path!r}: a baseline is made by the worker")
+    setup = demo_soil(soil)  # a bad soil fails here, before anything starts
     t_wall = time.monotonic()
     estimate = last_soil_estimate(run_dir) if run_dir else None  # before the run records its own digs
     bar = Progress(progress, digs * (1 if path == "optimal" else 2))
-    common = {"soil": soil, "seed": seed, "estimate": estimate, "wait_s": wait_s, "use_worker": use_worker,
+    common = {"soil": setup, "seed": seed, "estimate": estimate, "wait_s": wait_s, "use_worker": use_worker,
               "progress": bar}
-    out = {"soil": soil, "seed": seed, "path": path, "start_estimate": "run-dir" if estimate is not None else "nominal",
-           **run_once(digs, run_dir=run_dir, **common)}
+    out = {"soil": setup.label, "nominal": setup.nominal_from, "seed": seed, "path": path,
+           "start_estimate": "run-dir" if estimate is not None else "nominal", **run_once(digs, run_dir=run_dir, **common)}
     if path != "optimal":
         name = BASELINES[path]
         out["baseline"] = {"path": name, **run_once(digs, worker_path=name, label=f"baseline {name}: ", **common)}
@@ -261,14 +311,14 @@ def run(digs: int = 5, soil: str = "sand", seed: int = 1, wait_s: float = 30.0, 
 
 def json_doc(out: dict) -> dict:
     """The ``wlctl demo --json`` document of :func:`run`'s result: ``{"digs": [{JSON_DIG_KEYS}], "loop":
-    {JSON_LOOP_KEYS}, "soil", "seed", "path", "start_estimate", "wall_s"}`` and, for a baseline path,
+    {JSON_LOOP_KEYS}, "soil", "nominal", "seed", "path", "start_estimate", "wall_s"}`` and, for a baseline path,
     ``"baseline": {"path", "digs", "loop"}`` with the same keys."""
 
     def section(part: dict) -> dict:
         return {"digs": [{k: row.get(k) for k in JSON_DIG_KEYS} for row in part["digs"]],
                 "loop": {k: part["loop"].get(k) for k in JSON_LOOP_KEYS}}
 
-    doc = {**section(out), **{k: out[k] for k in ("soil", "seed", "path", "start_estimate", "wall_s")}}
+    doc = {**section(out), **{k: out[k] for k in ("soil", "nominal", "seed", "path", "start_estimate", "wall_s")}}
     if "baseline" in out:
         doc["baseline"] = {"path": out["baseline"]["path"], **section(out["baseline"])}
     return doc
@@ -282,13 +332,22 @@ def _ratio(baseline, optimal):
     return baseline / optimal if baseline is not None and optimal else None
 
 
+def _param_cell(name: str, value) -> str:
+    """An identified parameter's table cell, marked ``*`` if it sits on its identification bound."""
+    width, fmt = KEY_PARAMS[name]
+    if value is None:
+        return f"{'-':>{width}}"
+    return f"{format(value, fmt):>{width - 1}}{'*' if at_bound(value, BOUNDS[name]) else ' '}"
+
+
 def format_table(out: dict) -> str:
     """The per-dig table of :func:`run`'s result (soil estimate identified from each dig; with a baseline run its
     plan, J/kg and the ratio baseline/optimal J/kg of the same dig: every worker plan of the baseline run is on
     the baseline path, so a plan from an older job means a kept plan, as in the ``plan`` column)."""
     base = {r["index"]: r for r in out.get("baseline", {}).get("digs", [])}
     extra = f" {'base plan':>9} {'base J/kg':>9} {'ratio':>6}" if "baseline" in out else ""
-    lines = [f"{'dig':>3} {'plan':>9} {'k_phi':>10} {'n':>6} {'delta':>6} {'C [Pa]':>8} {'nRMSE F_T':>9} {'F_N':>6} "
+    params = " ".join(f"{name:>{width}}" for name, (width, _) in KEY_PARAMS.items())
+    lines = [f"{'dig':>3} {'plan':>9} {params} {'nRMSE F_T':>9} {'F_N':>6} "
              f"{'payload kg':>10} {'J/kg':>7}{extra} {'ident s':>7} {'plan s':>6}"]
     for r in out["digs"]:
         th = r["theta"] or {}
@@ -296,15 +355,22 @@ def format_table(out: dict) -> str:
             b = base.get(r["index"], {})
             extra = (f" {str(b.get('plan') or '-'):>9} {_num(b.get('energy_per_kg'), '9.2f')} "
                      f"{_num(_ratio(b.get('energy_per_kg'), r['energy_per_kg']), '6.3f')}")
-        lines.append(f"{r['index']:>3} {str(r.get('plan') or '-'):>9} {_num(th.get('k_phi'), '10.4g')} "
-                     f"{_num(th.get('n'), '6.3f')} {_num(th.get('delta'), '6.3f')} {_num(th.get('C'), '8.1f')} "
+        params = " ".join(_param_cell(name, th.get(name)) for name in KEY_PARAMS)
+        lines.append(f"{r['index']:>3} {str(r.get('plan') or '-'):>9} {params} "
                      f"{_num(r['nrmse_F_T'], '9.3f')} {_num(r['nrmse_F_N'], '6.3f')} {_num(r['payload_kg'], '10.1f')} "
                      f"{_num(r['energy_per_kg'], '7.2f')}{extra} {_num(r['identify_s'], '7.3f')} "
                      f"{_num(r['plan_s'], '6.3f')}")
     loop = out["loop"]
     compute = loop.get("cycle_compute_p99_s")
-    lines.append(f"soil estimate: identified from each dig; nRMSE: forces predicted before the dig vs measured; "
-                 f"loop: period p99 {_num(loop.get('period_p99_s'), '.4f')} s, overruns {loop.get('overruns')} "
+    bounds = ", ".join(f"{name} [{BOUNDS[name][0]:g}, {BOUNDS[name][1]:g}]" for name in KEY_PARAMS)
+    units = ", ".join(f"{name} [{UNITS[name]}]" for name in KEY_PARAMS)
+    lines.append(f"{units}: the soil the worker identified from the dig; * = on its "
+                 f"identification bound ({bounds}). plan: the plan the dig was dug on (template: the start template; "
+                 f"worker:J: the plan made after dig J). nRMSE: the forces the estimate before the dig predicted vs "
+                 f"measured. payload, J/kg: the simulator's metering. ident s, plan s: the worker's times (wall).")
+    first = ("the run directory's last estimate" if out.get("start_estimate") == "run-dir"
+             else f"configs/soils/{out.get('nominal')}.toml")
+    lines.append(f"truth soil {out.get('soil')}, first estimate {first}; loop: period p99 {_num(loop.get('period_p99_s'), '.4f')} s, overruns {loop.get('overruns')} "
                  f"(virtual time), cycle compute p99 {_num(compute and 1e3 * compute, '.2f')} ms (wall); "
                  f"wall {out.get('wall_s', 0.0):.1f} s")
     if "baseline" in out:
