@@ -1,19 +1,29 @@
-"""``wlctl`` command line: identify, predict, sobol, plan, compare, sim, demo, run.
+"""``wlctl`` command line: identify, predict, sobol, plan, compare, sim, demo, run, replay, study.
 
-Exit status: 0 success; 2 bad input (file, option, config or a value the models reject);
-3 the identification did not converge or the planner found no optimal plan.
+Exit status: 0 success; 2 bad input (a file, option, config or value the models reject, or an output that cannot be
+written), with a message naming the file, key or option and what is accepted; 3 the identification did not converge
+or means nothing, the planner found no optimal plan, or a replay could feed no input frame.
+
+Every output a command writes (``--json``, ``--out``, ``--plot``, ``--commands``, ``--run-dir``, ``study --out``) is
+checked before the work starts (:func:`check_output`) and written whole or not at all (:mod:`wlctl.outputs`): on
+exit 2 no output file is written; on exit 3 the JSON holds the result and says why.  Numbers given as options must
+be finite and in range (:func:`number`); the files' values are checked against :mod:`wlctl.soil.ranges`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from . import config
+from . import config, outputs
+from .soil import ranges
 from .soil import record as record_io
 from .soil.beta import DEFAULT_RULE, RULES
 from .soil.identify import IdentifyOptions, identify, predict
@@ -27,8 +37,126 @@ class UsageError(Exception):
     """Bad command-line input: reported on stderr with exit status 2."""
 
 
-def _write_json(path: str, payload: dict) -> None:
-    Path(path).write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+def _json_text(payload: dict) -> str:
+    return json.dumps(payload, indent=2, allow_nan=False) + "\n"
+
+
+def check_output(path: str, option: str, kind: str) -> None:
+    """Raise :class:`UsageError` naming ``option`` unless ``path`` can be written, before any work starts.
+
+    ``kind``: "file" (its directory must exist; not a directory itself), "plot" (a file with a suffix matplotlib
+    writes), "canlog" (a file with a suffix python-can writes) or "dir" (an existing directory, or one that can be
+    created in its nearest existing parent).  The directory that will hold it must take a new file: one is created
+    and removed there, as :func:`wlctl.outputs.atomic` will.  An existing device or pipe (``/dev/null``) must be
+    writable (it is written in place, never opened here).
+    """
+    target = Path(path)
+    if kind == "dir":
+        parent = next(p for p in (target, *target.parents) if p.exists())
+        if not parent.is_dir():
+            raise UsageError(f"{option} {path}: {parent} is a file, not a directory")
+    elif target.exists() and not target.is_file() and not target.is_dir():  # /dev/null, a pipe: written in place
+        if not os.access(target, os.W_OK):
+            raise UsageError(f"{option} {path}: not writable")
+        return
+    else:
+        parent = target.resolve().parent if target.is_symlink() else target.parent
+        if target.is_dir():
+            raise UsageError(f"{option} {path}: is a directory; give a file name")
+        if not parent.is_dir():
+            raise UsageError(f"{option} {path}: no directory {parent}")
+        allowed = _plot_suffixes() if kind == "plot" else _canlog_suffixes() if kind == "canlog" else None
+        suffix = "".join(target.suffixes[-2:]) if target.suffix == ".gz" else target.suffix
+        if allowed is not None and suffix.lower() not in allowed:
+            raise UsageError(f"{option} {path}: unknown format {suffix or '(no suffix)'!r}; "
+                             f"the suffix picks it: {', '.join(sorted(allowed))}")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write in {parent}: {exc.strerror}") from None
+
+
+def _plot_suffixes() -> set[str]:
+    """The file suffixes matplotlib writes (imported only for a --plot: it loads slowly)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return {f".{s}" for s in FigureCanvasBase.get_supported_filetypes()}
+
+
+def _canlog_suffixes() -> set[str]:
+    """The file suffixes python-can writes logs in (gzip-compressed too, except BLF and SQLite)."""
+    from can.io.logger import MESSAGE_WRITERS
+
+    return {*MESSAGE_WRITERS, *(f"{s}.gz" for s in MESSAGE_WRITERS if s not in (".blf", ".db"))}
+
+
+def number(low: float = -math.inf, high: float = math.inf, *, integer: bool = False, low_open: bool = False,
+           high_open: bool = False, unit: str = ""):
+    """An argparse ``type``: a finite number (a whole one if ``integer``) in ``[low, high]`` (ends open as asked).
+
+    The message of a bad value names the accepted range: ``argument --m-min: must be in [0, 10000] kg, got 'nan'``.
+    """
+    if high == math.inf:
+        interval = f"{'>' if low_open else '>='} {low:g}"
+    else:
+        interval = f"in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    interval += f" {unit}" if unit else ""
+
+    def parse(text: str):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {'a whole' if integer else 'a'} number, got {text!r}") from None
+        below = value <= low if low_open else value < low
+        above = value >= high if high_open else value > high
+        if not math.isfinite(value) or below or above:
+            raise argparse.ArgumentTypeError(f"must be {interval}, got {text!r}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def _read_json(path: str, what: str) -> dict:
+    """The JSON object in ``path``; :class:`UsageError` naming the file (and ``what`` it should be) otherwise.
+    NaN and Infinity are not JSON numbers and are refused."""
+
+    def refuse(constant: str):
+        raise ValueError(f"{constant} is not a JSON number")
+
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"), parse_constant=refuse)
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text (byte {exc.start}: {exc.reason}); expected {what}") from None
+    except ValueError as exc:
+        raise UsageError(f"{path}: not valid JSON ({exc}); expected {what}") from None
+    if not isinstance(doc, dict):
+        raise UsageError(f"{path}: expected {what}, got a JSON {type(doc).__name__}")
+    return doc
+
+
+def _field(doc: dict, key: str, path: str, what: str):
+    """``doc[key]``, ``key`` dotted for nested objects ("environment.b"); :class:`UsageError` naming the file and the
+    key if it is missing."""
+    value = doc
+    for part in key.split("."):
+        if not isinstance(value, dict) or part not in value:
+            raise UsageError(f"{path}: no {key!r}; not {what}")
+        value = value[part]
+    return value
+
+
+def _soil_of(values, path: str, where: str, what: str) -> SoilParams:
+    """θ from the JSON object ``values`` (``where`` in ``path``), every parameter within its physical range."""
+    if not isinstance(values, dict):
+        raise UsageError(f"{path}: {where} must be an object of the soil parameters {', '.join(PARAM_NAMES)}")
+    missing = [name for name in PARAM_NAMES if name not in values]
+    if missing:
+        raise UsageError(f"{path}: {where} is missing {', '.join(missing)}; not {what}")
+    return SoilParams(**{name: ranges.check(name, values[name], f"{path}: {where}.{name}") for name in PARAM_NAMES})
 
 
 def _rom(text: str | None) -> tuple[str, ...]:
@@ -46,24 +174,25 @@ def _soil_and_env(name: str) -> tuple[SoilParams, Environment]:
     return soil, env if env is not None else config.default_environment()
 
 
+IDENTIFY_RESULT = "an identification result (wlctl identify --json)"
+
+
 def _load_params(path: str) -> tuple[SoilParams, str, Environment | None]:
     """θ (and rule, environment if recorded) from an identify JSON or a soil TOML."""
     if path.endswith(".toml"):
         soil, env = config.load_soil(path)
         return soil, DEFAULT_RULE, env
-    try:
-        doc = json.loads(Path(path).read_text())
-        theta = doc["theta"]
-        soil = SoilParams(**{name: float(theta[name]) for name in PARAM_NAMES})
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
-    except (ValueError, KeyError, TypeError) as exc:
-        raise UsageError(f"{path}: not an identification result with a complete 'theta': {exc}") from None
-    env_doc = doc.get("environment")
+    doc = _read_json(path, IDENTIFY_RESULT)
+    soil = _soil_of(_field(doc, "theta", path, IDENTIFY_RESULT), path, "theta", IDENTIFY_RESULT)
+    rule = doc.get("rule", DEFAULT_RULE)
+    if rule not in RULES:
+        raise UsageError(f"{path}: rule {rule!r} is not a beta rule; choose from {', '.join(RULES)}")
     env = None
-    if env_doc:
-        env = Environment(w=float(env_doc["w"]), b=float(env_doc["b"]), alpha=config.default_environment().alpha)
-    return soil, doc.get("rule", DEFAULT_RULE), env
+    if doc.get("environment") is not None:
+        w, b = (ranges.check(k, _field(doc, f"environment.{k}", path, IDENTIFY_RESULT), f"{path}: environment.{k}")
+                for k in ("w", "b"))
+        env = Environment(w=w, b=b, alpha=config.default_environment().alpha)
+    return soil, rule, env
 
 
 def cmd_identify(args) -> int:
@@ -74,9 +203,14 @@ def cmd_identify(args) -> int:
     options = IdentifyOptions(rule=args.beta_rule, fixed=_rom(args.rom), starts=args.starts, seed=args.seed,
                               refine=not args.no_refine)
     result = identify(rec, env.w, env.b, nominal, options)
-    _write_json(args.json, result.as_json())
+    outputs.write_text(args.json, _json_text(result.as_json()))
     print(format_identification(result))
-    return 0 if result.success else EXIT_FAILED
+    if result.success:
+        return 0
+    why = "; ".join(result.fit_problems) or "a stage did not converge: " + ", ".join(
+        f"stage {s.stage}: {s.status}" for s in result.stages if not s.success)
+    print(f"wlctl identify: no usable soil estimate from {args.dig}: {why}", file=sys.stderr)
+    return EXIT_FAILED
 
 
 def format_identification(result) -> str:
@@ -93,6 +227,7 @@ def format_identification(result) -> str:
         lines.append(f"{s.stage:>5} {s.wall_s:8.3f} {s.rmse_F_T:12.4g} {s.rmse_F_N:12.4g}  {s.success}")
     lines.append(f"nrmse F_T {result.nrmse['F_T']:.4f}  F_N {result.nrmse['F_N']:.4f}  total {result.wall_s:.3f} s")
     lines += [f"note: {n}" for n in result.notes]
+    lines += [f"meaningless fit: {n}" for n in result.fit_problems]
     return "\n".join(lines)
 
 
@@ -103,7 +238,7 @@ def cmd_predict(args) -> int:
         env = config.default_environment()
     f_t, f_n = predict(rec, soil, env.w, env.b, rule)
     rows = ["t,F_T,F_N"] + [f"{t!r},{a!r},{b!r}" for t, a, b in zip(rec.t.tolist(), f_t.tolist(), f_n.tolist())]
-    Path(args.out).write_text("\n".join(rows) + "\n")
+    outputs.write_text(args.out, "\n".join(rows) + "\n")
     rmse_t = float(np.sqrt(np.mean((f_t - rec.F_T) ** 2)))
     rmse_n = float(np.sqrt(np.mean((f_n - rec.F_N) ** 2)))
     print(f"predicted {len(rec)} rows -> {args.out}; RMSE against the record's forces: F_T {rmse_t:.4g} N, F_N {rmse_n:.4g} N")
@@ -116,9 +251,10 @@ def cmd_sobol(args) -> int:
     soil, env = _soil_and_env(args.soil)
     rec = record_io.read(args.dig) if args.dig else synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, rule=args.beta_rule)
     result = sensitivity.sobol_indices(rec, env.w, env.b, n_base=args.samples, seed=args.seed, rule=args.beta_rule)
-    _write_json(args.json, result.as_json())
-    if args.plot:
-        sensitivity.plot_sobol(result, args.plot)
+    with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:
+        out_json.write_text(_json_text(result.as_json()))
+        if out_plot:
+            sensitivity.plot_sobol(result, out_plot)
     print(sensitivity.format_ranking(result))
     return 0
 
@@ -144,9 +280,10 @@ def cmd_plan(args) -> int:
     settings = planner_settings.load(args.config)
     planner = Planner(settings, env.w, env.b, args.solver)
     plan = planner.plan(soil.as_dict(), env.alpha, m_min=args.m_min)
-    _write_json(args.json, plan.as_json())
-    if args.plot:
-        plot_plan(plan, args.plot)
+    with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:
+        out_json.write_text(_json_text(plan.as_json()))
+        if out_plot:
+            plot_plan(plan, out_plot)
     e = plan.energy
     print(f"{'optimal' if plan.success else 'FAILED'}: {plan.status}")
     print(f"solver {plan.solver}: build {plan.build_time_s:.3f} s, solve {1e3 * plan.solve_time_s:.1f} ms, "
@@ -155,28 +292,48 @@ def cmd_plan(args) -> int:
     return 0 if plan.success else EXIT_FAILED
 
 
+PLAN_DOCUMENT = "a plan (wlctl plan --json)"
+
+
+def _load_plan(path: str):
+    """A plan document (``t``, ``x`` and the ``settings`` it was made with) and the Scenario recorded in it."""
+    from .planning.settings import STATE_NAMES
+    from .planning.trajectory import Scenario
+
+    doc = _read_json(path, PLAN_DOCUMENT)
+    try:
+        t = np.asarray(_field(doc, "t", path, PLAN_DOCUMENT), dtype=float)
+        x = np.asarray(_field(doc, "x", path, PLAN_DOCUMENT), dtype=float)
+    except (TypeError, ValueError):
+        raise UsageError(f"{path}: t and x must be arrays of numbers; not {PLAN_DOCUMENT}") from None
+    if t.ndim != 1 or t.size < 2 or x.shape != (t.size, len(STATE_NAMES)):
+        raise UsageError(f"{path}: t must have N+1 >= 2 times and x N+1 rows of the {len(STATE_NAMES)} states "
+                         f"{', '.join(STATE_NAMES)}; got t {t.shape}, x {x.shape}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x)) and np.all(np.diff(t) > 0)):
+        raise UsageError(f"{path}: t and x must be finite and t increasing")
+    soil = _soil_of(_field(doc, "settings.soil", path, PLAN_DOCUMENT), path, "settings.soil", PLAN_DOCUMENT)
+    w, b, alpha = (ranges.check(k, _field(doc, f"settings.{k}", path, PLAN_DOCUMENT), f"{path}: settings.{k}")
+                   for k in ("w", "b", "alpha"))
+    return doc, Scenario(soil.as_dict(), w, b, alpha)
+
+
 def cmd_compare(args) -> int:
     from .planning import comparison
     from .planning import settings as planner_settings
     from .planning.trajectory import Scenario
 
-    try:
-        plan_doc = json.loads(Path(args.plan).read_text())
-        recorded = plan_doc["settings"]
-    except OSError as exc:
-        raise UsageError(f"{args.plan}: cannot read: {exc.strerror}") from None
-    except (ValueError, KeyError) as exc:
-        raise UsageError(f"{args.plan}: not a plan JSON (wlctl plan --json): {exc}") from None
+    plan_doc, recorded = _load_plan(args.plan)
     settings = planner_settings.load(args.config)
     if args.soil:
         soil, env = _soil_and_env(args.soil)
         scenario = Scenario(soil.as_dict(), env.w, env.b, env.alpha)
     else:
-        scenario = Scenario(recorded["soil"], recorded["w"], recorded["b"], recorded["alpha"])
+        scenario = recorded
     doc = comparison.compare_json(plan_doc, scenario, settings)
-    _write_json(args.json, doc)
-    if args.plot:
-        comparison.plot_comparison(doc, args.plot)
+    with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:
+        out_json.write_text(_json_text(doc))
+        if out_plot:
+            comparison.plot_comparison(doc, out_plot)
     print(f"{'path':<20} {'energy [J]':>11} {'payload [kg]':>13} {'J/kg':>8} {'area [m^2]':>11}")
     for row in doc["paths"]:
         per_kg = "n/a" if row["energy_per_kg"] is None else f"{row['energy_per_kg']:.2f}"
@@ -189,8 +346,6 @@ def cmd_compare(args) -> int:
 def cmd_sim(args) -> int:
     from .sim.node import main_sim
 
-    if args.command_timeout is not None and not args.command_timeout > 0:
-        raise UsageError(f"--command-timeout must be > 0 s, got {args.command_timeout}")
     return main_sim(args.interface, args.channel, soil=args.soil, seed=args.seed, duration=args.duration,
                     command_timeout=args.command_timeout)
 
@@ -200,12 +355,11 @@ def cmd_demo(args) -> int:
     with a baseline ``--path`` also the same digs on that comparison path.  Progress on stderr, table on stdout."""
     from .control import demo
 
-    config.load_soil(args.soil)  # a bad --soil is exit 2 before anything starts
     out = demo.run(digs=args.digs, soil=args.soil, seed=args.seed, path=args.path, run_dir=args.run_dir,
-                   progress=sys.stderr)
-    print(demo.format_table(out))
+                   progress=sys.stderr)  # a bad --soil is exit 2 before anything starts
     if args.json:
-        _write_json(args.json, demo.json_doc(out))
+        outputs.write_text(args.json, _json_text(demo.json_doc(out)))
+    print(demo.format_table(out))
     return 0
 
 
@@ -220,8 +374,6 @@ def cmd_run(args) -> int:
     from .control.states import load_loop_settings
     from .timing import MonotonicClock
 
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     soil, env = _soil_and_env(args.soil)
     if args.run_dir:
@@ -259,7 +411,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    """Replay a log (wlctl.control.replay); exit 0 with a summary, 2 on unusable input, 3 if no frame could be fed."""
+    """Replay a log (wlctl.control.replay); exit 0 with a summary, 2 on unusable input, 3 if no frame could be fed.
+    The commands log only with ``--commands``; the summary to ``--json``, else on stdout."""
     from .control import replay
 
     try:
@@ -277,19 +430,25 @@ def cmd_replay(args) -> int:
             worker = PlanningWorker(WorkerConfig.for_environment(env)).start()
             if not worker.wait_ready(60.0):
                 print(f"wlctl replay: planning worker not ready: {worker.last_error}", file=sys.stderr)
-        summary = replay.replay(paths, soil, env, commands_path=args.commands, worker=worker)
+        with outputs.atomic(args.commands) as commands, outputs.atomic(args.json) as out_json:
+            summary = replay.replay(paths, soil, env, commands_path=commands, worker=worker)
+            summary["commands_log"] = args.commands
+            if out_json:
+                replay.write_summary(summary, out_json)
     finally:
         if worker is not None:
             worker.stop()
-    if args.json:
-        replay.write_summary(summary, args.json)
-    else:
+    if not args.json:
         print(json.dumps(summary, indent=1, sort_keys=True, default=str))
-    skipped = summary["log"]["skipped"]
-    if skipped:
-        print(f"wlctl replay: skipped {sum(skipped.values())} frame(s)/line(s): {skipped} (see log.skipped_detail)",
-              file=sys.stderr)
-    return 0 if summary["log"]["inputs_fed"] else EXIT_FAILED
+    log = summary["log"]
+    if log["skipped"]:
+        print(f"wlctl replay: skipped {sum(log['skipped'].values())} frame(s)/line(s): {log['skipped']}: "
+              f"{'; '.join(log['skipped_detail'])}", file=sys.stderr)
+    if not log["inputs_fed"]:
+        print(f"wlctl replay: no input frame could be fed from {', '.join(log['files'])}: {log['frames']} frame(s) "
+              f"read, none a machine frame the controller reads", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
 
 
 def cmd_study(args) -> int:
@@ -309,44 +468,44 @@ def cmd_study(args) -> int:
     return EXIT_FAILED if result["failures"] else 0
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+SEED = number(0, integer=True)
+DURATION = number(0, 1e9, low_open=True, unit="s")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser; each command's ``outputs`` (option dest → kind of :func:`check_output`) are checked by :func:`main`."""
     parser = argparse.ArgumentParser(prog="wlctl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("identify", help="identify the soil from one dig record CSV")
     p.add_argument("dig", help="dig record CSV (t,d,L_t,rho,alpha,W_load,F_T,F_N)")
     p.add_argument("--rom", help=f"comma-separated parameters to fix (subset of {','.join(FIXABLE)})")
-    p.add_argument("--starts", type=_positive_int, default=1, help="initial guesses per stage (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random initial guesses (default 0)")
+    p.add_argument("--starts", type=number(1, 1000, integer=True), default=1,
+                   help="initial guesses per stage, 1-1000 (default 1)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random initial guesses, >= 0 (default 0)")
     p.add_argument("--beta-rule", choices=RULES, default=DEFAULT_RULE)
     p.add_argument("--no-refine", action="store_true", help="skip stage 4 (joint refinement)")
     p.add_argument("--soil", default="paper", help="nominal soil and environment: name or TOML (default paper)")
     p.add_argument("--prior", help="previous identification JSON: its theta is the nominal (fixed values, first guess)")
     p.add_argument("--json", required=True, help="output JSON")
-    p.set_defaults(func=cmd_identify)
+    p.set_defaults(func=cmd_identify, outputs={"json": "file"})
 
     p = sub.add_parser("predict", help="predict the forces of a dig record from identified parameters")
     p.add_argument("dig")
     p.add_argument("--params", required=True, help="identify JSON (or a soil TOML)")
     p.add_argument("--out", required=True, help="output CSV t,F_T,F_N")
-    p.set_defaults(func=cmd_predict)
+    p.set_defaults(func=cmd_predict, outputs={"out": "file"})
 
     p = sub.add_parser("sobol", help="Sobol sensitivity of the mean resultant force to the soil parameters")
-    p.add_argument("--samples", type=_positive_int, default=1024, help="Sobol base sample count N (default 1024)")
+    p.add_argument("--samples", type=number(2, 65536, integer=True), default=1024,
+                   help="Sobol base sample count N, a power of two up to 65536 (default 1024)")
     p.add_argument("--dig", help="reference dig record CSV (default: synthetic reference dig in --soil)")
     p.add_argument("--soil", default="paper")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--beta-rule", choices=RULES, default=DEFAULT_RULE)
-    p.add_argument("--plot", help="bar chart PNG (log scale)")
+    p.add_argument("--plot", help="bar chart (log scale); the suffix picks the format (.png, .pdf, .svg, ...)")
     p.add_argument("--json", required=True)
-    p.set_defaults(func=cmd_sobol)
+    p.set_defaults(func=cmd_sobol, outputs={"json": "file", "plot": "plot"})
 
     p = sub.add_parser("plan", help="plan the energy-optimal bucket path for a soil")
     source = p.add_mutually_exclusive_group()
@@ -354,73 +513,82 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--params", help="identify JSON: plan for the identified soil")
     p.add_argument("--solver", choices=("fatrop", "ipopt"), help="NLP solver (default: configs/planner.toml)")
     p.add_argument("--config", help="planner TOML (default: configs/planner.toml)")
-    p.add_argument("--m-min", type=float, help="minimum payload, kg (default: the config's)")
-    p.add_argument("--alpha", type=float, help="pile slope, rad (default: the soil file's environment)")
-    p.add_argument("--plot", help="four-panel PNG of the plan")
+    p.add_argument("--m-min", type=number(0, 1e4, unit="kg"), help="minimum payload, 0-10000 kg (default: the config's)")
+    p.add_argument("--alpha", type=number(0, math.pi / 2, high_open=True, unit="rad"),
+                   help="pile slope, rad, in [0, pi/2) (default: the soil file's environment)")
+    p.add_argument("--plot", help="four-panel figure of the plan; the suffix picks the format (.png, .pdf, ...)")
     p.add_argument("--json", required=True)
-    p.set_defaults(func=cmd_plan)
+    p.set_defaults(func=cmd_plan, outputs={"json": "file", "plot": "plot"})
 
     p = sub.add_parser("compare", help="energy of a plan and of matched comparison paths under one force model")
     p.add_argument("--plan", required=True, help="plan JSON (wlctl plan --json)")
     p.add_argument("--soil", help="evaluate under this soil (name or TOML; default: the plan's own)")
     p.add_argument("--config", help="planner TOML (default: configs/planner.toml)")
-    p.add_argument("--plot", help="two-panel PNG: paths and J/kg")
+    p.add_argument("--plot", help="two-panel figure: paths and J/kg; the suffix picks the format (.png, .pdf, ...)")
     p.add_argument("--json", required=True)
-    p.set_defaults(func=cmd_compare)
+    p.set_defaults(func=cmd_compare, outputs={"json": "file", "plot": "plot"})
 
     p = sub.add_parser("sim", help="run the simulated loader as a CAN node in real time")
     p.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
-    p.add_argument("--channel", default="vcan0", help="CAN channel (default vcan0)")
-    p.add_argument("--soil", help="truth soil: gravel, sand, dirt or a TOML (default: configs/sim.toml)")
-    p.add_argument("--seed", type=int, help="seed of noise and per-dig variability (default: configs/sim.toml)")
-    p.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
-    p.add_argument("--command-timeout", type=float, metavar="S",
-                   help="the machine ECU's command timeout in s (default: configs/sim.toml, 0.05)")
-    p.set_defaults(func=cmd_sim)
+    p.add_argument("--channel", default="can0", help="CAN channel (default can0, as wlctl run; bench: vcan0)")
+    p.add_argument("--soil", help="truth soil: gravel, sand, dirt or a truth TOML (default: configs/sim.toml)")
+    p.add_argument("--seed", type=SEED, help="seed of noise and per-dig variability, >= 0 (default: configs/sim.toml)")
+    p.add_argument("--duration", type=DURATION, help="seconds to run, > 0 (default: until SIGINT/SIGTERM)")
+    p.add_argument("--command-timeout", type=number(0, 10, low_open=True, unit="s"), metavar="S",
+                   help="the machine ECU's command timeout in s, at most 10 (default: configs/sim.toml, 0.05)")
+    p.set_defaults(func=cmd_sim, outputs={})
 
     p = sub.add_parser("demo", help="the closed loop: simulated loader + controller on a virtual bus, virtual time")
-    p.add_argument("--digs", type=_positive_int, default=5, help="digs to run (default 5)")
-    p.add_argument("--soil", default="sand", help="truth soil and pile: gravel, sand, dirt or a TOML (default sand)")
+    p.add_argument("--digs", type=number(1, 1000, integer=True), default=5, help="digs to run, 1-1000 (default 5)")
+    p.add_argument("--soil", default="sand",
+                   help="gravel, sand or dirt (default sand): the simulator's truth soil configs/soils/truth/NAME.toml, "
+                        "the controller starting from configs/soils/NAME.toml; or a truth soil TOML "
+                        "(as configs/soils/truth/*.toml), the controller starting from the shipped soil of the "
+                        "file's name, else the paper's")
     p.add_argument("--path", choices=("optimal", "bezier", "linear", "stepwise"), default="optimal",
                    help="optimal (default): dig the planner's plans; bezier, linear or stepwise: also run the same digs "
                         "on that comparison path made from each optimal plan, and compare J/kg")
-    p.add_argument("--seed", type=int, default=1, help="seed of the simulator's noise and variability (default 1)")
+    p.add_argument("--seed", type=SEED, default=1, help="seed of the simulator's noise and variability (default 1)")
     p.add_argument("--json", help="per-dig results and loop timing as JSON")
     p.add_argument("--run-dir", help="record the run here (CAN logs, dig CSVs, digs.jsonl); start from its last soil estimate")
-    p.set_defaults(func=cmd_demo)
+    p.set_defaults(func=cmd_demo, outputs={"json": "file", "run_dir": "dir"})
 
     p = sub.add_parser("run", help="run the controller in real time on a CAN bus (until SIGINT/SIGTERM)")
     p.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
     p.add_argument("--channel", default="can0", help="CAN channel (default can0)")
     p.add_argument("--soil", default="sand", help="first soil estimate and pile: name or TOML (default sand)")
-    p.add_argument("--duration", type=float, help="seconds to run (default: until SIGINT/SIGTERM)")
+    p.add_argument("--duration", type=DURATION, help="seconds to run, > 0 (default: until SIGINT/SIGTERM)")
     p.add_argument("--no-worker", action="store_true", help="no dig-to-dig identification and planning")
     p.add_argument("--run-dir", help="record the run here (CAN logs, dig CSVs, digs.jsonl); start from its last soil estimate")
-    p.set_defaults(func=cmd_run)
+    p.set_defaults(func=cmd_run, outputs={"run_dir": "dir"})
 
     p = sub.add_parser("replay", help="feed a recorded CAN log through the controller in virtual time")
     p.add_argument("log", help="a CAN log (candump .log, .asc, .blf, ...) or a run directory of wlctl run/demo --run-dir")
     p.add_argument("--json", help="write the summary here (default: print it)")
-    p.add_argument("--commands", default="replay-commands.log",
-                   help="log of the frames the controller would have sent (format by suffix; default replay-commands.log)")
+    p.add_argument("--commands", help="write the frames the controller would have sent to this CAN log (the suffix "
+                                      "picks the format: .log, .asc, .blf, ...; default: not written)")
     p.add_argument("--soil", help="first soil estimate and pile: name or TOML (default: what a run directory's first "
                                   "dig used, else sand)")
     p.add_argument("--no-worker", action="store_true", help="no identification and planning between digs")
-    p.set_defaults(func=cmd_replay)
+    p.set_defaults(func=cmd_replay, outputs={"json": "file", "commands": "canlog"})
 
     p = sub.add_parser("study", help="reproduce the paper's studies: figures, CSV tables and report.md")
     p.add_argument("name", choices=("sobol", "rom", "planner", "energy", "all"))
     p.add_argument("--out", default="study-results", help="output folder (default study-results)")
     p.add_argument("--quick", action="store_true", help="reduced grids (CI; all --quick in about 2 minutes)")
-    p.add_argument("--workers", type=_positive_int, default=2, help="local dask worker processes (default 2)")
+    p.add_argument("--workers", type=number(1, 256, integer=True), default=2,
+                   help="local dask worker processes, 1-256 (default 2)")
     p.add_argument("--scheduler", help="dask scheduler address (tcp://HOST:8786) instead of local processes")
-    p.set_defaults(func=cmd_study)
+    p.set_defaults(func=cmd_study, outputs={"out": "dir"})
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        for dest, kind in args.outputs.items():
+            if getattr(args, dest) is not None:
+                check_output(getattr(args, dest), f"--{dest.replace('_', '-')}", kind)
         return args.func(args)
     except (record_io.RecordError, config.ConfigError, UsageError, ValueError) as exc:
         print(f"wlctl {args.command}: error: {exc}", file=sys.stderr)

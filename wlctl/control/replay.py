@@ -8,7 +8,10 @@ CAN logs in time order (:func:`~wlctl.control.recorder.can_log_files`).  A candu
 line at a time, each line through python-can's own parser, so one bad line is skipped, reported
 (``unparsable``, line number, the parser's message) and the rest read; a last line without its
 newline is reported as ``truncated``.  Other formats are read until their reader fails
-(``unreadable``: the frame index and the error; the frames before it are kept).  A frame whose
+(``unreadable``: the frame index and the error; the frames before it are kept); a ``.blf`` shorter than
+its header records is reported as ``truncated`` (bytes and frames there against what the header
+says; python-can's reader stops at the cut silently).  An empty file is reported as ``empty``, and
+a file whose suffix names no format python-can reads is refused (``ValueError``).  A frame whose
 timestamp goes back by more than ``REORDER_TOLERANCE_S`` from the newest one of its direction
 read so far is skipped (``out_of_order``): reordered traffic would feed the filters a false
 history.  Received and sent frames are checked apart: a recorded run stamps received frames with
@@ -75,6 +78,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+from can.io.player import MESSAGE_READERS
 
 from ..canbus import INPUT_MESSAGES, Decoder, frame_id, load_database
 from ..soil.params import SoilParams
@@ -126,6 +130,11 @@ def log_paths(source: str | Path) -> list[Path]:
         return files
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such log file or run directory")
+    readable = {*MESSAGE_READERS, *(f"{suffix}.gz" for suffix in MESSAGE_READERS)}
+    suffix = "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix
+    if suffix.lower() not in readable:
+        raise ValueError(f"{path}: not a CAN log python-can reads (the suffix picks the format: "
+                         f"{', '.join(sorted(MESSAGE_READERS))}, also gzipped)")
     return [path]
 
 
@@ -148,13 +157,18 @@ def _read_candump(path: Path, report: LogReport):
 
 
 def _read_other(path: Path, report: LogReport):
-    index = 0
+    count = 0
     try:
         with can.LogReader(path) as reader:
-            for index, msg in enumerate(reader):
+            for count, msg in enumerate(reader, start=1):
                 yield msg
     except Exception as exc:  # noqa: BLE001 - any reader failure: keep what came before, say where it stopped
-        report.skip("unreadable", f"{path.name}: after frame {index}: {type(exc).__name__}: {exc}")
+        report.skip("unreadable", f"{path.name}: after frame {count}: {type(exc).__name__}: {exc}")
+        return
+    size = path.stat().st_size
+    if isinstance(reader, can.BLFReader) and reader.file_size > size:  # python-can stops at the cut without a word
+        report.skip("truncated", f"{path.name}: {size} of the {reader.file_size} bytes its header records; "
+                                 f"{count} of its {reader.object_count} frames read")
 
 
 def recorded_start_estimate(source) -> SoilParams | None:
@@ -174,6 +188,9 @@ def read_log(paths: list[Path]) -> tuple[list[can.Message], LogReport]:
     frames: list[can.Message] = []
     newest = {True: -math.inf, False: -math.inf}  # received (kernel clock), sent (the controller's clock)
     for path in paths:
+        if path.stat().st_size == 0:
+            report.skip("empty", f"{path.name}: 0 bytes")
+            continue
         reader = _read_candump if path.suffix == ".log" else _read_other
         for msg in reader(path, report):
             report.frames += 1

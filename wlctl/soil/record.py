@@ -85,7 +85,8 @@ def parse(text: str, source: str = "<record>") -> DigRecord:
     names = [h.strip() for h in next(csv.reader([header]))]
     missing = [c for c in COLUMNS if c not in names]
     if missing:
-        raise _fail(source, header_line, missing[0], f"missing column(s) {', '.join(missing)} in header")
+        hint = "; it is not comma-separated" if "," not in header and any(c in header for c in ";\t") else ""
+        raise _fail(source, header_line, missing[0], f"missing column(s) {', '.join(missing)} in header{hint}")
     index = {c: names.index(c) for c in COLUMNS}
     rows = lines[1:]
     if len(rows) < MIN_ROWS:
