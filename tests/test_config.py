@@ -1,5 +1,7 @@
 """Soil configs: every shipped soil loads, lies within the identification bounds, and bad files are rejected."""
 
+from pathlib import Path
+
 import pytest
 
 from wlctl import config
@@ -61,3 +63,22 @@ def test_bad_soil_files_are_rejected_with_a_clear_message(tmp_path, edit, messag
 def test_unknown_soil_name_lists_the_known_ones():
     with pytest.raises(config.ConfigError, match="known: .*paper"):
         config.load_soil("moon")
+
+
+@pytest.mark.parametrize("path", sorted((config.config_dir() / "soils" / "truth").glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_truth_soils_load_within_the_physical_ranges(path):
+    from wlctl.sim.truth_soil import load_truth_soil
+
+    truth = load_truth_soil(path)
+    assert truth.name == path.stem and truth.params.gamma > 0
+
+
+def test_the_documented_input_ranges_are_the_ones_checked():
+    """docs/model.md "Input ranges" lists every entry of wlctl.soil.ranges.RANGES with its range and unit."""
+    from wlctl.soil.ranges import RANGES
+
+    text = (Path(__file__).parents[1] / "docs" / "model.md").read_text()
+    section = text.split("## Input ranges", 1)[1].split("\n## ", 1)[0]
+    rows = {cells[0].strip("` "): cells[2].strip() for line in section.splitlines() if line.startswith("| `")
+            for cells in [line.strip("|").split("|")]}
+    assert rows == {name: r.text() for name, r in RANGES.items()}

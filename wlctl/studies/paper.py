@@ -1,4 +1,5 @@
-"""The reference paper's published numbers the studies are set beside (``../shared/paper``, Results)."""
+"""The reference paper's published numbers the studies are set beside (Abdolmohammadi, Mojahed, Ravani, Nazari,
+"Optimal Path Planning for Wheel Loader Automation Enabled by Efficient Soil–Tool Interaction Modeling", Results)."""
 
 #: Sobol total-order ranking of mean F_R (Fig. 3): n, then k_c and k_φ, then C_a > C > γ > δ > φ.
 SOBOL_RANKING: tuple[str, ...] = ("n", "k_c", "k_phi", "C_a", "C", "gamma", "delta", "phi")
