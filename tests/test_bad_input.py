@@ -29,6 +29,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import pytest
 
 from wlctl import cli, config
@@ -159,6 +160,11 @@ def _build(d: Path) -> None:
     (d / "trunc.blf").write_bytes(blf[: len(blf) // 3])
     (d / "head.blf").write_bytes(blf[:200])  # the file header and the start of the first container: no frame
     (d / "junk.blf").write_bytes(b"\x00garbage" * 100)
+    with can.LogReader(DATA / "sand-1dig.log") as reader, can.Logger(str(d / "whole.asc")) as writer:
+        for msg in reader:
+            writer.on_message_received(msg)
+    asc = (d / "whole.asc").read_bytes()
+    (d / "trunc.asc").write_bytes(asc[: len(asc) // 2])
     (d / "zero.log").write_text("")
     (d / "garbled.log").write_text("not a candump line\nnor this one\n")
     (d / "frames.txt").write_text((DATA / "sand-1dig.log").read_text()[:2000])
@@ -488,6 +494,9 @@ REPLAY = [
      ("r.json",)),
     ("replay {in}/head.blf --no-worker --json r.json", 3, ("head.blf: 200 of the 165398 bytes", "no input frame"),
      ("r.json",)),
+    ("replay {in}/trunc.asc --no-worker --json r.json", 0, ("truncated", "trunc.asc: no 'End TriggerBlock' at its end"),
+     ("r.json",)),
+    ("replay {in}/whole.asc --no-worker --json r.json", 0, (), ("r.json",)),
     ("replay {in}/junk.blf --no-worker --json r.json", 3, ("unreadable", "junk.blf", "no input frame"), ("r.json",)),
     ("replay {in}/garbled.log --no-worker --json r.json", 3, ("unparsable", "garbled.log:1", "no input frame"),
      ("r.json",)),
@@ -507,9 +516,11 @@ def test_replay_says_what_it_could_not_read(server, inputs, tmp_path, row):
         summary = json.loads((tmp_path / "cwd" / "r.json").read_text())
         assert bool(summary["log"]["inputs_fed"]) == (row.code == 0)
         assert summary["commands_log"] == ("c.log" if "c.log" in row.left else None)
-    if "trunc.blf" in row.args:
+    if "trunc." in row.args or "whole." in row.args:
         summary = json.loads((tmp_path / "cwd" / "r.json").read_text())
-        assert summary["log"]["skipped"] == {"truncated": 1} and summary["digs_found"] >= 1
+        assert summary["log"]["skipped"] == ({"truncated": 1} if "trunc." in row.args else {})
+    if "trunc.blf" in row.args or "whole.asc" in row.args:  # the frames before the cut are replayed
+        assert summary["digs_found"] == 1  # trunc.blf: the first of the sample's two digs; whole.asc: the sand dig
 
 
 # --------------------------------------------------------------------------- the small ones

@@ -9,8 +9,8 @@ line at a time, each line through python-can's own parser, so one bad line is sk
 (``unparsable``, line number, the parser's message) and the rest read; a last line without its
 newline is reported as ``truncated``.  Other formats are read until their reader fails
 (``unreadable``: the frame index and the error; the frames before it are kept); a ``.blf`` shorter than
-its header records is reported as ``truncated`` (bytes and frames there against what the header
-says; python-can's reader stops at the cut silently).  An empty file is reported as ``empty``, and
+its header records, and an ``.asc`` without its closing ``End TriggerBlock``, are reported as
+``truncated`` (python-can's readers stop at the cut silently).  An empty file is reported as ``empty``, and
 a file whose suffix names no format python-can reads is refused (``ValueError``).  A frame whose
 timestamp goes back by more than ``REORDER_TOLERANCE_S`` from the newest one of its direction
 read so far is skipped (``out_of_order``): reordered traffic would feed the filters a false
@@ -165,10 +165,23 @@ def _read_other(path: Path, report: LogReport):
     except Exception as exc:  # noqa: BLE001 - any reader failure: keep what came before, say where it stopped
         report.skip("unreadable", f"{path.name}: after frame {count}: {type(exc).__name__}: {exc}")
         return
-    size = path.stat().st_size
-    if isinstance(reader, can.BLFReader) and reader.file_size > size:  # python-can stops at the cut without a word
-        report.skip("truncated", f"{path.name}: {size} of the {reader.file_size} bytes its header records; "
-                                 f"{count} of its {reader.object_count} frames read")
+    cut = _truncation(path, reader, count)
+    if cut is not None:
+        report.skip("truncated", f"{path.name}: {cut}")
+
+
+def _truncation(path: Path, reader, count: int) -> str | None:
+    """How a log that python-can read to its end without complaint is cut short, or None (python-can's readers stop
+    at the cut silently): a ``.blf`` shorter than its header records, an ``.asc`` without its closing line."""
+    size, suffix = path.stat().st_size, path.suffix.lower()  # not for a gzipped log: size is the compressed one
+    if suffix == ".blf" and reader.file_size > size:
+        return f"{size} of the {reader.file_size} bytes its header records; {count} of its {reader.object_count} frames read"
+    if suffix == ".asc":
+        with open(path, "rb") as fh:
+            fh.seek(max(size - 64, 0))
+            if not fh.read().rstrip().endswith(b"End TriggerBlock"):
+                return f"no 'End TriggerBlock' at its end ({count} frames read; the last line may be cut)"
+    return None
 
 
 def recorded_start_estimate(source) -> SoilParams | None:
