@@ -753,7 +753,9 @@ def test_wlctl_run_subcommand_runs_for_a_duration_and_exits_zero(capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["stop_reason"] == "duration" and summary["loop"]["cycles"] >= 15
     assert summary["state"] == "IDLE" and summary["worker"] is not None  # no machine on the bus: nothing moves
-    assert cli.main(["run", "--interface", "virtual", "--channel", "x", "--duration", "-1"]) == cli.EXIT_INPUT
+    with pytest.raises(SystemExit) as bad:  # an option out of range is argparse's usage error
+        cli.main(["run", "--interface", "virtual", "--channel", "x", "--duration", "-1"])
+    assert bad.value.code == cli.EXIT_INPUT and "--duration: must be in (0, 1e+09] s" in capsys.readouterr().err
 
 
 def test_wlctl_run_restarted_on_a_run_dir_resumes_its_soil_estimate_and_dig_numbering(tmp_path, capsys, monkeypatch):
