@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
-import shutil
 import stat
 import subprocess
 import sys
@@ -582,4 +581,3 @@ def test_the_rows_run_as_the_real_command(server, inputs, tmp_path, row):
                           timeout=HANG_GUARD_S)
     assert real.returncode == row.code and real.stderr == forked
     assert sorted(p.name for p in workdir.iterdir()) == sorted(row.left)
-    shutil.rmtree(workdir)
