@@ -1,5 +1,7 @@
 """Soil configs: every shipped soil loads, lies within the identification bounds, and bad files are rejected."""
 
+from pathlib import Path
+
 import pytest
 
 from wlctl import config
@@ -42,8 +44,14 @@ PAPER_TEXT = (config.config_dir() / "soils" / "paper.toml").read_text()
     (lambda t: t.replace("C_Pa = 518.0\n", ""), "missing C_Pa"),
     (lambda t: t.replace("n = 0.94", "n = 0.94\nk_c_kN = 1.93"), "unknown key"),
     (lambda t: t.replace("phi_rad = 0.075", 'phi_rad = "0.075"'), "must be a number"),
-    (lambda t: t.replace("C_Pa = 518.0", "C_Pa = -1.0"), ">= 0"),
+    (lambda t: t.replace("C_Pa = 518.0", "C_Pa = -1.0"), r"\[soil\] C_Pa must lie in \[0, 1e\+06\] Pa, got -1.0"),
     (lambda t: t.replace("C_Pa = 518.0", "C_Pa = nan"), "finite"),
+    (lambda t: t.replace("phi_rad = 0.075", "phi_rad = 31"), r"phi_rad must lie in \[0, 1\] rad, got 31 \(an angle in degrees"),
+    (lambda t: t.replace("gamma_kg_per_m3 = 1850.0", "gamma_kg_per_m3 = 1.6e9"), r"gamma_kg_per_m3 must lie in \[50, 6000\]"),
+    (lambda t: t.replace("w_m = 1.69", "w_m = 1690"), r"\[environment\] w_m must lie in \[0.1, 10\] m, got 1690"),
+    (lambda t: t.replace("b_m = 0.03", "b_m = 30"), r"\[environment\] b_m must lie in \[0.001, 0.2\] m"),
+    (lambda t: t.replace("alpha_rad = 0.785", "alpha_rad = 45"), r"alpha_rad must lie in \[0, 1.5708\) rad"),
+    (lambda t: t.replace("n = 0.94", "n = true"), "must be a number, got True"),
     (lambda t: t.replace("[soil]", "[soil"), "invalid TOML"),
     (lambda t: t.replace("[soil]", "[ground]"), r"missing \[soil\]"),
 ])
@@ -55,3 +63,22 @@ def test_bad_soil_files_are_rejected_with_a_clear_message(tmp_path, edit, messag
 def test_unknown_soil_name_lists_the_known_ones():
     with pytest.raises(config.ConfigError, match="known: .*paper"):
         config.load_soil("moon")
+
+
+@pytest.mark.parametrize("path", sorted((config.config_dir() / "soils" / "truth").glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_truth_soils_load_within_the_physical_ranges(path):
+    from wlctl.sim.truth_soil import load_truth_soil
+
+    truth = load_truth_soil(path)
+    assert truth.name == path.stem and truth.params.gamma > 0
+
+
+def test_the_documented_input_ranges_are_the_ones_checked():
+    """docs/model.md "Input ranges" lists every entry of wlctl.soil.ranges.RANGES with its range and unit."""
+    from wlctl.soil.ranges import RANGES
+
+    text = (Path(__file__).parents[1] / "docs" / "model.md").read_text()
+    section = text.split("## Input ranges", 1)[1].split("\n## ", 1)[0]
+    rows = {cells[0].strip("` "): cells[2].strip() for line in section.splitlines() if line.startswith("| `")
+            for cells in [line.strip("|").split("|")]}
+    assert rows == {name: r.text() for name, r in RANGES.items()}
