@@ -183,7 +183,7 @@ def inputs(tmp_path_factory):
 def server():
     """The forkserver every row is forked from (wlctl.cli and what its commands import, imported once)."""
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["wlctl.cli", "wlctl.planning.planner", "wlctl.planning.comparison", "wlctl.control.demo",
+    ctx.set_forkserver_preload(["wlctl.cli", "wlctl.planning.planner", "wlctl.planning.comparison", "wlctl.demo",
                                 "wlctl.control.replay", "wlctl.soil.sensitivity", __name__])  # __name__: _invoke
     return ctx
 

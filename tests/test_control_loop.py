@@ -9,76 +9,15 @@ import uuid
 
 import numpy as np
 import pytest
+from rigs import ENV, LOOP, MODEL, PERIOD, PLAN, PLANNER, SIM, SOIL, Rig, assert_within_limits
 
 from wlctl import config
-from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, frame_id, open_bus
+from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, frame_id, open_bus
 from wlctl.control.loop import ControlLoop
-from wlctl.control.plans import template_plan
-from wlctl.control.states import CommandRamp, DigSampler, Fault, LoopSettings, State
-from wlctl.machine import load_loader
-from wlctl.planning import settings as planner_settings
-from wlctl.sim.node import LoaderNode, node_settings
-from wlctl.sim.plant import SimulatedLoader, load_settings
+from wlctl.control.states import CommandRamp, DigSampler, Fault, State
+from wlctl.rig import VIRTUAL_OPTIONS, machine, virtual_channel
+from wlctl.sim.plant import SimulatedLoader
 from wlctl.timing import VirtualClock
-
-MODEL = load_loader()
-SIM = load_settings()
-SOIL, ENV = config.load_soil("sand")
-PLANNER = planner_settings.load()
-PLAN = template_plan(SOIL, ENV, PLANNER)
-LOOP = LoopSettings()
-PERIOD = LOOP.period
-
-
-class DroppingBus:
-    """The node's bus with some outgoing messages dropped (fault injection)."""
-
-    def __init__(self, bus):
-        self._bus = bus
-        self.drop: set[int] = set()
-
-    def send(self, msg, timeout=None):
-        if msg.arbitration_id in self.drop:
-            return None
-        return self._bus.send(msg, timeout)
-
-    def __getattr__(self, name):
-        return getattr(self._bus, name)
-
-
-class Rig:
-    def __init__(self, seed: int = 1, digs=None, soil=SOIL, digs_before: int = 0):
-        self.channel = channel = f"loop-{uuid.uuid4()}"
-        self.clock = VirtualClock()
-        opts = {"preserve_timestamps": True}
-        self.node_bus = open_bus(BusConfig("virtual", channel, options=opts), ["ControlCommand"])
-        self.ctl_bus = open_bus(BusConfig("virtual", channel, options=opts), INPUT_MESSAGES)
-        self.plant = SimulatedLoader(MODEL, SIM, soil="sand", seed=seed)
-        self.node = LoaderNode(self.plant, self.node_bus, Encoder(), Decoder(), self.clock, node_settings(SIM))
-        self.dropper = DroppingBus(self.node_bus)
-        self.node.bus = self.dropper  # the node sends through it (its receive side keeps the raw bus)
-        plan = PLAN if soil is SOIL else template_plan(soil, ENV, PLANNER)
-        self.loop = ControlLoop(self.ctl_bus, soil, ENV, clock=self.clock, model=MODEL, settings=LOOP,
-                                planner_settings=PLANNER, plan=plan, digs=digs, digs_before=digs_before)
-        self.commands: list[tuple[float, tuple, str]] = []
-
-    def step(self, n: int = 1):
-        for _ in range(n):
-            self.node.tick()
-            t = self.clock.now()
-            self.loop.cycle()
-            self.commands.append((t, self.loop.command, self.loop.mode))
-
-    def run_until(self, condition, max_cycles: int):
-        for _ in range(max_cycles):
-            self.step()
-            if condition():
-                return True
-        return False
-
-    def close(self):
-        self.node_bus.shutdown()
-        self.ctl_bus.shutdown()
 
 
 @pytest.fixture
@@ -86,14 +25,6 @@ def rig():
     r = Rig()
     yield r
     r.close()
-
-
-def assert_within_limits(commands):
-    cmd = np.array([c for _, c, _ in commands])
-    limit = np.array(LOOP.command_limit)
-    assert np.all(np.abs(cmd) <= limit + 1e-12)
-    step = np.abs(np.diff(np.vstack([np.zeros(3), cmd]), axis=0))
-    assert np.all(step <= np.array(LOOP.command_ramp) * PERIOD + 1e-12)
 
 
 def test_loop_rearms_the_machine_and_moves_it_under_auto(rig):
@@ -158,8 +89,9 @@ def test_missing_pressures_fault_within_three_periods_and_ramp_to_zero(rig):
 
 def test_inputs_never_seen_fault_after_the_startup_timeout():
     """No machine on the bus at all: the loop does not idle forever, it faults (both inputs missing)."""
-    channel = f"alone-{uuid.uuid4()}"
-    bus = open_bus(BusConfig("virtual", channel), INPUT_MESSAGES)
+    channel = virtual_channel("alone")
+    channel.machine_bus.shutdown()  # nobody there
+    bus = channel.controller_bus
     loop = ControlLoop(bus, SOIL, ENV, clock=VirtualClock(), model=MODEL, settings=LOOP, planner_settings=PLANNER, plan=PLAN)
     try:
         for _ in range(LOOP.startup_timeout_cycles - 1):
@@ -191,7 +123,7 @@ def test_bus_going_down_faults_the_loop_and_it_recovers_after_reopen_and_rearm(m
             return real
         if opened["fail"]:
             raise can.CanOperationError("interface down", error_code=errno.ENETDOWN)
-        return open_bus(BusConfig("virtual", r.channel, options={"preserve_timestamps": True}), INPUT_MESSAGES)
+        return open_bus(BusConfig("virtual", r.channel, options=VIRTUAL_OPTIONS), INPUT_MESSAGES)
 
     sup = BusSupervisor(factory, SupervisorSettings(errors_before_down=3, reopen_backoff=0.5, reopen_backoff_factor=2.0,
                                                     reopen_backoff_max=1.0), clock=r.clock.now)
@@ -541,15 +473,12 @@ class RealtimeRig:
 
         from wlctl.timing import MonotonicClock
 
-        channel = f"rt-{uuid.uuid4()}"
-        opts = {"preserve_timestamps": True}
-        self.node_bus = open_bus(BusConfig("virtual", channel, options=opts), ["ControlCommand"])
-        self.ctl_bus = open_bus(BusConfig("virtual", channel, options=opts), INPUT_MESSAGES)
         import can
 
-        self.listen_bus = can.Bus(interface="virtual", channel=channel, **opts)  # unfiltered: recv(0) sees every frame
         self.plant = SimulatedLoader(MODEL, SIM, soil="sand", seed=1)
-        self.node = LoaderNode(self.plant, self.node_bus, Encoder(), Decoder(), MonotonicClock(), node_settings(SIM))
+        channel, self.node_bus, self.ctl_bus = virtual_channel("rt")
+        self.listen_bus = can.Bus(interface="virtual", channel=channel, **VIRTUAL_OPTIONS)  # unfiltered: sees every frame
+        self.node = machine(self.plant, self.node_bus, MonotonicClock(), SIM)
         self.worker, self.recorder = _FakeWorker(), _FakeRecorder()
         self.loop = ControlLoop(self.ctl_bus, SOIL, ENV, model=MODEL, settings=LOOP, planner_settings=PLANNER,
                                 plan=PLAN, worker=self.worker, recorder=self.recorder)
@@ -810,7 +739,7 @@ def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its
     import can
 
     from wlctl import cli
-    from wlctl.control import demo as demo_mod
+    from wlctl import demo as demo_mod
     from wlctl.control.recorder import can_log_files, last_soil_estimate, read_digs
     from wlctl.soil import record as record_io
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from wlctl import cli, config
-from wlctl.control import demo
+from wlctl import demo
+from wlctl.rig import VirtualRig, soil_setup
 from wlctl.control.worker import PlanningWorker, WorkerConfig, baseline_paths
 from wlctl.planning import comparison
 from wlctl.planning.trajectory import Scenario
@@ -147,13 +148,13 @@ def test_a_soil_file_is_a_truth_soil_and_a_copy_of_a_shipped_one_runs_as_its_nam
 def test_a_truth_soil_file_of_no_shipped_name_starts_from_the_papers_soil_on_its_own_pile(tmp_path):
     path = tmp_path / "quarry.toml"
     path.write_text(TRUTH_SAND.replace('name = "sand"', 'name = "quarry"').replace("alpha_rad = 0.785", "alpha_rad = 0.6"))
-    rig = demo.VirtualRig(str(path), seed=1)
+    rig = VirtualRig(str(path), seed=1)
     try:
-        assert rig.loop.soil == SOIL  # configs/soils/paper.toml
+        assert rig.loop.dig.soil == SOIL  # configs/soils/paper.toml
         assert rig.loop.env.alpha == 0.6 and rig.plant.soil.env.alpha == 0.6 and rig.plant.soil.name == "quarry"
     finally:
         rig.close()
-    assert demo.demo_soil(str(path)).nominal_from == "paper"
+    assert soil_setup(str(path)).nominal_from == "paper"
 
 
 def test_the_table_says_what_it_shows_and_marks_values_on_their_identification_bound():

@@ -1,4 +1,4 @@
-"""Fault reactions of the control loop on the simulated loader, in virtual time (the ``Rig`` of test_control_loop).
+"""Fault reactions of the control loop on the simulated loader, in virtual time (the ``Rig`` of tests/rigs.py).
 
 Every fault has a defined reaction and a counter:
 
@@ -21,7 +21,7 @@ import can
 import numpy as np
 import pytest
 from ruckig import RuckigError
-from test_control_loop import LOOP, PERIOD, PLAN, SOIL, DroppingBus, Rig, assert_within_limits
+from rigs import LOOP, PERIOD, PLAN, SOIL, DroppingBus, Rig, assert_within_limits
 
 from wlctl.canbus import Decoder, frame_id, load_database
 from wlctl.control.states import Fault, State

@@ -1,7 +1,7 @@
 """A controller restarted on its run directory (wlctl.control.rundir): the pile map rebuilt from ``pile.jsonl``, a dig
 in progress at the stop marked lost, and what every ``digs.jsonl`` line promises about its identification.
 
-The closed loop runs in virtual time (demo.VirtualRig: the simulated loader and the loop on one virtual bus), without
+The closed loop runs in virtual time (wlctl.rig.VirtualRig: the simulated loader and the loop on one virtual bus), without
 a worker (template plans), so each run is quick and the same for a seed.  The machine's truth pile
 (``rig.plant.pile``) is the independent reference for where the soil is.
 """
@@ -13,7 +13,7 @@ import pytest
 
 from wlctl import config
 from wlctl.control import rundir
-from wlctl.control.demo import VirtualRig
+from wlctl.rig import VirtualRig
 from wlctl.control.loop import IDENTIFICATION, ControlLoop
 from wlctl.control.recorder import PILE_JSONL, Recorder, read_digs
 from wlctl.control.states import State

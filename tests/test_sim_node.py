@@ -11,7 +11,7 @@ import uuid
 import numpy as np
 import pytest
 
-from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, open_bus, send
+from wlctl.canbus import INPUT_MESSAGES, Decoder, Encoder, send
 from wlctl.canbus.messages import machine_inputs
 from wlctl.config import ConfigError
 from wlctl.machine import statics
@@ -19,6 +19,7 @@ from wlctl.machine.estimator import InputEstimator
 from wlctl.machine.filters import load_settings as load_filter_settings
 from wlctl.machine.model import load_loader
 from wlctl.sim.actuators import ZERO, RateCommand
+from wlctl.rig import machine, virtual_channel
 from wlctl.sim.node import LoaderNode, NodeSettings, node_settings
 from wlctl.timing import MonotonicClock, VirtualClock
 from wlctl.sim.plant import SimulatedLoader, load_settings
@@ -33,14 +34,10 @@ class Harness:
     """A node and a stand-in controller on a fresh virtual channel; the controller sends before each node cycle."""
 
     def __init__(self, seed: int = 1, settings=SETTINGS):
-        channel = f"sim-{uuid.uuid4()}"
         self.plant = SimulatedLoader(MODEL, settings, seed=seed)
         self.clock = VirtualClock()
-        self.node_bus = open_bus(BusConfig("virtual", channel, options={"preserve_timestamps": True}),
-                                 ["ControlCommand"])
-        self.ctl_bus = open_bus(BusConfig("virtual", channel, options={"preserve_timestamps": True}), INPUT_MESSAGES)
-        self.node = LoaderNode(self.plant, self.node_bus, Encoder(), Decoder(), self.clock, node_settings(settings),
-                               record=True)
+        self.channel, self.node_bus, self.ctl_bus = virtual_channel("sim")
+        self.node = machine(self.plant, self.node_bus, self.clock, settings, record=True)
         self.encoder, self.decoder = Encoder(), Decoder()
         self.received: list[tuple[float, int, bytes]] = []
         self.last_frame = None

@@ -61,16 +61,15 @@ def main(argv=None) -> int:
     import subprocess
     import threading
     import time
-    import uuid
 
     import numpy as np
 
     from wlctl import config
-    from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, open_bus
+    from wlctl.canbus import INPUT_MESSAGES, BusConfig, open_bus
     from wlctl.control.loop import ControlLoop
     from wlctl.control.states import load_loop_settings
     from wlctl.machine import load_loader
-    from wlctl.sim.node import LoaderNode, node_settings
+    from wlctl.rig import machine, virtual_channel
     from wlctl.sim.plant import SimulatedLoader, load_settings
     from wlctl.timing import CycleSchedule, MonotonicClock
 
@@ -79,14 +78,10 @@ def main(argv=None) -> int:
     if a.switch_interval is not None:
         settings = dataclasses.replace(settings, switch_interval=a.switch_interval)
     node = node_bus = node_proc = None
-    if a.node == "thread":
-        channel = f"bench-{uuid.uuid4()}"
-        opts = {"preserve_timestamps": True}
-        node_bus = open_bus(BusConfig("virtual", channel, options=opts), ["ControlCommand"])
-        ctl_bus = open_bus(BusConfig("virtual", channel, options=opts), INPUT_MESSAGES)
-        model, sim = load_loader(), load_settings()
-        plant = SimulatedLoader(model, sim, soil=a.soil, seed=a.seed)
-        node = LoaderNode(plant, node_bus, Encoder(), Decoder(), MonotonicClock(), node_settings(sim))
+    if a.node == "thread":  # the rig's machine in a thread of its own, on a real clock
+        plant = SimulatedLoader(load_loader(), load_settings(), soil=a.soil, seed=a.seed)
+        _, node_bus, ctl_bus = virtual_channel("bench")
+        node = machine(plant, node_bus, MonotonicClock())
     else:
         group = f"239.{random.randrange(1, 255)}.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
         ctl_bus = open_bus(BusConfig("udp_multicast", group), INPUT_MESSAGES)

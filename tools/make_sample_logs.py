@@ -30,7 +30,7 @@ def main(argv=None) -> int:
 
     import can
 
-    from wlctl.control import demo
+    from wlctl import demo
     from wlctl.control.recorder import can_log_files
 
     out = Path(a.out)

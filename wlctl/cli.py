@@ -353,7 +353,7 @@ def cmd_sim(args) -> int:
 def cmd_demo(args) -> int:
     """The closed-loop demo: simulated loader + controller on the virtual bus in virtual time, the real worker;
     with a baseline ``--path`` also the same digs on that comparison path.  Progress on stderr, table on stdout."""
-    from .control import demo
+    from . import demo
 
     out = demo.run(digs=args.digs, soil=args.soil, seed=args.seed, path=args.path, run_dir=args.run_dir,
                    progress=sys.stderr)  # a bad --soil is exit 2 before anything starts

@@ -1,7 +1,7 @@
 """The energy study (paper Results, Fig. 6): the optimal path against the Bézier, two-segment linear and
 stepwise comparison paths, each dug in closed loop on the simulated loader.
 
-Work: one closed-loop run (:func:`wlctl.control.demo.run_once`: simulated loader, control loop, the real
+Work: one closed-loop run (:func:`wlctl.demo.run_once`: simulated loader, control loop, the real
 planning worker, virtual time) per (soil, path, seed) with ``digs`` digs.  The optimal run digs each
 energy-optimal plan; a baseline run digs, instead, the comparison path ``wlctl compare`` makes from it
 (same start, exit and enclosed area, so the same designed payload; bezier = ``bezier_drive_curl``).  Runs
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.demo import BASELINES
+from ..demo import BASELINES
 from . import paper
 from .cluster import Item
 from .dig_cases import SOILS
@@ -50,7 +50,7 @@ FULL = EnergyGrid(digs=3, seeds=(1, 2, 3, 4), runs=tuple((s, p) for s in SOILS f
 
 def closed_loop_run(soil: str, path: str, seed: int, digs: int) -> dict:
     """Work item: one closed-loop run on ``path`` (short name); its per-dig rows and loop counters."""
-    from ..control.demo import run_once
+    from ..demo import run_once
 
     if multiprocessing.current_process().daemon:
         raise RuntimeError("the closed loop starts the planning worker process, which a daemonic process cannot: "
@@ -203,7 +203,7 @@ def section(s: dict) -> str:
     return "\n".join([
         "## Energy: optimal vs comparison paths in closed loop (paper Fig. 6)",
         "",
-        f"{s['runs']} closed-loop runs (`wlctl.control.demo.run_once`: the simulated loader with its truth soil, "
+        f"{s['runs']} closed-loop runs (`wlctl.demo.run_once`: the simulated loader with its truth soil, "
         f"the controller and its planning worker, virtual time), {grid.digs} digs each, seeds "
         f"{', '.join(map(str, grid.seeds))}.  Dig 1 is the loop's start template in every run (the same for all "
         "paths) and is left out, and so is a dig not dug on the run's path (a kept plan).  J/kg = Σ excavation "

@@ -3,14 +3,14 @@
     wlctl demo [--digs N] [--soil gravel|sand|dirt|TRUTH.toml] [--path optimal|bezier|linear|stepwise] [--seed S]
                [--json OUT.json] [--run-dir DIR]
 
-``--soil`` (:func:`demo_soil`): a name sets the simulator's truth soil ``configs/soils/truth/NAME.toml`` and the
-controller's first estimate ``configs/soils/NAME.toml``; a file is a truth soil file (the keys of
-``configs/soils/truth/*.toml``), the controller starting from the shipped soil of the file's ``name``, else the
-paper's, on the file's pile (its ``[environment]``).
+``--soil`` (:func:`wlctl.rig.soil_setup`): a name sets the simulator's truth soil
+``configs/soils/truth/NAME.toml`` and the controller's first estimate ``configs/soils/NAME.toml``; a file is a
+truth soil file (the keys of ``configs/soils/truth/*.toml``), the controller starting from the shipped soil of
+the file's ``name``, else the paper's, on the file's pile (its ``[environment]``).
 
-Each step runs ``node.tick()`` then ``loop.cycle()`` on one :class:`~wlctl.timing.VirtualClock`;
-the planning worker runs in its own process in wall time, so after each dig, back in IDLE, the demo
-waits (``PlanningWorker.settle``, at most ``wait_s``) for the worker's result without stepping, then
+The rig (:class:`wlctl.rig.VirtualRig`) runs ``node.tick()`` then ``loop.cycle()`` on one
+:class:`~wlctl.timing.VirtualClock`; the planning worker runs in its own process in wall time, so after each
+dig, back in IDLE, the demo waits (``PlanningWorker.settle``, at most ``wait_s``) for the worker's result without stepping, then
 steps once to hand it over, whether the worker was still busy or not: the run is the same however long the
 worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
 Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
@@ -32,96 +32,17 @@ from __future__ import annotations
 import logging
 import math
 import time
-import uuid
-from dataclasses import dataclass
 from typing import TextIO
 
 import numpy as np
 
-from .. import config
-from ..canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, open_bus
-from ..machine.model import load_loader
-from ..planning import settings as planner_settings
-from ..sim.node import LoaderNode, node_settings
-from ..sim.plant import SimulatedLoader, load_settings
-from ..sim.truth_soil import TruthSoil, load_truth_soil, truth_soil_path
-from ..soil.identify import at_bound
-from ..soil.params import BOUNDS, UNITS, Environment, SoilParams
-from ..timing import VirtualClock
-from .loop import ControlLoop
-from .recorder import Recorder, last_soil_estimate
-from .states import State
+from .control.recorder import Recorder, last_soil_estimate
+from .control.states import State
+from .rig import SoilSetup, VirtualRig, soil_setup
+from .soil.identify import at_bound
+from .soil.params import BOUNDS, UNITS
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class DemoSoil:
-    """What the demo's ``soil`` sets up (:func:`demo_soil`): the simulator's truth soil, and the controller's first
-    estimate (``nominal``, from the controller soil file ``nominal_from``) and environment (w, b, α)."""
-
-    label: str  # the name or path given
-    truth: TruthSoil
-    nominal: SoilParams
-    env: Environment
-    nominal_from: str
-
-
-def demo_soil(soil: "str | DemoSoil") -> DemoSoil:
-    """The demo's soil from a name or a path (a :class:`DemoSoil` is returned as it is).
-
-    * a name (gravel, sand, dirt): the truth soil ``configs/soils/truth/NAME.toml``, the controller starting from
-      ``configs/soils/NAME.toml`` (its θ and environment);
-    * a path: a *truth* soil file (the keys of ``configs/soils/truth/*.toml``); the controller starts from the shipped
-      controller soil named as the file's ``name`` (``name = "sand"``: ``configs/soils/sand.toml``), else from the
-      paper's soil, in the truth file's environment (the pile the simulator builds).  A copy of a shipped truth file
-      therefore runs exactly as its name does.
-
-    :class:`~wlctl.config.ConfigError` names the file and key of a bad soil (a controller soil file is refused with
-    a message saying it is one).
-    """
-    if isinstance(soil, DemoSoil):
-        return soil
-    path = truth_soil_path(soil)
-    truth = load_truth_soil(path)
-    soils = config.config_dir() / "soils"
-    if path == soils / "truth" / f"{soil}.toml":  # a name: its controller soil file
-        nominal, env = config.load_soil(soil)
-        return DemoSoil(str(soil), truth, nominal, env or truth.env, str(soil))
-    named = truth.name if (soils / f"{truth.name}.toml").is_file() else "paper"
-    nominal, _ = config.load_soil(named)
-    return DemoSoil(str(soil), truth, nominal, truth.env, named)
-
-
-class VirtualRig:
-    """A LoaderNode and a ControlLoop on a fresh virtual channel, stepped alternately on one VirtualClock."""
-
-    def __init__(self, soil: "str | DemoSoil" = "sand", seed: int = 1, worker=None, digs: int | None = None,
-                 estimate=None, recorder=None):
-        setup = demo_soil(soil)
-        channel = f"demo-{uuid.uuid4()}"
-        opts = {"preserve_timestamps": True}
-        self.clock = VirtualClock()
-        model, sim = load_loader(), load_settings()
-        self.plant = SimulatedLoader(model, sim, soil=setup.truth, seed=seed)  # before the buses: it checks the seed
-        self.node_bus = open_bus(BusConfig("virtual", channel, options=opts), ["ControlCommand"])
-        self.ctl_bus = open_bus(BusConfig("virtual", channel, options=opts), INPUT_MESSAGES)
-        self.node = LoaderNode(self.plant, self.node_bus, Encoder(), Decoder(), self.clock, node_settings(sim))
-        self.loop = ControlLoop(self.ctl_bus, estimate if estimate is not None else setup.nominal, setup.env,
-                                clock=self.clock, model=model, planner_settings=planner_settings.load(), worker=worker,
-                                digs=digs, recorder=recorder)
-        self.cycle_s: list[float] = []  # wall time of each loop.cycle() (s): its compute, virtual time costs none
-
-    def step(self, n: int = 1) -> None:
-        for _ in range(n):
-            self.node.tick()
-            t0 = time.perf_counter()
-            self.loop.cycle()
-            self.cycle_s.append(time.perf_counter() - t0)
-
-    def close(self) -> None:
-        self.node_bus.shutdown()
-        self.ctl_bus.shutdown()
 
 
 #: s of wall time the demo waits for a worker result between digs: far beyond the worker's own limits (start-up
@@ -218,10 +139,10 @@ def _dug_path(results, source: str | None) -> str | None:
     return next((r.path for r in results if str(r.job_id) == job), None)
 
 
-def run_once(digs: int, soil: "str | DemoSoil" = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
+def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
              run_dir: str | None = None, wait_s: float = WAIT_S, use_worker: bool = True, progress: Progress | None = None,
              label: str = "") -> dict:
-    """One closed-loop run of ``digs`` digs in ``soil`` (:func:`demo_soil`) from soil ``estimate`` (None: its
+    """One closed-loop run of ``digs`` digs in ``soil`` (:func:`wlctl.rig.soil_setup`) from soil ``estimate`` (None: its
     nominal), the worker's jobs returning ``worker_path`` ("optimal" or a comparison path).  ``{"digs": [row, ...],
     "loop": {...}}`` (rows: the module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines."""
     worker = recorder = None
@@ -229,13 +150,13 @@ def run_once(digs: int, soil: "str | DemoSoil" = "sand", seed: int = 1, *, worke
         if run_dir:
             recorder = _MeteredRecorder(Recorder(run_dir))
         if use_worker:
-            from .worker import PlanningWorker, WorkerConfig
+            from .control.worker import PlanningWorker, WorkerConfig
 
-            env = demo_soil(soil).env
+            env = soil_setup(soil).env
             worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path)).start()
             if not worker.wait_ready(60.0):  # the loop runs on (template plan, refusals counted); say why
                 log.warning("planning worker not ready after 60 s: %s", worker.last_error)
-        rig = VirtualRig(soil, seed, worker, digs=0, estimate=estimate, recorder=recorder)
+        rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder)
     except BaseException:
         if worker is not None:
             worker.stop()
@@ -290,12 +211,12 @@ def run_once(digs: int, soil: "str | DemoSoil" = "sand", seed: int = 1, *, worke
     return out
 
 
-def run(digs: int = 5, soil: "str | DemoSoil" = "sand", seed: int = 1, wait_s: float = WAIT_S, use_worker: bool = True,
+def run(digs: int = 5, soil: "str | SoilSetup" = "sand", seed: int = 1, wait_s: float = WAIT_S, use_worker: bool = True,
         run_dir: str | None = None, path: str = "optimal", progress: TextIO | None = None) -> dict:
     """Run ``digs`` digs (and, for a baseline ``path``, the baseline run: module docstring).
 
     Returns :func:`run_once`'s ``{"digs", "loop"}`` of the optimal run with ``soil`` (as given: a name or a truth
-    soil file, :func:`demo_soil`), ``nominal`` (the controller soil the first estimate came from), ``seed``, ``path``,
+    soil file, :func:`wlctl.rig.soil_setup`), ``nominal`` (the controller soil the first estimate came from), ``seed``, ``path``,
     ``start_estimate``, ``wall_s`` (s) and, for a baseline, ``"baseline": {"path": comparison path name, "digs",
     "loop"}``.  ``progress``: a stream for the progress bar (None: quiet).
     """
@@ -303,7 +224,7 @@ def run(digs: int = 5, soil: "str | DemoSoil" = "sand", seed: int = 1, wait_s: f
         raise ValueError(f"path {path!r}: choose from {', '.join(PATHS)}")
     if path != "optimal" and not use_worker:
         raise ValueError(f"path {path!r}: a baseline is made by the worker")
-    setup = demo_soil(soil)  # a bad soil fails here, before anything starts
+    setup = soil_setup(soil)  # a bad soil fails here, before anything starts
     t_wall = time.monotonic()
     estimate = last_soil_estimate(run_dir) if run_dir else None  # before the run records its own digs
     bar = Progress(progress, digs * (1 if path == "optimal" else 2))

@@ -1,0 +1,59 @@
+"""Shared test support (not a test module): the configs loaded once, and the closed-loop rig of the loop tests.
+
+:class:`Rig` is :class:`wlctl.rig.VirtualRig` on the sand pile with the configs below, the template plan for
+its first soil estimate, and the machine's sends behind a :class:`DroppingBus` (fault injection).
+"""
+
+import numpy as np
+
+from wlctl import config
+from wlctl.control.plans import template_plan
+from wlctl.control.states import LoopSettings
+from wlctl.machine import load_loader
+from wlctl.planning import settings as planner_settings
+from wlctl.rig import VirtualRig
+from wlctl.sim.plant import load_settings
+
+MODEL = load_loader()
+SIM = load_settings()
+SOIL, ENV = config.load_soil("sand")
+PLANNER = planner_settings.load()
+PLAN = template_plan(SOIL, ENV, PLANNER)
+LOOP = LoopSettings()
+PERIOD = LOOP.period
+
+
+class DroppingBus:
+    """The node's bus with some outgoing messages dropped (fault injection)."""
+
+    def __init__(self, bus):
+        self._bus = bus
+        self.drop: set[int] = set()
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id in self.drop:
+            return None
+        return self._bus.send(msg, timeout)
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+
+class Rig(VirtualRig):
+    """The sand rig of the loop tests (module docstring): ``soil`` the first estimate, ``digs`` the run limit."""
+
+    def __init__(self, seed: int = 1, digs=None, soil=SOIL, digs_before: int = 0):
+        plan = PLAN if soil is SOIL else template_plan(soil, ENV, PLANNER)
+        super().__init__("sand", seed, estimate=soil, model=MODEL, sim=SIM, planner_settings=PLANNER, settings=LOOP,
+                         plan=plan, digs=digs, digs_before=digs_before)
+        self.dropper = DroppingBus(self.node_bus)
+        self.node.bus = self.dropper  # the node sends through it (its receive side keeps the raw bus)
+
+
+def assert_within_limits(commands):
+    """Every command within the loop's limits, and every step within its ramp."""
+    cmd = np.array([c for _, c, _ in commands])
+    limit = np.array(LOOP.command_limit)
+    assert np.all(np.abs(cmd) <= limit + 1e-12)
+    step = np.abs(np.diff(np.vstack([np.zeros(3), cmd]), axis=0))
+    assert np.all(step <= np.array(LOOP.command_ramp) * PERIOD + 1e-12)
