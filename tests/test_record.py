@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wlctl.soil.forces import RHO_MIN
-from wlctl.soil.record import COLUMNS, MIN_ROWS, DigRecord, RecordError, parse, read, to_csv, write
+from wlctl.soil.record import COLUMNS, MIN_ROWS, UNITS, DigRecord, RecordError, parse, read, to_csv, write
 
 SETTINGS = settings(deadline=None, max_examples=100)
 
@@ -205,3 +205,11 @@ def test_with_forces_replaces_only_the_force_channels():
     np.testing.assert_array_equal(new.F_N, 2.0)
     for c in COLUMNS[:-2]:
         np.testing.assert_array_equal(getattr(new, c), getattr(good, c))
+
+
+def test_every_column_has_its_si_unit():
+    """The units of the paper's dig samples (time s, depth and contact length m, angles rad, forces and the
+    surcharge weight N: a W_load in kg would be a factor g off), for every column in file order."""
+    assert tuple(UNITS) == COLUMNS
+    assert dict(UNITS) == {"t": "s", "d": "m", "L_t": "m", "rho": "rad", "alpha": "rad", "W_load": "N", "F_T": "N",
+                           "F_N": "N"}

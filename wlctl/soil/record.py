@@ -17,14 +17,22 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
 from .forces import RHO_MIN, SAMPLE_FIELDS
 
+#: The dig record's columns in file order: time, the model inputs (:data:`~wlctl.soil.forces.SAMPLE_FIELDS`), the
+#: measured forces.  With :data:`UNITS`, the one definition of the columns (the worker, the recorder and the loop's
+#: dig buffer use it).
 COLUMNS: tuple[str, ...] = ("t", *SAMPLE_FIELDS, "F_T", "F_N")
+#: The SI unit of every column (the module docstring's table), in :data:`COLUMNS` order.
+UNITS: Mapping[str, str] = MappingProxyType(
+    {"t": "s", "d": "m", "L_t": "m", "rho": "rad", "alpha": "rad", "W_load": "N", "F_T": "N", "F_N": "N"})
 MIN_ROWS = 10
 
 
