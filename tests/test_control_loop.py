@@ -375,7 +375,9 @@ def _run_digs(r, worker, digs: int, wall_timeout: float = 60.0):
 def worker():
     from wlctl.control.worker import PlanningWorker, WorkerConfig
 
-    w = PlanningWorker(WorkerConfig.for_environment(ENV, timeout_s=30.0, planner=PLANNER)).start()
+    from worker_jobs import MISBEHAVING  # the real job, unless a test's options make it misbehave
+
+    w = PlanningWorker(WorkerConfig.for_environment(ENV, timeout_s=30.0, planner=PLANNER, job=MISBEHAVING)).start()
     assert w.wait_ready(60.0), w.last_error
     yield w
     w.stop()
@@ -455,8 +457,8 @@ def test_worker_killed_mid_plan_leaves_the_loop_on_the_previous_plan_and_the_wor
     r.loop.worker = worker
     before = worker.counters
     real_submit = worker.submit
-    # the inject hook keeps the job in the worker long enough to kill it mid-job, deterministically
-    worker.submit = functools.partial(real_submit, inject="sleep:20")
+    # the test job sleeps in the worker long enough to kill it mid-job, deterministically
+    worker.submit = functools.partial(real_submit, options={"sleep_s": 20})
     try:
         assert worker.ready and not worker.busy
         assert r.run_until(lambda: worker.busy, 5000), r.loop.status()  # dig 1 done, job submitted

@@ -4,12 +4,14 @@ Each closed-loop dig takes a few seconds of wall time, so the runs are kept to o
 assertions on speed: worker results are awaited for up to 60 s.
 """
 
+import dataclasses
 import io
 import json
 import math
 
 import numpy as np
 import pytest
+from worker_jobs import MISBEHAVING
 
 from wlctl import cli, config
 from wlctl.control import demo
@@ -25,7 +27,7 @@ DIG_KEYS = {"index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "energy_J"
 
 @pytest.fixture(scope="module")
 def worker():
-    w = PlanningWorker(WorkerConfig.for_environment(ENV, timeout_s=30.0, path="linear")).start()
+    w = PlanningWorker(WorkerConfig.for_environment(ENV, timeout_s=30.0, path="linear", job=MISBEHAVING)).start()
     assert w.wait_ready(60.0), w.last_error
     yield w
     assert w.stop() == 0
@@ -54,7 +56,7 @@ def test_a_linear_job_returns_the_matched_linear_path_of_the_optimal_plan(worker
 
 def test_a_failed_baseline_conversion_is_an_error_without_a_plan_and_a_fallback_is_not_converted(worker):
     failed_before = worker.counters["job_failed"]
-    assert worker.submit(3, RECORD, SOIL, inject="raise_baseline") and (bad := worker.wait_result(60.0)) is not None
+    assert worker.submit(3, RECORD, SOIL, options={"raise_in": "baseline"}) and (bad := worker.wait_result(60.0)) is not None
     assert bad.error.startswith("baseline linear: RuntimeError") and not bad.ok and bad.t is None and bad.path is None
     assert bad.theta is not None  # the soil estimate is kept
     assert worker.counters["job_failed"] == failed_before + 1 and worker.alive()
@@ -113,12 +115,17 @@ def test_demo_rejects_an_unknown_path_with_exit_2(capsys):
 
 
 def test_a_failing_baseline_conversion_keeps_the_previous_plan_and_counts_it(monkeypatch):
-    """Job 1's conversion raises in the worker (test hook): dig 2 is dug on the loop's previous plan, no crash."""
-    real_submit = PlanningWorker.submit
+    """Job 1's conversion raises in the worker (the demo's worker runs the misbehaving test job): dig 2 is dug on the
+    loop's previous plan, no crash."""
+    real_init, real_submit = PlanningWorker.__init__, PlanningWorker.submit
+
+    def init(self, worker_config):
+        real_init(self, dataclasses.replace(worker_config, job=MISBEHAVING))
 
     def submit(self, job_id, *args, **kwargs):
-        return real_submit(self, job_id, *args, **kwargs, inject="raise_baseline" if job_id == 1 else None)
+        return real_submit(self, job_id, *args, **kwargs, options={"raise_in": "baseline"} if job_id == 1 else None)
 
+    monkeypatch.setattr(PlanningWorker, "__init__", init)
     monkeypatch.setattr(PlanningWorker, "submit", submit)
     run = demo.run_once(2, worker_path="linear")
     first, second = run["digs"]

@@ -6,12 +6,17 @@ No assertions on speed (shared, noisy machine): results are awaited by polling e
 import os
 import signal
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from worker_jobs import MISBEHAVING
+
 from wlctl import config
-from wlctl.control.worker import COUNTERS, PlanningWorker, Result, WorkerConfig, _frame, _split_frames
+from wlctl.control.worker import COUNTERS, PlanningWorker, Result, WorkerConfig
+from wlctl.control.worker.job import JobContext, run
+from wlctl.control.worker.protocol import frame, job_message, split_frames
 from wlctl.planning import settings as planner_settings
 from wlctl.soil import synthetic
 from wlctl.soil.identify import identify
@@ -60,7 +65,7 @@ def assert_good(result: Result, job_id) -> None:
 
 @pytest.fixture(scope="module")
 def worker():
-    w = PlanningWorker(config_for(timeout_s=30.0))
+    w = PlanningWorker(config_for(timeout_s=30.0, job=MISBEHAVING))
     w.start()
     assert w.wait_ready(WAIT_S), w.last_error
     yield w
@@ -91,7 +96,7 @@ def test_noisy_dig_is_identified_and_planned(worker):
 
 def test_submit_while_busy_is_refused_and_counted(worker):
     before = worker.counters["busy_refused"]
-    assert worker.submit("slow", RECORD, SOIL, inject="sleep:0.5")
+    assert worker.submit("slow", RECORD, SOIL, options={"sleep_s": 0.5})
     assert worker.busy
     assert not worker.submit("second", RECORD, SOIL)
     assert not worker.submit("third", RECORD, SOIL)
@@ -110,7 +115,7 @@ def test_exceptions_come_back_as_errors_and_the_worker_stays_alive(worker):
     assert result.job_id == 10 and not result.ok and result.theta is None and result.plan is None
     assert result.error.startswith("identify: ValueError") and "not finite" in result.error
     assert "Traceback" in result.traceback
-    assert worker.submit(11, RECORD, SOIL, inject="raise_plan")  # the test hook, in the plan stage
+    assert worker.submit(11, RECORD, SOIL, options={"raise_in": "plan"})  # the test job raises in the plan stage
     result = wait_result(worker)
     assert result.error.startswith("plan: RuntimeError") and result.plan is None
     assert isinstance(result.theta, SoilParams) and result.identification is not None  # the estimate is kept
@@ -134,7 +139,7 @@ def test_failed_plan_is_returned_with_its_status(worker):
 
 def test_late_result_is_counted_flagged_and_accepted(worker):
     before = worker.counters["late"]
-    assert worker.submit(30, RECORD, SOIL, timeout_s=0.2, inject="sleep:1.0")
+    assert worker.submit(30, RECORD, SOIL, timeout_s=0.2, options={"sleep_s": 1.0})
     wait_until(worker, lambda: worker.counters["late"] == before + 1)
     assert worker.busy  # late, not given up on
     result = wait_result(worker)
@@ -161,10 +166,10 @@ def test_a_held_job_is_failed_by_stop():
 
 
 def test_killed_worker_is_detected_restarted_with_backoff_and_the_next_job_succeeds():
-    with PlanningWorker(config_for(backoff_s=0.2)) as w:
+    with PlanningWorker(config_for(backoff_s=0.2, job=MISBEHAVING)) as w:
         assert w.wait_ready(WAIT_S), w.last_error
         first_pid = w.pid
-        assert w.submit(1, RECORD, SOIL, inject="sleep:30")
+        assert w.submit(1, RECORD, SOIL, options={"sleep_s": 30})
         wait_until(w, lambda: w.job_started)
         os.kill(first_pid, signal.SIGKILL)
         result = wait_result(w)
@@ -185,15 +190,15 @@ def test_killed_worker_is_detected_restarted_with_backoff_and_the_next_job_succe
 
 def test_crashing_and_hung_jobs_restart_the_worker():
     # kill_after_s well above a normal job on a loaded machine (a cold job after a restart took 1.9 s once)
-    with PlanningWorker(config_for(timeout_s=0.5, kill_after_s=6.0, backoff_s=0.1)) as w:
+    with PlanningWorker(config_for(timeout_s=0.5, kill_after_s=6.0, backoff_s=0.1, job=MISBEHAVING)) as w:
         assert w.wait_ready(WAIT_S), w.last_error
-        assert w.submit("crash", RECORD, SOIL, inject="exit:3")
+        assert w.submit("crash", RECORD, SOIL, options={"exit_code": 3})
         result = wait_result(w)
         assert result.job_id == "crash" and "died" in result.error  # EOF may come before the exit status
         assert w.counters["worker_died"] == 1
         assert w.wait_ready(WAIT_S)
         assert w.last_exit is not None and w.last_exit.endswith("exit code 3"), w.last_exit  # reaped
-        assert w.submit("hang", RECORD, SOIL, inject="sleep:60")
+        assert w.submit("hang", RECORD, SOIL, options={"sleep_s": 60})
         result = wait_result(w)
         assert result.job_id == "hang" and "hung" in result.error and result.late
         c = w.counters
@@ -205,11 +210,11 @@ def test_crashing_and_hung_jobs_restart_the_worker():
 
 
 def test_stop_is_clean_idempotent_and_delivers_a_finishing_job():
-    w = PlanningWorker(config_for())
+    w = PlanningWorker(config_for(job=MISBEHAVING))
     w.start()
     assert w.wait_ready(WAIT_S), w.last_error
     pid = w.pid
-    assert w.submit(1, RECORD, SOIL, inject="sleep:0.2")
+    assert w.submit(1, RECORD, SOIL, options={"sleep_s": 0.2})
     assert w.stop() == 0  # the worker finishes the job, reads stop, exits 0
     assert w.exitcode == 0 and not w.alive() and w.pid is None
     assert_good(w.poll(), 1)
@@ -223,11 +228,11 @@ def test_stop_is_clean_idempotent_and_delivers_a_finishing_job():
 
 def test_frames_are_handed_over_whole():
     messages = [{"type": "result", "job_id": 1, "x": np.arange(12.0).reshape(4, 3)}, {"type": "ready", "pid": 5}]
-    data = b"".join(_frame(m) for m in messages)
+    data = b"".join(frame(m) for m in messages)
     buffer, got = bytearray(), []
     for i in range(0, len(data), 7):  # arrives in arbitrary pieces
         buffer += data[i:i + 7]
-        got += _split_frames(buffer)
+        got += split_frames(buffer)
         assert len(got) <= 2
     assert not buffer and [m["type"] for m in got] == ["result", "ready"]
     np.testing.assert_array_equal(got[0]["x"], messages[0]["x"])
@@ -275,3 +280,89 @@ def test_a_worker_started_under_sched_fifo_runs_under_the_normal_policy():
         assert os.sched_getscheduler(w.pid) == os.SCHED_OTHER
     finally:
         w.stop()
+
+
+def test_a_job_function_that_cannot_be_imported_is_a_start_up_failure():
+    with pytest.raises(ValueError, match="module:function"):
+        config_for(job="worker_jobs.misbehaving")
+    with PlanningWorker(config_for(job="worker_jobs:no_such_job", backoff_s=30.0)) as w:
+        wait_until(w, lambda: w.counters["start_failed"] == 1)
+        assert not w.ready and "AttributeError" in w.last_error and "no_such_job" in w.last_error
+
+
+# ---------------------------------------------------------------------- the job as a pure function, no process
+
+T_PATH, X_PATH = np.linspace(0.0, 2.0, 5), np.arange(30.0).reshape(5, 6)  # a stand-in comparison path's t, x
+
+
+class FakePlanner:
+    """Planner.plan's interface: a fixed plan (optimal, or a fallback with ``success=False``); its calls kept."""
+
+    def __init__(self, success: bool = True):
+        self.success, self.calls = success, []
+
+    def plan(self, theta, alpha, x0=None, m_min=None):
+        self.calls.append((theta, alpha, x0, m_min))
+        status = "optimal" if self.success else "fallback: no path"
+        return SimpleNamespace(t=np.linspace(0.0, 1.0, 3), x=np.ones((3, 6)), u=np.zeros((2, 2)), success=self.success,
+                               status=status, as_json=lambda: {"status": status})
+
+
+def job_request(path="optimal", record=RECORD):
+    return job_message(7, record, SOIL, alpha=0.5, x0=None, m_min=1000.0, path=path, options=None)
+
+
+def job_context(planner) -> JobContext:
+    return JobContext(planner=planner, options=config_for().identify_options(), w=ENV.w, b=ENV.b)
+
+
+def test_the_job_identifies_plans_and_converts_to_the_requested_path():
+    planner, converted = FakePlanner(), []
+
+    def to_baseline(plan, name):
+        converted.append((plan.status, name))
+        return T_PATH, X_PATH
+
+    out = run(job_context(planner), job_request("linear"), to_baseline=to_baseline)
+    assert out["error"] is None and out["traceback"] is None
+    local = identify(RECORD, ENV.w, ENV.b, SOIL, config_for().identify_options())
+    assert out["theta"] == local.theta.as_dict() and out["identification"]["nrmse"] == local.as_json()["nrmse"]
+    assert planner.calls == [(local.theta.as_dict(), 0.5, None, 1000.0)]  # planned for the identified soil
+    assert converted == [("optimal", "linear")]
+    plan = out["plan"]
+    assert plan["path"] == "linear" and plan["u"] is None and plan["success"] and plan["status"] == "optimal"
+    np.testing.assert_array_equal(plan["t"], T_PATH)
+    np.testing.assert_array_equal(plan["x"], X_PATH)
+    assert plan["json"] == {"status": "optimal"}  # the optimal plan's, not the path's
+    assert out["identify_s"] is not None and out["plan_s"] is not None
+
+
+def test_a_fallback_plan_is_not_converted():
+    out = run(job_context(FakePlanner(success=False)), job_request("linear"),
+              to_baseline=lambda plan, name: pytest.fail("a fallback was converted"))
+    assert out["error"] is None and out["plan"]["path"] == "optimal" and not out["plan"]["success"]
+    np.testing.assert_array_equal(out["plan"]["u"], np.zeros((2, 2)))
+
+
+def test_the_job_names_the_stage_that_failed_and_keeps_what_came_before():
+    f_t = RECORD.F_T.copy()
+    f_t[3] = np.nan
+    planner = FakePlanner()
+    out = run(job_context(planner), job_request(record=RECORD.with_forces(f_t, RECORD.F_N)))
+    assert out["error"].startswith("identify: ValueError") and out["theta"] is None and out["plan"] is None
+    assert "Traceback" in out["traceback"] and planner.calls == []
+
+    class Failing:
+        def plan(self, *args, **kwargs):
+            raise RuntimeError("no solver")
+
+    out = run(job_context(Failing()), job_request())
+    assert out["error"] == "plan: RuntimeError: no solver" and out["plan"] is None
+    assert out["theta"] is not None and out["identification"] is not None and out["plan_s"] is not None
+
+    def no_path(plan, name):
+        raise ValueError("path does not fit")
+
+    out = run(job_context(FakePlanner()), job_request("stepwise"), to_baseline=no_path)
+    assert out["error"] == "baseline stepwise: ValueError: path does not fit" and out["plan"] is None
+    assert out["theta"] is not None
