@@ -810,7 +810,7 @@ def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its
 
     from wlctl import cli
     from wlctl.control import demo as demo_mod
-    from wlctl.control.recorder import can_log_files, last_soil_estimate, read_digs
+    from wlctl.control.rundir import can_log_files, last_soil_estimate, read_digs
     from wlctl.soil import record as record_io
 
     run_dir = tmp_path / "run"

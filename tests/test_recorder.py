@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from wlctl.control import recorder as rmod
-from wlctl.control.recorder import Recorder, can_log_files, last_soil_estimate, read_digs
+from wlctl.control.recorder import Recorder
+from wlctl.control.rundir import can_log_files, last_soil_estimate, read_digs
 from wlctl.soil import record as dig_record
 from wlctl.soil.params import SoilParams
 
@@ -80,6 +81,36 @@ def test_virtual_bus_frames_received_and_sent_are_in_the_log(tmp_path):
     assert tx.arbitration_id == 0x0CFE0027 and bytes(tx.data) == bytes(range(1, 9))
     assert not tx.is_rx and tx.channel == "can0"  # no channel on the message: the recorder's default
     assert before - 1e-6 <= tx.timestamp <= time.time() + 1e-6  # stamped by the recorder
+
+
+def test_as_a_listener_on_a_notifier_it_logs_every_received_frame_and_the_sent_ones_at_their_time(tmp_path):
+    """The recorder attached to the bus side as a python-can Listener; sent frames through on_message_sent."""
+    channel = f"rec-{uuid.uuid4().hex}"
+    node = can.Bus(interface="virtual", channel=channel)
+    ctrl = can.Bus(interface="virtual", channel=channel)
+    rec = Recorder(tmp_path, background=False)
+    reader = can.BufferedReader()  # after the recorder: a frame it hands out has reached the recorder first
+    notifier = can.Notifier(ctrl, [rec, reader])
+    try:
+        assert isinstance(rec, can.Listener)
+        for i in range(3):
+            node.send(frame(i))
+        received = [reader.get_message(5.0) for _ in range(3)]
+        assert all(m is not None for m in received)
+    finally:
+        notifier.stop()
+        node.shutdown()
+        ctrl.shutdown()
+    assert not rec.closed  # the notifier's stop() leaves closing to the recorder's owner
+    sent_at = received[-1].timestamp + 0.5  # in the received frames' time base (the virtual bus: receive time)
+    cmd = can.Message(arbitration_id=0x0CFE0027, is_extended_id=True, data=bytes(range(8)), timestamp=T0 - 5.0)
+    rec.on_message_sent(cmd, timestamp=sent_at)
+    rec.close()
+    logged = read_all(tmp_path)
+    assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in logged] == [
+        *((m.arbitration_id, bytes(m.data), True) for m in received), (0x0CFE0027, bytes(range(8)), False)]
+    assert [m.timestamp for m in logged] == pytest.approx([*(m.timestamp for m in received), sent_at], abs=1e-6)
+    assert cmd.is_rx and cmd.timestamp == T0 - 5.0  # the caller's message is not modified
 
 
 def test_constructed_messages_round_trip_with_timestamps(tmp_path):
@@ -162,6 +193,7 @@ def test_dig_csv_round_trips_through_record_read(tmp_path):
     path = tmp_path / line["csv"]
     text = path.read_text()
     assert text.startswith("# wlctl dig record: dig 1, 20 samples\n")
+    assert "\n# units: t s, d m, L_t m, rho rad, alpha rad, W_load N, F_T N, F_N N\nt,d,L_t,rho,alpha,W_load,F_T,F_N\n" in text
     back = dig_record.read(path)
     for name in dig_record.COLUMNS:
         np.testing.assert_array_equal(getattr(back, name), getattr(rec_in, name))
@@ -238,7 +270,7 @@ def test_torn_last_line_is_skipped_and_the_previous_theta_returned(tmp_path, cap
     torn = json.dumps({"index": 3, "theta": SOIL_A.replace(C=1.0).as_dict()})[:40]
     with open(tmp_path / "digs.jsonl", "ab") as fh:
         fh.write(torn.encode())  # a crash in the middle of the append
-    with caplog.at_level(logging.WARNING, logger="wlctl.control.recorder"):
+    with caplog.at_level(logging.WARNING, logger="wlctl.control.rundir"):
         assert last_soil_estimate(tmp_path) == SOIL_B
     assert read_digs(tmp_path).skipped == [(3, "torn last line")]
     assert "skipped 1 unreadable line" in caplog.text
@@ -306,7 +338,8 @@ def test_write_errors_are_counted_and_never_raise(tmp_path, monkeypatch):
     for i in range(3):
         rec.on_frame(frame(i))
     rec.flush_frames()
-    healthy, rec._logger.writer.file = rec._logger.writer.file, open("/dev/full", "w")
+    logger = rec._can_log._logger
+    healthy, logger.writer.file = logger.writer.file, open("/dev/full", "w")
     healthy.close()
     errors = rec.write_errors
     for i in range(3, 6):

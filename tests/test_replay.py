@@ -7,7 +7,7 @@ import pytest
 
 from wlctl import cli, config
 from wlctl.control import demo
-from wlctl.control.recorder import read_digs
+from wlctl.control.rundir import read_digs
 from wlctl.control.replay import recorded_start_estimate, replay
 from wlctl.soil.params import PARAM_NAMES
 

@@ -15,7 +15,8 @@ from wlctl import config
 from wlctl.control import rundir
 from wlctl.control.demo import VirtualRig
 from wlctl.control.loop import IDENTIFICATION, ControlLoop
-from wlctl.control.recorder import PILE_JSONL, Recorder, read_digs
+from wlctl.control.recorder import Recorder
+from wlctl.control.rundir import PILE_JSONL, read_digs
 from wlctl.control.states import State
 
 SOIL, ENV = config.load_soil("sand")

@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     import can
 
     from wlctl.control import demo
-    from wlctl.control.recorder import can_log_files
+    from wlctl.control.rundir import can_log_files
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -40,7 +40,8 @@ from ..sim.node import LoaderNode, node_settings
 from ..sim.plant import SimulatedLoader, load_settings
 from ..timing import VirtualClock
 from .loop import ControlLoop
-from .recorder import Recorder, last_soil_estimate
+from .recorder import Recorder
+from .rundir import last_soil_estimate
 from .states import State
 
 log = logging.getLogger(__name__)

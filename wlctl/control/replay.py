@@ -81,7 +81,7 @@ from ..canbus import INPUT_MESSAGES, Decoder, frame_id, load_database
 from ..soil.params import SoilParams
 from ..timing import VirtualClock
 from .loop import ControlLoop
-from .recorder import can_log_files, read_digs, theta_of
+from .rundir import can_log_files, read_digs, theta_of
 from .states import LoopSettings, State
 
 log = logging.getLogger(__name__)

@@ -1,10 +1,36 @@
-"""What a run directory tells a restarted controller: its soil estimate, its dig numbering and its pile map.
+"""The run directory: its layout, reading it back, and what a restarted controller resumes from.
+
+Layout
+======
+
+::
+
+    RUN/
+    ├── can/
+    │   ├── can-000001.log   finished CAN logs, numbered in time order (gaps possible after errors)
+    │   ├── can-000002.log
+    │   └── can.log          the log being written; after a crash it holds the crashed run's tail
+    ├── digs/
+    │   ├── dig-0001.csv     dig record of dig 1 (wlctl.soil.record format, ``#`` comment header)
+    │   └── dig-0002.csv
+    ├── digs.jsonl           one JSON object per dig, appended
+    └── pile.jsonl           the pile map's journal: dig starts and the cuts (below)
+
+The CAN logs (candump ``-L`` text) are written by :mod:`wlctl.control.canlog` and read with
+:class:`can.LogReader` in the order :func:`can_log_files` gives; the dig records, ``digs.jsonl`` and
+``pile.jsonl`` are written by :class:`~wlctl.control.recorder.Recorder` (formats in
+:mod:`wlctl.control.recorder`) and read back with :func:`wlctl.soil.record.read`, :func:`read_digs`
+and :func:`read_pile_journal`.  A line of ``digs.jsonl`` or ``pile.jsonl`` that is not a JSON object
+(a torn last line after a crash, or corruption) is skipped, counted and logged at warning.
+
+Restart
+=======
 
 ``wlctl run --run-dir RUN`` restarted on the directory of a previous process (systemd's
 ``Restart=on-failure``) resumes from what that process recorded (:func:`resume`):
 
 * the **soil estimate**: the last valid ``theta`` in ``digs.jsonl``
-  (:func:`~wlctl.control.recorder.last_soil_estimate`);
+  (:func:`last_soil_estimate`);
 * the **dig numbering**: the next dig is numbered after the last one recorded
   (:attr:`~wlctl.control.recorder.Recorder.next_index`);
 * the **pile map**: the linear pile of slope α with every cut of ``pile.jsonl`` applied again, in
@@ -34,16 +60,156 @@ that is too high there, which the estimate's tracking copes with as with any map
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
-from dataclasses import dataclass
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from ..soil.params import SoilParams
+from ..soil.params import PARAM_NAMES, SoilParams
 from ..soil.surface import Pile
-from .recorder import PILE_JSONL, Recorder, last_soil_estimate
+
+if TYPE_CHECKING:
+    from .recorder import Recorder
 
 log = logging.getLogger(__name__)
+
+CAN_DIR = "can"
+CAN_CURRENT = "can.log"
+DIGS_DIR = "digs"
+DIGS_JSONL = "digs.jsonl"
+PILE_JSONL = "pile.jsonl"
+CAN_NUMBERED = re.compile(r"^can-(\d+)\.log$")  # a finished CAN log: its number
+DIG_CSV = re.compile(r"^dig-(\d+)(?:-\d+)?\.csv$")  # a dig record: its dig's index
+
+
+def fsync_path(path: Path) -> None:
+    """fsync a file or directory by path (a read-only descriptor suffices on Linux)."""
+    flags = os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0)
+    fd = os.open(path, flags)
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        # Some file systems cannot fsync a directory; that is not data loss.
+        if not (flags & os.O_DIRECTORY and exc.errno in (errno.EINVAL, errno.ENOTSUP)):
+            raise
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------------------------
+# reading back
+
+
+@dataclass
+class DigLog:
+    """What :func:`read_digs` found: the readable entries and the skipped lines."""
+
+    entries: list[dict[str, Any]] = field(default_factory=list)
+    #: (1-based line number, reason) of every line that is not a JSON object.
+    skipped: list[tuple[int, str]] = field(default_factory=list)
+
+
+def read_digs(directory: str | Path) -> DigLog:
+    """Every readable line of ``directory/digs.jsonl`` (empty if the file is missing).
+
+    Blank lines are ignored; a line that is not a JSON object (a torn line from a crash, or
+    corruption) is skipped and listed in ``skipped``; this never raises for the file's content.
+    """
+    return _read_json_lines(Path(directory) / DIGS_JSONL)
+
+
+def _read_json_lines(path: Path) -> DigLog:
+    """The JSON objects of the lines of ``path`` and the lines skipped (:func:`read_digs`)."""
+    out = DigLog()
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return out
+    lines = data.split(b"\n")
+    for number, raw in enumerate(lines, start=1):
+        if not raw.strip():
+            continue
+        try:
+            entry = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            # The last segment has no terminating newline: a line torn by a crash.
+            out.skipped.append((number, "torn last line" if number == len(lines) else f"not JSON: {exc}"))
+            continue
+        if not isinstance(entry, dict):
+            out.skipped.append((number, "not a JSON object"))
+            continue
+        out.entries.append(entry)
+    return out
+
+
+def theta_of(entry: Mapping[str, Any]) -> SoilParams | None:
+    """The soil estimate of one digs.jsonl entry, or ``None`` if it has no valid ``theta``."""
+    theta = entry.get("theta")
+    if not isinstance(theta, Mapping):
+        return None
+    try:
+        return SoilParams(**{name: float(theta[name]) for name in PARAM_NAMES})
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def last_soil_estimate(directory: str | Path) -> SoilParams | None:
+    """On restart: the ``theta`` of the last readable line of ``directory/digs.jsonl`` that has a
+    valid soil estimate; ``None`` if the file is missing or no line has one.
+
+    Unreadable lines (a torn last line after a crash) are skipped, counted and logged at warning;
+    lines without a valid theta (a dig whose identification failed) are passed over.
+    """
+    digs = read_digs(directory)
+    if digs.skipped:
+        log.warning(
+            "%s: skipped %d unreadable line(s): %s", Path(directory) / DIGS_JSONL, len(digs.skipped),
+            "; ".join(f"line {n}: {why}" for n, why in digs.skipped[:5]),
+        )
+    for entry in reversed(digs.entries):
+        theta = theta_of(entry)
+        if theta is not None:
+            return theta
+    return None
+
+
+def can_log_files(directory: str | Path) -> list[Path]:
+    """The CAN logs of a run directory in time order: ``can-NNNNNN.log`` by number, then ``can.log``."""
+    can_dir = Path(directory) / CAN_DIR
+    if not can_dir.is_dir():
+        return []
+    numbered = sorted(
+        (int(m.group(1)), p) for p in can_dir.iterdir() if (m := CAN_NUMBERED.match(p.name)) and p.is_file()
+    )
+    files = [p for _, p in numbered]
+    if (can_dir / CAN_CURRENT).is_file():
+        files.append(can_dir / CAN_CURRENT)
+    return files
+
+
+def last_can_log_number(directory: str | Path) -> int:
+    """The highest number of a finished CAN log ``can/can-NNNNNN.log`` (0: none)."""
+    can_dir = Path(directory) / CAN_DIR
+    return max((int(m.group(1)) for p in can_dir.iterdir() if (m := CAN_NUMBERED.match(p.name))), default=0)
+
+
+def last_dig_index(directory: str | Path) -> int:
+    """The highest dig index in ``digs/`` file names and in ``digs.jsonl`` (0: none)."""
+    digs_dir = Path(directory) / DIGS_DIR
+    last = max((int(m.group(1)) for p in digs_dir.iterdir() if (m := DIG_CSV.match(p.name))), default=0)
+    for entry in read_digs(directory).entries:
+        if isinstance(entry.get("index"), int):
+            last = max(last, entry["index"])
+    return last
+
+
+# --------------------------------------------------------------------------------------------
+# restart
 
 
 @dataclass(frozen=True)
@@ -60,23 +226,9 @@ class Resume:
 def read_pile_journal(directory: str | Path) -> list[dict]:
     """The readable events of ``directory/pile.jsonl`` in order (empty if there is none)."""
     path = Path(directory) / PILE_JSONL
-    try:
-        lines = path.read_bytes().split(b"\n")
-    except FileNotFoundError:
-        return []
-    events, skipped = [], 0
-    for raw in lines:
-        if not raw.strip():
-            continue
-        try:
-            event = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
-            skipped += 1
-            continue
-        if isinstance(event, dict) and event.get("event") in ("dig_started", "cut"):
-            events.append(event)
-        else:
-            skipped += 1
+    lines = _read_json_lines(path)
+    events = [event for event in lines.entries if event.get("event") in ("dig_started", "cut")]
+    skipped = len(lines.skipped) + len(lines.entries) - len(events)
     if skipped:
         log.warning("%s: skipped %d unreadable line(s)", path, skipped)
     return events
