@@ -49,7 +49,8 @@ from ..soil.identify import at_bound
 from ..soil.params import BOUNDS, UNITS, Environment, SoilParams
 from ..timing import VirtualClock
 from .loop import ControlLoop
-from .recorder import Recorder, last_soil_estimate
+from .recorder import Recorder
+from .rundir import last_soil_estimate
 from .states import State
 
 log = logging.getLogger(__name__)
