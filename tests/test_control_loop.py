@@ -308,7 +308,9 @@ def _run_digs(r, worker, digs: int, wall_timeout: float = 60.0):
 def worker():
     from wlctl.control.worker import PlanningWorker, WorkerConfig
 
-    w = PlanningWorker(WorkerConfig.for_environment(ENV, timeout_s=30.0, planner=PLANNER)).start()
+    from worker_jobs import MISBEHAVING  # the real job, unless a test's options make it misbehave
+
+    w = PlanningWorker(WorkerConfig.for_environment(ENV, timeout_s=30.0, planner=PLANNER, job=MISBEHAVING)).start()
     assert w.wait_ready(60.0), w.last_error
     yield w
     w.stop()
@@ -388,8 +390,8 @@ def test_worker_killed_mid_plan_leaves_the_loop_on_the_previous_plan_and_the_wor
     r.loop.worker = worker
     before = worker.counters
     real_submit = worker.submit
-    # the inject hook keeps the job in the worker long enough to kill it mid-job, deterministically
-    worker.submit = functools.partial(real_submit, inject="sleep:20")
+    # the test job sleeps in the worker long enough to kill it mid-job, deterministically
+    worker.submit = functools.partial(real_submit, options={"sleep_s": 20})
     try:
         assert worker.ready and not worker.busy
         assert r.run_until(lambda: worker.busy, 5000), r.loop.status()  # dig 1 done, job submitted
@@ -740,7 +742,7 @@ def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its
 
     from wlctl import cli
     from wlctl import demo as demo_mod
-    from wlctl.control.recorder import can_log_files, last_soil_estimate, read_digs
+    from wlctl.control.rundir import can_log_files, last_soil_estimate, read_digs
     from wlctl.soil import record as record_io
 
     run_dir = tmp_path / "run"

@@ -36,7 +36,8 @@ from typing import TextIO
 
 import numpy as np
 
-from .control.recorder import Recorder, last_soil_estimate
+from .control.recorder import Recorder
+from .control.rundir import last_soil_estimate
 from .control.states import State
 from .rig import SoilSetup, VirtualRig, soil_setup
 from .soil.identify import at_bound

@@ -88,7 +88,7 @@ from ..soil.params import SoilParams
 from ..timing import VirtualClock
 from .dig import own_conditions
 from .loop import ControlLoop
-from .recorder import can_log_files, read_digs, theta_of
+from .rundir import can_log_files, read_digs, theta_of
 from .states import LoopSettings, State
 
 log = logging.getLogger(__name__)
