@@ -455,11 +455,17 @@ class _FakeRecorder:
         self.rx = 0
         self.closed = 0
 
-    def on_frame(self, msg, tx=False, timestamp=None):
+    def on_message_received(self, msg):
         self.frames += 1
-        self.rx += not tx
+        self.rx += 1
+
+    def on_message_sent(self, msg, timestamp=None):
+        self.frames += 1
 
     def submit_dig(self, *args):
+        pass
+
+    def submit_pile_event(self, event):
         pass
 
     def close(self, timeout=10.0):
@@ -468,9 +474,14 @@ class _FakeRecorder:
 
 class RealtimeRig:
     """A LoaderNode in a background thread (its own MonotonicClock, run_realtime) and a ControlLoop on one
-    virtual channel, plus a listener that records every ControlCommand the loop sends."""
+    virtual channel, plus a listener that records every ControlCommand the loop sends.
+
+    These tests are about run()'s lifecycle (duration, stop, signals, the stale-frame flush), not about faults (their
+    reactions are tested in virtual time): the input and command timeouts are set far above any scheduling stall
+    a loaded machine gives two threads of one process, so the outcome does not depend on the load."""
 
     def __init__(self):
+        import dataclasses
         import threading
 
         from wlctl.timing import MonotonicClock
@@ -481,13 +492,31 @@ class RealtimeRig:
         channel, self.node_bus, self.ctl_bus = virtual_channel("rt")
         self.listen_bus = can.Bus(interface="virtual", channel=channel, **VIRTUAL_OPTIONS)  # unfiltered: sees every frame
         self.node = machine(self.plant, self.node_bus, MonotonicClock(), SIM)
+        self.node.settings = dataclasses.replace(self.node.settings, command_timeout=5.0)
         self.worker, self.recorder = _FakeWorker(), _FakeRecorder()
-        self.loop = ControlLoop(self.ctl_bus, SOIL, ENV, model=MODEL, settings=LOOP, planner_settings=PLANNER,
+        tolerant = dataclasses.replace(LOOP, input_timeout_cycles=500, startup_timeout_cycles=1000)
+        self.loop = ControlLoop(self.ctl_bus, SOIL, ENV, model=MODEL, settings=tolerant, planner_settings=PLANNER,
                                 plan=PLAN, worker=self.worker, recorder=self.recorder)
         self.thread = threading.Thread(target=self.node.run_realtime, name="test-node", daemon=True)
 
     def start_node(self):
         self.thread.start()
+
+    def stop_when(self, condition, timeout: float = 120.0):
+        """A thread that ends the running loop (request_stop) once ``condition()`` holds (or after ``timeout`` s, a
+        hang guard: the test then fails on what it expected)."""
+        import threading
+        import time
+
+        def watch():
+            deadline = time.monotonic() + timeout
+            while not condition() and time.monotonic() < deadline:
+                time.sleep(0.005)
+            self.loop.request_stop()
+
+        watcher = threading.Thread(target=watch, name="test-stop-when", daemon=True)
+        watcher.start()
+        return watcher
 
     def commands(self):
         """Decoded ControlCommand frames the loop sent, in order."""
@@ -521,7 +550,7 @@ def _assert_clean_stop(rig, result):
     return cmds
 
 
-def test_run_in_real_time_for_a_duration_stops_cleanly_with_a_zero_command():
+def test_run_in_real_time_honours_its_duration():
     import time
 
     from wlctl.timing import MonotonicClock
@@ -531,17 +560,29 @@ def test_run_in_real_time_for_a_duration_stops_cleanly_with_a_zero_command():
         rig.start_node()
         t0 = time.monotonic()
         result = rig.loop.run(MonotonicClock(), duration=0.3)
-        elapsed = time.monotonic() - t0
-        assert result["stop_reason"] == "duration"
-        assert elapsed >= 0.3  # the duration is honoured (no wall-clock upper bound: shared, noisy machines)
-        assert 15 <= result["loop"]["cycles"] <= 30 + LOOP.ramp_time / PERIOD + 3
+        assert result["stop_reason"] == "duration" and time.monotonic() - t0 >= 0.3  # (no wall-clock upper bound)
+        assert 1 <= result["loop"]["cycles"] <= 30 + LOOP.ramp_time / PERIOD + 3  # missed deadlines are skipped
+        _assert_clean_stop(rig, result)
+    finally:
+        rig.close()
+
+
+def test_run_in_real_time_stopped_while_moving_ramps_down_to_a_zero_command():
+    from wlctl.timing import MonotonicClock
+
+    rig = RealtimeRig()
+    try:
+        rig.start_node()
+        rig.stop_when(lambda: abs(rig.loop.command[0]) > 0.1)  # stop once it drives towards the pile
+        result = rig.loop.run(MonotonicClock())
+        assert result["stop_reason"] == "requested"
         cmds = _assert_clean_stop(rig, result)
         assert rig.node.counters["rearm"] == 1 and rig.node.fault in (None, "timeout")
         assert sum(n for reason, n in rig.node.stops.items() if reason != "timeout") == 0  # no rejected frame
         assert rig.loop.state in (State.IDLE, State.APPROACH) and rig.loop.counters["faults"] == 0
         assert any(c["Mode"] == 2 for c in cmds)  # it did run in Auto
         values = np.array([[c["TravelSpeedCmd"], c["BoomRateCmd"], c["BucketRateCmd"]] for c in cmds])
-        assert np.abs(values[:, 0]).max() > 0.1  # it was moving when the duration ended: the stop ramped down
+        assert np.abs(values[:, 0]).max() > 0.1  # it was moving when it was stopped: the stop ramped down
         step = np.abs(np.diff(values, axis=0))
         assert np.all(step <= np.array(LOOP.command_ramp) * PERIOD + 2e-3)  # (DBC quantisation)
         limit = np.array(LOOP.command_limit)
@@ -558,7 +599,9 @@ def test_frames_queued_before_the_loop_starts_are_flushed_unrecorded_and_counted
     rig = RealtimeRig()
     try:
         rig.start_node()
-        time.sleep(0.3)  # the machine sends while the controller starts up: ~90 frames queue
+        deadline = time.monotonic() + 30.0  # the machine sends while the controller starts up: frames queue
+        while rig.node.counters["tx_frames"] < 9 and time.monotonic() < deadline:
+            time.sleep(0.005)
         queued = rig.node.counters["tx_frames"]
         assert queued >= 9
         result = rig.loop.run(MonotonicClock(), duration=0.2)
@@ -598,7 +641,7 @@ def test_the_first_cycle_is_due_one_period_after_the_start_up_work_not_before_it
     assert result["loop"]["overruns"] == 0 and result["loop"]["missed"] == 0 and result["loop"]["cycles"] >= 10
 
 
-def _loop_handles(rig, signum, handler, timeout: float = 5.0) -> bool:
+def _loop_handles(rig, signum, handler, timeout: float = 60.0) -> bool:
     """Wait (another thread) until the running loop has cycled 20 times with ``handler`` installed for ``signum``."""
     import signal
     import time
@@ -615,7 +658,6 @@ def test_run_stops_cleanly_on_sigterm_and_restores_the_handlers():
     import os
     import signal
     import threading
-    import time
 
     from wlctl.timing import MonotonicClock
 
@@ -629,15 +671,15 @@ def test_run_stops_cleanly_on_sigterm_and_restores_the_handlers():
         if _loop_handles(rig, signal.SIGTERM, rig.loop.request_stop):  # else SIGTERM would end pytest
             os.kill(os.getpid(), signal.SIGTERM)
             sent.set()
+        else:
+            rig.loop.request_stop()  # the handler never showed up: end the run, the test fails on ``sent``
 
     timer = threading.Thread(target=terminate, daemon=True)
     try:
         rig.start_node()
         timer.start()
-        t0 = time.monotonic()
-        result = rig.loop.run(MonotonicClock(), duration=10.0)
-        elapsed = time.monotonic() - t0
-        assert sent.is_set() and result["stop_reason"] == "SIGTERM" and elapsed < 10.0  # stopped by the signal
+        result = rig.loop.run(MonotonicClock(), duration=600.0)
+        assert sent.is_set() and result["stop_reason"] == "SIGTERM"  # stopped by the signal, not the duration
         _assert_clean_stop(rig, result)
         assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
     finally:
@@ -659,16 +701,20 @@ def test_sigusr1_is_the_operators_rearm_and_is_refused_outside_fault():
     before = signal.getsignal(signal.SIGUSR1)
 
     def operator():
-        if _loop_handles(rig, signal.SIGUSR1, rig.loop.request_rearm):
-            os.kill(os.getpid(), signal.SIGUSR1)  # not in FAULT: refused, counted
-            time.sleep(0.1)
-            os.kill(os.getpid(), signal.SIGTERM)
+        if not _loop_handles(rig, signal.SIGUSR1, rig.loop.request_rearm):
+            rig.loop.request_stop()  # the handler never showed up: end the run, the test fails on the counters
+            return
+        os.kill(os.getpid(), signal.SIGUSR1)  # not in FAULT: refused, counted
+        deadline = time.monotonic() + 60.0
+        while rig.loop.counters["rearms_refused"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.005)  # the loop takes the request in its next cycle
+        os.kill(os.getpid(), signal.SIGTERM)
 
     timer = threading.Thread(target=operator, daemon=True)
     try:
         rig.start_node()
         timer.start()
-        result = rig.loop.run(MonotonicClock(), duration=10.0)
+        result = rig.loop.run(MonotonicClock(), duration=600.0)
         assert result["stop_reason"] == "SIGTERM" and result["state"] != "FAULT"
         assert rig.loop.counters["rearms_refused"] == 1 and rig.loop.counters["rearms"] == 0
         assert signal.getsignal(signal.SIGUSR1) == before

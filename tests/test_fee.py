@@ -19,7 +19,9 @@ from wlctl.soil import beta as beta_mod
 from wlctl.soil import geometry
 from wlctl.soil.fee import bekker_pressure, n_factors
 from wlctl.soil.forces import RHO_MIN, SAMPLE_FIELDS, soil_forces
-from wlctl.soil.params import BOUNDS, G, PARAM_NAMES
+from wlctl.soil.params import BOUNDS, PARAM_NAMES
+
+G = 9.81  # m/s², standard gravity (textbook value; the model's own constant is not imported)
 
 BETA_MIN = beta_mod.BETA_MIN
 EPS = beta_mod.SIN_MARGIN

@@ -11,7 +11,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from wlctl.soil import geometry
-from wlctl.soil.params import G
+
+G = 9.81  # m/s², standard gravity (textbook value; the model's own constant is not imported)
 
 SETTINGS = settings(deadline=None, max_examples=150)
 slopes = st.floats(0.0, 1.3)

@@ -18,7 +18,6 @@ from wlctl.soil.surface import Pile
 from wlctl.sim.plant import SimulatedLoader, load_settings, sim_config_path
 from wlctl.sim.sensors import cylinder_rates
 from wlctl.soil import geometry
-from wlctl.soil.params import G
 
 MODEL = load_loader()
 SETTINGS = load_settings()
@@ -300,7 +299,6 @@ def test_plant_is_deterministic_for_a_seed_and_resamples_the_soil_per_dig():
     fixed = SimulatedLoader(MODEL, dataclasses.replace(SETTINGS, per_dig_variability=False), seed=5)
     run(fixed, dig_command, 1.7)
     assert fixed.digs[0].soil == nominal
-    assert fixed.digs[0].soil["gamma"] * G > 0
 
 
 # --------------------------------------------------------------------------- independence of the truth

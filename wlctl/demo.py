@@ -83,24 +83,14 @@ def metered(rig: VirtualRig, index: int) -> dict:
     return {"payload_kg": payload, "energy_J": energy, "energy_per_kg": energy / payload if payload > 0 else None}
 
 
-class _MeteredRecorder:
-    """The loop's recorder, each dig's result completed with the simulator's metering before it goes to disk."""
+class _MeteredRecorder(Recorder):
+    """The loop's recorder, each dig's result completed with the simulator's metering (of ``rig``) before it goes to
+    disk."""
 
-    def __init__(self, recorder: Recorder):
-        self.recorder = recorder
-        self.rig: VirtualRig | None = None
-
-    def on_frame(self, msg, *, tx: bool = False, timestamp: float | None = None) -> None:
-        self.recorder.on_frame(msg, tx=tx, timestamp=timestamp)
+    rig: VirtualRig | None = None
 
     def submit_dig(self, index, record, result) -> None:
-        self.recorder.submit_dig(index, record, {**result, **metered(self.rig, index)})
-
-    def submit_pile_event(self, event) -> None:
-        self.recorder.submit_pile_event(event)
-
-    def close(self, timeout: float = 10.0) -> None:
-        self.recorder.close(timeout)
+        super().submit_dig(index, record, {**result, **metered(self.rig, index)})
 
 
 class Progress:
@@ -149,7 +139,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
     worker = recorder = None
     try:
         if run_dir:
-            recorder = _MeteredRecorder(Recorder(run_dir))
+            recorder = _MeteredRecorder(run_dir)
         if use_worker:
             from .control.worker import PlanningWorker, WorkerConfig
 
@@ -206,7 +196,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
         if worker is not None:
             worker.stop()
         if recorder is not None:
-            out["recorder"] = recorder.recorder.stats
+            out["recorder"] = recorder.stats
             recorder.close()
         rig.close()
     return out

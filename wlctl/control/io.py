@@ -9,8 +9,9 @@
 * :meth:`~MachineIO.write_command` and :meth:`~MachineIO.write_status` encode and send ``ControlCommand``
   and ``ControllerStatus``; a ControlCommand that cannot be sent is counted, and a run of them is the
   COMMAND_NOT_SENT fault (:attr:`~MachineIO.commands_unsent`);
-* the recorder (if any) gets every received frame as it is read and every sent frame with its cycle's
-  time in the received frames' time base (:func:`log_offset`).
+* the recorder (if any: a python-can ``Listener``, :class:`~wlctl.control.recorder.Recorder`) gets every
+  received frame as it is read (``on_message_received``) and every sent frame with its cycle's time in the
+  received frames' time base (``on_message_sent``, :func:`log_offset`).
 
 Nothing here raises into the cycle: bus errors are counted by :func:`~wlctl.canbus.drain` and
 :func:`~wlctl.canbus.send`.
@@ -36,7 +37,8 @@ def log_offset(clock) -> float:
 
 
 class _RecordingRx:
-    """``recv()`` of ``bus`` handing every received frame to ``recorder.on_frame`` (the drains read through it)."""
+    """``recv()`` of ``bus`` handing every received frame to the recorder (a python-can ``Listener``:
+    ``on_message_received``); the drains read through it."""
 
     def __init__(self, bus, recorder):
         self.bus, self.recorder = bus, recorder
@@ -44,7 +46,7 @@ class _RecordingRx:
     def recv(self, timeout=None):
         msg = self.bus.recv(timeout)
         if msg is not None:
-            self.recorder.on_frame(msg)
+            self.recorder.on_message_received(msg)
         return msg
 
 
@@ -133,7 +135,7 @@ class MachineIO:
 
     def _record_sent(self, msg, now: float) -> None:
         if self.recorder is not None:
-            self.recorder.on_frame(msg, tx=True, timestamp=now + self.log_offset)
+            self.recorder.on_message_sent(msg, timestamp=now + self.log_offset)
 
     def write_command(self, cmd, mode: str, now: float) -> None:
         """Send ``ControlCommand`` (travel m/s, boom rad/s, bucket rad/s; ``mode`` a Mode name) stamped ``now``."""

@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import config
 from ..canbus.messages import JOINTS, PRESSURES
+from ..soil.record import COLUMNS, MIN_ROWS, DigRecord
 
 
 class State(enum.IntEnum):
@@ -168,14 +169,12 @@ class CommandRamp:
         return self.value == [0.0, 0.0, 0.0]
 
 
-RECORD_FIELDS = ("t", "d", "L_t", "rho", "alpha", "W_load", "F_T", "F_N")
-
-
 class DigSampler:
-    """One dig's samples in a preallocated [max_rows, 8] buffer (RECORD_FIELDS order)."""
+    """One dig's samples in a preallocated [max_rows, 8] buffer, the columns of a dig record
+    (:data:`wlctl.soil.record.COLUMNS`: t s, d m, L_t m, ρ rad, α rad, W_load N, F_T N, F_N N)."""
 
     def __init__(self, max_rows: int):
-        self.buffer = np.zeros((int(max_rows), len(RECORD_FIELDS)))
+        self.buffer = np.zeros((int(max_rows), len(COLUMNS)))
         self.rows = 0
         self.dropped = 0  # samples beyond the buffer
 
@@ -191,12 +190,10 @@ class DigSampler:
         row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7] = t, d, L_t, rho, alpha, W_load, F_T, F_N
         self.rows += 1
 
-    def record(self):
+    def record(self) -> DigRecord | None:
         """The samples so far as a DigRecord (a copy; t relative to the first sample), or None if fewer than 10."""
-        from ..soil.record import MIN_ROWS, DigRecord
-
         if self.rows < MIN_ROWS:
             return None
         data = self.buffer[: self.rows].copy()
         data[:, 0] -= data[0, 0]
-        return DigRecord(*(data[:, i] for i in range(len(RECORD_FIELDS))))
+        return DigRecord(**{name: data[:, i] for i, name in enumerate(COLUMNS)})
