@@ -560,9 +560,14 @@ def test_an_output_that_is_a_pipe_is_written_in_place_and_a_link_keeps_pointing_
                                                                                        "target.json"]
 
 
-def test_sim_and_run_default_to_the_same_channel():
+def test_the_simulated_machine_is_told_its_bus_and_the_controller_defaults_to_can0(capsys):
+    """``wlctl sim`` never picks a bus by itself (on a gateway a default would put fake sensor frames on the real
+    machine's bus); ``wlctl run`` defaults to the production can0, as drivers/wlctl.service runs it."""
     parser = cli.build_parser()
-    assert parser.parse_args(["sim"]).channel == parser.parse_args(["run"]).channel == "can0"
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(["sim"])
+    assert exc.value.code == 2 and "--channel" in capsys.readouterr().err
+    assert parser.parse_args(["run"]).channel == "can0"
     assert parser.parse_args(["replay", "x.log"]).commands is None
 
 

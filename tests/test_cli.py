@@ -150,3 +150,18 @@ def test_sim_command_runs_the_simulated_loader_in_real_time(capsys):
     status = json.loads(capsys.readouterr().out)
     assert status["counters"]["cycles"] >= 15 and status["counters"]["tx_frames"] == 3 * status["counters"]["cycles"]
     assert status["fault"] == "startup"  # no controller sent Rearm: the machine stays stopped
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    """``wlctl replay LOG | head -0``: the summary cannot be written; no traceback, the status of a tool killed by
+    SIGPIPE (128 + 13)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    log = Path(__file__).parent / "data" / "sand-1dig.log"
+    proc = subprocess.Popen([sys.executable, "-m", "wlctl.cli", "replay", str(log), "--no-worker"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before anything was written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 141 and "Traceback" not in err and "BrokenPipe" not in err, err

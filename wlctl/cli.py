@@ -31,6 +31,7 @@ from .soil.params import FIXABLE, PARAM_NAMES, UNITS, Environment, SoilParams
 
 EXIT_INPUT = 2
 EXIT_FAILED = 3
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a tool killed by it
 
 
 class UsageError(Exception):
@@ -530,7 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="run the simulated loader as a CAN node in real time")
     p.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
-    p.add_argument("--channel", default="can0", help="CAN channel (default can0, as wlctl run; bench: vcan0)")
+    p.add_argument("--channel", required=True,
+                   help="CAN channel (required: a simulated machine never sends onto a bus it was not told to; "
+                        "vcan0 on a bench)")
     p.add_argument("--soil", help="truth soil: gravel, sand, dirt or a truth TOML (default: configs/sim.toml)")
     p.add_argument("--seed", type=SEED, help="seed of noise and per-dig variability, >= 0 (default: configs/sim.toml)")
     p.add_argument("--duration", type=DURATION, help="seconds to run, > 0 (default: until SIGINT/SIGTERM)")
@@ -593,6 +596,9 @@ def main(argv: list[str] | None = None) -> int:
     except (record_io.RecordError, config.ConfigError, UsageError, ValueError) as exc:
         print(f"wlctl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:  # the reader of stdout went away (``wlctl … | head``): quietly, as a Unix tool does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python flushes it
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

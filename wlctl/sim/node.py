@@ -331,7 +331,7 @@ def build(interface: str, channel: str, soil: str | None = None, seed: int | Non
                       record=record)
 
 
-def main_sim(interface: str = "socketcan", channel: str = "vcan0", soil: str | None = None, seed: int | None = None,
+def main_sim(interface: str, channel: str, soil: str | None = None, seed: int | None = None,
              duration: float | None = None, command_timeout: float | None = None) -> int:
     """``wlctl sim``: the simulated loader in real time on ``interface``/``channel`` until ``duration`` s or SIGINT/SIGTERM.
 
