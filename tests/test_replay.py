@@ -8,7 +8,8 @@ import pytest
 from wlctl import cli, config
 from wlctl import demo
 from wlctl.control.rundir import read_digs
-from wlctl.control.replay import recorded_start_estimate, replay
+from wlctl.control.logread import recorded_start_estimate
+from wlctl.control.replay import replay
 from wlctl.soil.params import PARAM_NAMES
 
 DATA = Path(__file__).parent / "data"

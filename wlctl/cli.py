@@ -414,15 +414,15 @@ def cmd_run(args) -> int:
 def cmd_replay(args) -> int:
     """Replay a log (wlctl.control.replay); exit 0 with a summary, 2 on unusable input, 3 if no frame could be fed.
     The commands log only with ``--commands``; the summary to ``--json``, else on stdout."""
-    from .control import replay
+    from .control import logread, replay
 
     try:
-        paths = replay.log_paths(args.log)
+        paths = logread.log_paths(args.log)
     except FileNotFoundError as exc:
         raise UsageError(str(exc)) from None
     soil, env = _soil_and_env(args.soil or "sand")
     if args.soil is None:
-        soil = replay.recorded_start_estimate(args.log) or soil
+        soil = logread.recorded_start_estimate(args.log) or soil
     worker = None
     try:
         if not args.no_worker:
