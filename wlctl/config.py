@@ -1,4 +1,9 @@
-"""TOML configuration: soil files (``configs/soils/*.toml``) with units in every key.
+"""TOML configuration: the one table reader of every config file, and the soil files (``configs/soils/*.toml``).
+
+Every config (``configs/*.toml``, soil and truth-soil files) has units in its keys and is read table by table with
+:func:`read_table`: a schema of :class:`Key` per table (kind, physical range where :mod:`wlctl.soil.ranges` has one,
+required or not); a missing, unknown, mistyped or out-of-range key is a :class:`ConfigError` naming the file, the
+table and the key.  :func:`checked` does the same for what a settings object refuses after reading.
 
 A soil file holds a ``[soil]`` table (θ, SI) and an optional ``[environment]`` table (w, b, α)::
 
@@ -24,6 +29,8 @@ physical range (:mod:`wlctl.soil.ranges`, docs/model.md "Input ranges").
 from __future__ import annotations
 
 import tomllib
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from .soil import ranges
@@ -65,6 +72,7 @@ def soil_path(name_or_path: str | Path) -> Path:
 
 
 def load_toml(path: Path) -> dict:
+    """The parsed TOML file; :class:`ConfigError` if it cannot be read, is not UTF-8 or not TOML."""
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -76,38 +84,131 @@ def load_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
 
 
-def _table(doc: dict, table: str, keys: dict[str, str], path: Path, limits=None) -> dict[str, float]:
-    """``{name: value}`` of ``[table]``, whose keys are exactly ``keys`` (name → config key): finite numbers, each
-    within ``limits[name]`` where given (a :class:`~wlctl.soil.ranges.Range`); :class:`ConfigError` names the key."""
-    section = doc.get(table)
+#: Each :class:`Key` kind but ``number`` and ``numbers``: what its value must be (as messages say it) and the test.
+_KINDS = {
+    "whole": ("a whole number", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "flag": ("true or false", lambda v: isinstance(v, bool)),
+    "text": ("a non-empty string", lambda v: isinstance(v, str) and v != ""),
+    "table": ("a table", lambda v: isinstance(v, dict)),
+}
+
+
+@dataclass(frozen=True)
+class Key:
+    """How :func:`read_table` reads one key: its kind, the accepted range of a number, whether it may be absent.
+
+    ``kind`` is ``"number"`` (a finite int or float, read as a float), ``"whole"`` (a TOML integer, read as an int),
+    ``"flag"`` (true or false), ``"text"`` (a non-empty string), ``"numbers"`` (a list of ``length`` finite numbers,
+    read as a tuple of floats; ``names`` says what they are in messages, e.g. ``"[x, z]"``) or ``"table"`` (a
+    sub-table, read as its dict).  A number must lie in ``range`` (a :class:`~wlctl.soil.ranges.Range`, with its
+    unit; any finite number by default).
+    """
+
+    kind: str = "number"
+    range: ranges.Range = ranges.FINITE
+    length: int = 0
+    names: str = ""
+    required: bool = True
+
+    def read(self, value):
+        """``value`` as this key's type; ``ValueError("must be ..., got ...")`` if it is not one."""
+        if self.kind == "number":
+            problem = self.range.problem(value)
+            if problem is not None:
+                raise ValueError(problem)
+            return float(value)
+        if self.kind == "numbers":
+            if not (isinstance(value, list) and len(value) == self.length
+                    and all(ranges.FINITE.problem(v) is None for v in value)):
+                raise ValueError(f"must be a list of {self.length} finite numbers {self.names}".rstrip()
+                                 + f", got {value!r}")
+            return tuple(float(v) for v in value)
+        what, ok = _KINDS[self.kind]
+        if not ok(value):
+            raise ValueError(f"must be {what}, got {value!r}")
+        return value
+
+    @classmethod
+    def like(cls, default, required: bool = True) -> "Key":
+        """The key that reads a value of the type of ``default`` (bool, int, str, a tuple of numbers, else a number)."""
+        if isinstance(default, tuple):
+            return cls("numbers", length=len(default), required=required)
+        kind = ("flag" if isinstance(default, bool) else "whole" if isinstance(default, int)
+                else "text" if isinstance(default, str) else "number")
+        return cls(kind, required=required)
+
+
+NUMBER, WHOLE, FLAG, TEXT, TABLE = Key(), Key("whole"), Key("flag"), Key("text"), Key("table")
+
+
+def numbers(length: int, names: str = "") -> Key:
+    """A list of ``length`` finite numbers (``names``: what they are, in messages)."""
+    return Key("numbers", length=length, names=names)
+
+
+def _where(path: Path, table: str) -> str:
+    return f"{path}: [{table}]" if table else f"{path}:"
+
+
+def read_table(doc: dict, path: Path, table: str, schema: dict[str, Key], required: bool = True) -> dict:
+    """``{key: value}`` of ``[table]`` of the parsed TOML ``doc`` of ``path``, each key read by its :class:`Key`.
+
+    ``table`` is dotted for a sub-table (``"actuators.boom"``) and ``""`` for the file's top level (whose tables are
+    then keys of kind ``"table"``).  The table's keys must be those of ``schema``; one not ``required`` may be absent
+    (it is left out), and so may the table if not ``required`` (``{}``).  Anything else is a :class:`ConfigError`
+    naming the file, the table and the key, and what was expected (type, unit and range).
+    """
+    section = doc
+    for part in table.split(".") if table else ():
+        section = section.get(part) if isinstance(section, dict) else None
+    if section is None and not required:
+        return {}
     if not isinstance(section, dict):
         raise ConfigError(f"{path}: missing [{table}] table")
-    unknown = sorted(set(section) - set(keys.values()))
+    where = _where(path, table)
+    unknown = sorted(set(section) - set(schema))
     if unknown:
-        raise ConfigError(f"{path}: [{table}] has unknown key(s) {', '.join(unknown)}; expected {', '.join(keys.values())}")
+        what = "has unknown key(s)" if table else "unknown table(s)/key(s)"
+        raise ConfigError(f"{where} {what} {', '.join(unknown)}; expected {', '.join(schema)}")
     values = {}
-    for name, key in keys.items():
-        if key not in section:
-            raise ConfigError(f"{path}: [{table}] is missing {key}")
-        limit = (limits or {}).get(name, ranges.FINITE)
-        problem = limit.problem(section[key])
-        if problem is not None:
-            raise ConfigError(f"{path}: [{table}] {key} {problem}")
-        values[name] = float(section[key])
+    for key, spec in schema.items():
+        if key in section:
+            try:
+                values[key] = spec.read(section[key])
+            except ValueError as exc:
+                raise ConfigError(f"{where} {key} {exc}") from None
+        elif spec.required:
+            missing = f"[{key}] table" if spec.kind == "table" else key
+            raise ConfigError(f"{where} is missing {missing}" if table else f"{where} missing {missing}")
     return values
+
+
+def read_quantities(doc: dict, path: Path, table: str, keys: dict[str, str]) -> dict[str, float]:
+    """``{name: value}`` of ``[table]``, whose keys are exactly ``keys`` (name → config key), each within its
+    physical range ``RANGES[name]`` (:mod:`wlctl.soil.ranges`)."""
+    values = read_table(doc, path, table, {key: Key(range=ranges.RANGES[name]) for name, key in keys.items()})
+    return {name: values[key] for name, key in keys.items()}
+
+
+@contextmanager
+def checked(path: Path, table: str = ""):
+    """Turn a ``ValueError`` raised inside (a settings object refusing the values read) into a
+    :class:`ConfigError` naming the file and the table."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{_where(path, table)} {exc}") from None
 
 
 def load_soil(name_or_path: str | Path) -> tuple[SoilParams, Environment | None]:
     """Soil parameters (SI) and the environment, if the file has one."""
     path = soil_path(name_or_path)
     doc = load_toml(path)
-    try:
-        soil = SoilParams(**_table(doc, "soil", SOIL_KEYS, path, ranges.RANGES))
-        env = Environment(**_table(doc, "environment", ENVIRONMENT_KEYS, path, ranges.RANGES)) if "environment" in doc else None
-    except ValueError as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{path}: {exc}") from None
+    with checked(path):
+        soil = SoilParams(**read_quantities(doc, path, "soil", SOIL_KEYS))
+        env = Environment(**read_quantities(doc, path, "environment", ENVIRONMENT_KEYS)) if "environment" in doc else None
     return soil, env
 
 

@@ -59,7 +59,6 @@ BUS_KEYS: dict[str, str] = {
     "reopen_backoff_max": "reopen_backoff_max_s",
 }
 
-
 @dataclass(frozen=True)
 class SupervisorSettings:
     """When the bus is closed and re-opened (the ``[bus]`` table of ``configs/controller.toml``)."""
@@ -84,14 +83,10 @@ class SupervisorSettings:
 def load_supervisor_settings(path=None) -> SupervisorSettings:
     """SupervisorSettings from the ``[bus]`` table of ``configs/controller.toml`` (every key of :data:`BUS_KEYS`)."""
     path = path or config.config_dir() / "controller.toml"
-    values = config._table(config.load_toml(path), "bus", BUS_KEYS, path)  # the soil files' strict table reader
-    try:
-        count = values["errors_before_down"]
-        if not count.is_integer():
-            raise ValueError(f"errors_before_down must be a whole number, got {count!r}")
-        return SupervisorSettings(**{**values, "errors_before_down": int(count)})
-    except ValueError as exc:
-        raise config.ConfigError(f"{path}: [bus]: {exc}") from None
+    schema = {key: config.Key.like(getattr(SupervisorSettings, name)) for name, key in BUS_KEYS.items()}
+    values = config.read_table(config.load_toml(path), path, "bus", schema)
+    with config.checked(path, "bus"):
+        return SupervisorSettings(**{name: values[key] for name, key in BUS_KEYS.items()})
 
 
 assert set(BUS_KEYS) == {f.name for f in fields(SupervisorSettings)}

@@ -104,11 +104,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ENVIRONMENT_KEYS, SOIL_KEYS, ConfigError, _table, config_dir, default_environment, load_toml
+from ..config import (ENVIRONMENT_KEYS, SOIL_KEYS, ConfigError, Key, checked, config_dir, default_environment, load_toml,
+                      read_quantities, read_table)
 from ..soil.beta import InadmissibleGeometry
 from ..soil.forces import RHO_MIN, SAMPLE_FIELDS
 from ..soil.params import BOUNDS, G, PARAM_NAMES, Environment, SoilParams
-from ..soil.ranges import RANGES, check
+from ..soil.ranges import RANGES
 from ..soil.synthetic import RHO0
 
 #: β ≥ max(α, 0) + BETA_MARGIN: the failure plane must be steeper than the surface (rad).
@@ -135,6 +136,9 @@ TRUTH_NAMES: tuple[str, ...] = (*PARAM_NAMES, "inertia", "surcharge", "surcharge
 #: Config key of each truth parameter (``[soil]`` table of configs/soils/truth/*.toml).
 TRUTH_KEYS: dict[str, str] = {**SOIL_KEYS, "inertia": "inertia_coefficient", "surcharge": "surcharge_fraction",
                               "surcharge_length": "surcharge_length_m"}
+#: Keys of the optional ``[variability]`` table: ``<parameter>_rel_std``, each optional (dimensionless).
+VARIABILITY_KEYS: dict[str, Key] = {f"{name}_rel_std": Key(range=RANGES["rel_std"], required=False)
+                                    for name in TRUTH_NAMES}
 #: Per-dig relative standard deviation used where a truth file's ``[variability]`` has no entry.
 DEFAULT_REL_STD: dict[str, float] = {
     "gamma": 0.03, "C": 0.15, "C_a": 0.15, "phi": 0.05, "delta": 0.05,
@@ -438,19 +442,11 @@ def load_truth_soil(name_or_path: str | Path) -> TruthSoil:
         extra = sorted(set(TRUTH_KEYS.values()) - set(SOIL_KEYS.values()))
         raise ConfigError(f"{path}: a controller soil file (FEE parameters only), not a truth soil file: the simulator's "
                           f"(configs/soils/truth/*.toml) [soil] also has {', '.join(extra)}")
-    try:
-        params = TruthParams(**_table(doc, "soil", TRUTH_KEYS, path, RANGES))
-        rel_std = dict(DEFAULT_REL_STD)
-        for key, value in doc.get("variability", {}).items():
-            name = key.removesuffix("_rel_std")
-            if not key.endswith("_rel_std") or name not in TRUTH_NAMES:
-                raise ConfigError(f"{path}: [variability] has unknown key {key}; expected <parameter>_rel_std")
-            rel_std[name] = check("rel_std", value, f"[variability] {key}")
-        env = (Environment(**_table(doc, "environment", ENVIRONMENT_KEYS, path, RANGES)) if "environment" in doc
+    with checked(path):
+        params = TruthParams(**read_quantities(doc, path, "soil", TRUTH_KEYS))
+        variability = read_table(doc, path, "variability", VARIABILITY_KEYS, required=False)
+        rel_std = {**DEFAULT_REL_STD, **{key.removesuffix("_rel_std"): value for key, value in variability.items()}}
+        env = (Environment(**read_quantities(doc, path, "environment", ENVIRONMENT_KEYS)) if "environment" in doc
                else default_environment())
         return TruthSoil(name=str(doc.get("name", path.stem)), params=params, env=env, rel_std=rel_std,
                          source=str(doc.get("source", "")))
-    except ValueError as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{path}: {exc}") from None
