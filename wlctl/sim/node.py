@@ -61,11 +61,12 @@ import can
 
 from ..canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, drain, open_bus, send
 from ..canbus.messages import COMMAND, command_of
+from .. import config
 from ..config import ConfigError
 from ..machine.model import load_loader
 from ..timing import MonotonicClock, VirtualClock
 from .actuators import ZERO, RateCommand
-from .plant import SimSettings, SimulatedLoader, load_settings, read_table
+from .plant import SimSettings, SimulatedLoader, load_settings
 
 log = logging.getLogger(__name__)
 
@@ -131,13 +132,11 @@ def node_settings(settings: SimSettings | None = None, path: str | Path | None =
     """The ``[node]`` table of ``configs/sim.toml`` (of ``settings`` if given)."""
     settings = settings if settings is not None else load_settings(path)
     where = Path(path) if path is not None else Path("configs/sim.toml")
-    v = read_table({"node": settings.node}, "node", {"period_s": "number", "command_timeout_s": "number",
-                                                     "stop_on_invalid_frame": "bool", "max_catch_up_cycles": "int"},
-                   where)
-    try:
-        return NodeSettings(v["period_s"], v["command_timeout_s"], v["stop_on_invalid_frame"], v["max_catch_up_cycles"])
-    except ValueError as exc:
-        raise ConfigError(f"{where}: [node] {exc}") from None
+    v = config.read_table({"node": settings.node}, where, "node", {
+        "period_s": config.NUMBER, "command_timeout_s": config.NUMBER, "stop_on_invalid_frame": config.FLAG,
+        "max_catch_up_cycles": config.WHOLE})
+    with config.checked(where, "node"):
+        return NodeSettings(*v.values())
 
 
 # --------------------------------------------------------------------------- the node

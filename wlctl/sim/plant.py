@@ -49,7 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ConfigError, config_dir, load_toml
+from .. import config
+from ..config import ConfigError
 from ..machine import kinematics
 from ..machine.model import LoaderModel, load_loader
 from ..soil.forces import RHO_MIN
@@ -89,123 +90,70 @@ class SimSettings:
 
 
 def sim_config_path(path: str | Path | None = None) -> Path:
-    return Path(path) if path is not None else config_dir() / "sim.toml"
+    return Path(path) if path is not None else config.config_dir() / "sim.toml"
 
 
-def _get(doc: dict, table: str, key: str, path: Path, kind: str = "number"):
-    section = doc
-    for part in table.split(".") if table else ():
-        section = section.get(part) if isinstance(section, dict) else None
-        if not isinstance(section, dict):
-            raise ConfigError(f"{path}: missing [{table}] table")
-    where = f"{path}: [{table}] {key}" if table else f"{path}: {key}"
-    if key not in section:
-        raise ConfigError(f"{where} is missing")
-    value = section[key]
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
-        return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
-        return value
-    if kind == "str":
-        if not isinstance(value, str) or not value:
-            raise ConfigError(f"{where} must be a non-empty string, got {value!r}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
-    return float(value)
+#: The top level of ``configs/sim.toml``: the two keys and the tables (``[node]`` is read by ``wlctl.sim.node``).
+_TOP = {"seed": config.WHOLE, "soil": config.TEXT, **dict.fromkeys(
+    ("start", "actuators", "friction", "sensors", "soil_variability", "dig", "payload", "pile"), config.TABLE),
+    "node": config.Key("table", required=False)}
+#: The keys of ``[sensors]``, in the order of SensorSettings' fields.
+_SENSOR_KEYS = ("pressure_noise_Pa", "pressure_bias_std_Pa", "angle_noise_rad", "angle_bias_std_rad",
+                "rate_noise_rad_per_s", "rate_bias_std_rad_per_s", "distance_noise_m", "speed_noise_m_per_s",
+                "speed_bias_std_m_per_s")
 
 
-def read_table(doc: dict, table: str, keys: dict[str, str], path: Path) -> dict:
-    """Values of ``keys`` (config key → kind) of ``[table]``; unknown keys are an error."""
-    section = doc
-    for part in table.split("."):
-        section = section.get(part) if isinstance(section, dict) else None
-    if not isinstance(section, dict):
-        raise ConfigError(f"{path}: missing [{table}] table")
-    extra = sorted(k for k in set(section) - set(keys) if not isinstance(section[k], dict))
-    if extra:
-        raise ConfigError(f"{path}: [{table}] has unknown key(s) {', '.join(extra)}; expected {', '.join(keys)}")
-    return {k: _get(doc, table, k, path, kind) for k, kind in keys.items()}
+def _numbers(doc: dict, path: Path, table: str, keys) -> dict[str, float]:
+    """``[table]``, whose keys are exactly ``keys``, every one a number."""
+    return config.read_table(doc, path, table, dict.fromkeys(keys, config.NUMBER))
 
 
-def _axis(doc: dict, name: str, unit: str, path: Path) -> AxisSettings:
-    v = read_table(doc, f"actuators.{name}", {"time_constant_s": "number", f"rate_limit_{unit}_per_s": "number",
-                                              f"accel_limit_{unit}_per_s2": "number",
-                                              f"deadband_{unit}_per_s": "number"}, path)
-    try:
-        return AxisSettings(v["time_constant_s"], v[f"rate_limit_{unit}_per_s"], v[f"accel_limit_{unit}_per_s2"],
-                            v[f"deadband_{unit}_per_s"])
-    except ValueError as exc:
-        raise ConfigError(f"{path}: [actuators.{name}] {exc}") from None
+def _axis(doc: dict, path: Path, name: str, unit: str) -> AxisSettings:
+    table = f"actuators.{name}"
+    v = _numbers(doc, path, table, ("time_constant_s", f"rate_limit_{unit}_per_s", f"accel_limit_{unit}_per_s2",
+                                    f"deadband_{unit}_per_s"))
+    with config.checked(path, table):
+        return AxisSettings(*v.values())
 
 
-def _friction(doc: dict, name: str, path: Path) -> FrictionSettings:
-    v = read_table(doc, f"friction.{name}", {"coulomb_N": "number", "viscous_N_s_per_m": "number",
-                                             "smoothing_speed_m_per_s": "number"}, path)
-    try:
-        return FrictionSettings(v["coulomb_N"], v["viscous_N_s_per_m"], v["smoothing_speed_m_per_s"])
-    except ValueError as exc:
-        raise ConfigError(f"{path}: [friction.{name}] {exc}") from None
+def _friction(doc: dict, path: Path, name: str) -> FrictionSettings:
+    table = f"friction.{name}"
+    v = _numbers(doc, path, table, ("coulomb_N", "viscous_N_s_per_m", "smoothing_speed_m_per_s"))
+    with config.checked(path, table):
+        return FrictionSettings(*v.values())
 
 
 def load_settings(path: str | Path | None = None) -> SimSettings:
     """Read and validate ``configs/sim.toml`` (or ``path``); :class:`ConfigError` names the key."""
     path = sim_config_path(path)
-    doc = load_toml(path)
-    known = {"seed", "soil", "start", "actuators", "friction", "sensors", "soil_variability", "dig", "payload", "pile",
-             "node"}
-    unknown = sorted(set(doc) - known)
-    if unknown:
-        raise ConfigError(f"{path}: unknown table(s)/key(s) {', '.join(unknown)}")
-    start = read_table(doc, "start", {"travel_distance_m": "number", "boom_angle_rad": "number",
-                                      "bucket_angle_rad": "number"}, path)
-    sens = read_table(doc, "sensors", {k: "number" for k in (
-        "pressure_noise_Pa", "pressure_bias_std_Pa", "angle_noise_rad", "angle_bias_std_rad", "rate_noise_rad_per_s",
-        "rate_bias_std_rad_per_s", "distance_noise_m", "speed_noise_m_per_s", "speed_bias_std_m_per_s")}, path)
-    var = read_table(doc, "soil_variability", {"per_dig": "bool"}, path)
-    dig = read_table(doc, "dig", {"exit_clearance_m": "number", "exit_time_s": "number", "dump_tilt_rad": "number"},
-                     path)
-    pay = read_table(doc, "payload", {"capacity_m3": "number", "level_tilt_rad": "number",
-                                      "spill_rate_per_s": "number"}, path)
-    pile = read_table(doc, "pile", {"x_min_m": "number", "x_max_m": "number", "dx_m": "number",
-                                    "slope_span_m": "number"}, path)
-    node = doc.get("node", {})
-    if not isinstance(node, dict):
-        raise ConfigError(f"{path}: node must be a [node] table")
-    try:
-        sensors = SensorSettings(
-            pressure_noise=sens["pressure_noise_Pa"], pressure_bias_std=sens["pressure_bias_std_Pa"],
-            angle_noise=sens["angle_noise_rad"], angle_bias_std=sens["angle_bias_std_rad"],
-            rate_noise=sens["rate_noise_rad_per_s"], rate_bias_std=sens["rate_bias_std_rad_per_s"],
-            distance_noise=sens["distance_noise_m"], speed_noise=sens["speed_noise_m_per_s"],
-            speed_bias_std=sens["speed_bias_std_m_per_s"],
-            lift_friction=_friction(doc, "lift", path), tilt_friction=_friction(doc, "tilt", path))
-    except ValueError as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{path}: [sensors] {exc}") from None
+    doc = config.load_toml(path)
+    top = config.read_table(doc, path, "", _TOP)
+    start = _numbers(doc, path, "start", ("travel_distance_m", "boom_angle_rad", "bucket_angle_rad"))
+    sens = _numbers(doc, path, "sensors", _SENSOR_KEYS)
+    var = config.read_table(doc, path, "soil_variability", {"per_dig": config.FLAG})
+    dig = _numbers(doc, path, "dig", ("exit_clearance_m", "exit_time_s", "dump_tilt_rad"))
+    pay = _numbers(doc, path, "payload", ("capacity_m3", "level_tilt_rad", "spill_rate_per_s"))
+    pile = _numbers(doc, path, "pile", ("x_min_m", "x_max_m", "dx_m", "slope_span_m"))
+    friction = _friction(doc, path, "lift"), _friction(doc, path, "tilt")
+    with config.checked(path, "sensors"):
+        sensors = SensorSettings(*sens.values(), lift_friction=friction[0], tilt_friction=friction[1])
     for key, value in (("[dig] exit_clearance_m", dig["exit_clearance_m"]), ("[dig] exit_time_s", dig["exit_time_s"]),
                        ("[payload] capacity_m3", pay["capacity_m3"]), ("[pile] dx_m", pile["dx_m"]),
                        ("[pile] slope_span_m", pile["slope_span_m"])):
-        if not (math.isfinite(value) and value > 0):
-            raise ConfigError(f"{path}: {key} must be finite and > 0, got {value!r}")
+        if not value > 0:
+            raise ConfigError(f"{path}: {key} must be > 0, got {value!r}")
     if not pay["spill_rate_per_s"] >= 0:
         raise ConfigError(f"{path}: [payload] spill_rate_per_s must be >= 0")
     if not pile["x_max_m"] > pile["x_min_m"]:
         raise ConfigError(f"{path}: [pile] x_max_m must exceed x_min_m")
     return SimSettings(
-        seed=_get(doc, "", "seed", path, "int"), soil=_get(doc, "", "soil", path, "str"),
-        start=(start["travel_distance_m"], start["boom_angle_rad"], start["bucket_angle_rad"]),
-        actuators=ActuatorSettings(_axis(doc, "travel", "m", path), _axis(doc, "boom", "rad", path),
-                                   _axis(doc, "bucket", "rad", path)),
+        seed=top["seed"], soil=top["soil"], start=tuple(start.values()),
+        actuators=ActuatorSettings(_axis(doc, path, "travel", "m"), _axis(doc, path, "boom", "rad"),
+                                   _axis(doc, path, "bucket", "rad")),
         sensors=sensors, per_dig_variability=var["per_dig"], exit_clearance=dig["exit_clearance_m"],
         exit_time=dig["exit_time_s"], dump_tilt=dig["dump_tilt_rad"], capacity_m3=pay["capacity_m3"],
         level_tilt=pay["level_tilt_rad"], spill_rate=pay["spill_rate_per_s"], pile_x_min=pile["x_min_m"],
-        pile_x_max=pile["x_max_m"], pile_dx=pile["dx_m"], slope_span=pile["slope_span_m"], node=dict(node),
+        pile_x_max=pile["x_max_m"], pile_dx=pile["dx_m"], slope_span=pile["slope_span_m"], node=top.get("node", {}),
     )
 
 
