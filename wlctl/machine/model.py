@@ -27,29 +27,33 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import ConfigError, config_dir, load_toml
+from ..config import NUMBER, TABLE, WHOLE, ConfigError, Key, config_dir, load_toml, numbers, read_table
 from ..soil.params import G
+from ..soil.ranges import RANGES
 
 Point = tuple[float, float]
 
-#: Expected keys of each table (``"point"``: a pair of numbers, ``"range"``: an increasing pair,
-#: ``"number"``, ``"int"``).
-SCHEMA: dict[str, dict[str, str]] = {
-    "machine": {"start_x_m": "number", "back_pressure_Pa": "number"},
-    "frame": {"boom_pivot_m": "point", "lift_cylinder_pin_m": "point", "tilt_cylinder_pin_m": "point"},
-    "boom": {"hinge_m": "point", "lift_cylinder_pin_m": "point", "crank_pivot_m": "point",
-             "mass_kg": "number", "com_m": "point"},
-    "bell_crank": {"pivot_m": "point", "tilt_cylinder_pin_m": "point", "tilt_link_pin_m": "point",
-                   "mass_kg": "number", "com_m": "point"},
-    "tilt_link": {"length_m": "number", "branch": "int"},
-    "bucket": {"hinge_m": "point", "tilt_link_pin_m": "point", "tip_m": "point", "floor_direction": "point",
-               "wall_top_m": "point", "angle_stops_rad": "range", "mass_kg": "number", "com_m": "point",
-               "width_m": "number", "blade_thickness_m": "number", "soil_com_distance_m": "number",
-               "soil_com_angle_rad": "number"},
-    "lift_cylinder": {"count": "int", "bore_m": "number", "rod_diameter_m": "number", "length_range_m": "range"},
-    "tilt_cylinder": {"count": "int", "bore_m": "number", "rod_diameter_m": "number", "length_range_m": "range"},
+_POINT = numbers(2, "[x, z]")
+_RANGE = numbers(2, "[min, max]")  # and increasing (checked by _parse)
+#: Expected keys of each table: a number, a whole number, a point [x, z] or an increasing pair [min, max].
+SCHEMA: dict[str, dict[str, Key]] = {
+    "machine": {"start_x_m": NUMBER, "back_pressure_Pa": NUMBER},
+    "frame": {"boom_pivot_m": _POINT, "lift_cylinder_pin_m": _POINT, "tilt_cylinder_pin_m": _POINT},
+    "boom": {"hinge_m": _POINT, "lift_cylinder_pin_m": _POINT, "crank_pivot_m": _POINT, "mass_kg": NUMBER,
+             "com_m": _POINT},
+    "bell_crank": {"pivot_m": _POINT, "tilt_cylinder_pin_m": _POINT, "tilt_link_pin_m": _POINT, "mass_kg": NUMBER,
+                   "com_m": _POINT},
+    "tilt_link": {"length_m": NUMBER, "branch": WHOLE},
+    "bucket": {"hinge_m": _POINT, "tilt_link_pin_m": _POINT, "tip_m": _POINT, "floor_direction": _POINT,
+               "wall_top_m": _POINT, "angle_stops_rad": _RANGE, "mass_kg": NUMBER, "com_m": _POINT,
+               "width_m": Key(range=RANGES["w"]), "blade_thickness_m": Key(range=RANGES["b"]),
+               "soil_com_distance_m": NUMBER, "soil_com_angle_rad": NUMBER},
+    "lift_cylinder": {"count": WHOLE, "bore_m": NUMBER, "rod_diameter_m": NUMBER, "length_range_m": _RANGE},
+    "tilt_cylinder": {"count": WHOLE, "bore_m": NUMBER, "rod_diameter_m": NUMBER, "length_range_m": _RANGE},
 }
-TOP_LEVEL_KEYS = {"name", "source"}
+#: The top level: the name, the source and the tables of :data:`SCHEMA`.
+_TOP: dict[str, Key] = {"name": Key("text", required=False), "source": Key("text", required=False),
+                        **dict.fromkeys(SCHEMA, TABLE)}
 
 
 @dataclass(frozen=True)
@@ -172,49 +176,14 @@ def loader_path(name_or_path: str | Path = "loader") -> Path:
     return candidate
 
 
-def _number(value, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"{where} must be finite, got {value!r}")
-    return value
-
-
 def _parse(doc: dict, path: Path) -> dict[str, dict]:
-    unknown = sorted(set(doc) - set(SCHEMA) - TOP_LEVEL_KEYS)
-    if unknown:
-        raise ConfigError(f"{path}: unknown table(s)/key(s) {', '.join(unknown)}")
-    out: dict[str, dict] = {}
-    for table, keys in SCHEMA.items():
-        if table not in doc:
-            raise ConfigError(f"{path}: missing [{table}] table")
-        if not isinstance(doc[table], dict):
-            raise ConfigError(f"{path}: {table} must be a [{table}] table")
-        section = doc[table]
-        extra = sorted(set(section) - set(keys))
-        if extra:
-            raise ConfigError(f"{path}: [{table}] has unknown key(s) {', '.join(extra)}; expected {', '.join(keys)}")
-        values = {}
-        for key, kind in keys.items():
-            where = f"{path}: [{table}] {key}"
-            if key not in section:
-                raise ConfigError(f"{path}: [{table}] is missing {key}")
-            raw = section[key]
-            if kind == "int":
-                if isinstance(raw, bool) or not isinstance(raw, int):
-                    raise ConfigError(f"{where} must be an integer, got {raw!r}")
-                values[key] = raw
-            elif kind == "number":
-                values[key] = _number(raw, where)
-            else:
-                if not isinstance(raw, list) or len(raw) != 2:
-                    raise ConfigError(f"{where} must be a pair [x, z] of numbers, got {raw!r}")
-                pair = (_number(raw[0], where), _number(raw[1], where))
-                if kind == "range" and not pair[0] < pair[1]:
-                    raise ConfigError(f"{where} must be an increasing pair [min, max], got {raw!r}")
-                values[key] = pair
-        out[table] = values
+    read_table(doc, path, "", _TOP)
+    out = {table: read_table(doc, path, table, keys) for table, keys in SCHEMA.items()}
+    for table, key in (("bucket", "angle_stops_rad"), ("lift_cylinder", "length_range_m"),
+                       ("tilt_cylinder", "length_range_m")):
+        lo, hi = out[table][key]
+        if not lo < hi:
+            raise ConfigError(f"{path}: [{table}] {key} must be an increasing pair [min, max], got [{lo}, {hi}]")
     return out
 
 
@@ -251,7 +220,7 @@ def model_from_dict(doc: dict, path: Path | str = "<dict>") -> LoaderModel:
     for table, values in (("boom", boom), ("bell_crank", crank)):
         if values["mass_kg"] < 0:
             raise ConfigError(f"{path}: [{table}] mass_kg must be >= 0, got {values['mass_kg']}")
-    for key in ("mass_kg", "width_m", "blade_thickness_m", "soil_com_distance_m"):
+    for key in ("mass_kg", "soil_com_distance_m"):
         if bucket[key] <= 0:
             raise ConfigError(f"{path}: [bucket] {key} must be > 0, got {bucket[key]}")
     if link["length_m"] <= 0:
