@@ -423,9 +423,9 @@ IMPOSSIBLE = [
     # planner configs
     ("plan --config {in}/planner-N.toml --json o.json", 2, ("planner-N.toml", "N in [2, 1000]")),
     ("plan --config {in}/planner-N-frac.toml --json o.json", 2, ("[horizon] N must be a whole number, got 2.5",)),
-    ("plan --config {in}/planner-mmin-nan.toml --json o.json", 2, ("planner-mmin-nan.toml", "finite: m_min")),  # hung
-    ("plan --config {in}/planner-r-inf.toml --json o.json", 2, ("planner-r-inf.toml", "finite: bucket.r")),
-    ("compare --plan {in}/plan.json --config {in}/planner-mmin-nan.toml --json o.json", 2, ("finite: m_min",)),
+    ("plan --config {in}/planner-mmin-nan.toml --json o.json", 2, ("planner-mmin-nan.toml: [task] m_min_kg must be finite, got nan",)),  # hung
+    ("plan --config {in}/planner-r-inf.toml --json o.json", 2, ("planner-r-inf.toml: [bucket] r_m must be finite, got inf",)),
+    ("compare --plan {in}/plan.json --config {in}/planner-mmin-nan.toml --json o.json", 2, ("[task] m_min_kg must be finite",)),
 ]
 
 
@@ -453,7 +453,7 @@ UNUSABLE = [
     ("identify {in}/dig.csv --rom phi,phi --json o.json", 2, ("repeated",)),
     ("predict {in}/dig.csv --params {in}/missing.json --out o.csv", 2, ("missing.json: cannot read",)),
     ("plan --config {in}/missing.toml --json o.json", 2, ("missing.toml: cannot read",)),
-    ("plan --config {in}/phi-deg.toml --json o.json", 2, ("phi-deg.toml: missing key 'bounds'",)),
+    ("plan --config {in}/phi-deg.toml --json o.json", 2, ("phi-deg.toml: missing [horizon] table",)),
     ("compare --plan {in}/missing.json --json o.json", 2, ("missing.json: cannot read",)),
     ("compare --plan {in}/adir --json o.json", 2, ("adir: cannot read",)),
     ("sobol --dig {in}/missing.csv --json o.json", 2, ("missing.csv: cannot read",)),

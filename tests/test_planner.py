@@ -140,8 +140,11 @@ def test_the_solver_is_never_started_on_impossible_numbers(planner, theta, alpha
     (("N = 50", "N = 1000000"), r"need N in \[2, 1000\]"),  # an NLP that takes hours to build
     (("N = 50", "N = 2.5"), r"\[horizon\] N must be a whole number, got 2.5"),
     (("max_iter = 150", 'max_iter = "150"'), r"\[solver\] max_iter must be a whole number"),
-    (("m_min_kg = 150.0", "m_min_kg = nan"), "must be finite: m_min"),
-    (("r_m = 0.6", "r_m = inf"), "must be finite: bucket.r"),
+    (("m_min_kg = 150.0", "m_min_kg = nan"), r"\[task\] m_min_kg must be finite, got nan"),
+    (("r_m = 0.6", "r_m = inf"), r"\[bucket\] r_m must be finite, got inf"),
+    (("[bounds]", "[limits]"), r"missing \[bounds\] table"),
+    (("tilt_rad = [0.0, 0.69]", "tilt_rad = [0.0]"), r"\[bounds\] tilt_rad must be a list of 2 finite numbers \[low, high\]"),
+    (("dt_s = 0.1", "dt_s = 0.1\ndt_ms = 100"), r"\[horizon\] has unknown key\(s\) dt_ms"),
 ])
 def test_bad_planner_configs_are_refused_naming_the_value(tmp_path, edit, message):
     path = tmp_path / "planner.toml"

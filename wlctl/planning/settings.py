@@ -107,44 +107,39 @@ class PlannerSettings:
         }
 
 
-def _pair(section: dict, key: str, path: Path) -> tuple[float, float]:
-    value = section.get(key)
-    if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) for v in value)):
-        raise config.ConfigError(f"{path}: [bounds] {key} must be a [low, high] pair of numbers")
-    return float(value[0]), float(value[1])
-
-
-def _whole(value, key: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{key} must be a whole number, got {value!r}")
-    return value
+#: The tables of planner.toml (but ``[bounds]``, a [low, high] pair per state and input) and how each key is read.
+_TABLES: dict[str, dict[str, config.Key]] = {
+    "horizon": {"N": config.WHOLE, "dt_s": config.NUMBER},
+    "task": {"m_min_kg": config.NUMBER, "x0": config.numbers(6, f"[{', '.join(STATE_NAMES)}]")},
+    "cost": {"lambda_input_rate": config.NUMBER, "P_ref_W": config.NUMBER},
+    "bucket": {"Theta_rad": config.NUMBER, "r_m": config.NUMBER, "F_B_N": config.NUMBER,
+               "rho0_rad": config.NUMBER, "blade_length_m": config.NUMBER},
+    "smoothing": {"depth_eps_m": config.NUMBER},
+    "solver": {"name": config.TEXT, "max_iter": config.WHOLE, "tol": config.NUMBER},
+    "check": {"bound_tol": config.NUMBER, "dynamics_tol": config.NUMBER, "exit_tol_m": config.NUMBER,
+              "payload_tol_kg": config.NUMBER},
+}
 
 
 def load(path: str | Path | None = None) -> PlannerSettings:
     """Planner settings from a TOML file (default: the packaged ``configs/planner.toml``)."""
     path = Path(path) if path else config.config_dir() / "planner.toml"
     doc = config.load_toml(path)
-    try:
-        bounds = doc["bounds"]
-        xs = [_pair(bounds, k, path) for k in _STATE_KEYS]
-        us = [_pair(bounds, k, path) for k in _INPUT_KEYS]
-        bucket, smoothing, check, solver = doc["bucket"], doc["smoothing"], doc["check"], doc["solver"]
+    t = {table: config.read_table(doc, path, table, keys) for table, keys in _TABLES.items()}
+    bounds = config.read_table(doc, path, "bounds", dict.fromkeys((*_STATE_KEYS, *_INPUT_KEYS),
+                                                                  config.numbers(2, "[low, high]")))
+    xs, us = [bounds[k] for k in _STATE_KEYS], [bounds[k] for k in _INPUT_KEYS]
+    bucket, solver, check = t["bucket"], t["solver"], t["check"]
+    with config.checked(path):
         return PlannerSettings(
-            N=_whole(doc["horizon"]["N"], "[horizon] N"), dt=float(doc["horizon"]["dt_s"]),
+            N=t["horizon"]["N"], dt=t["horizon"]["dt_s"],
             x_lower=tuple(lo for lo, _ in xs), x_upper=tuple(hi for _, hi in xs),
             u_lower=tuple(lo for lo, _ in us), u_upper=tuple(hi for _, hi in us),
-            m_min=float(doc["task"]["m_min_kg"]), x0=tuple(float(v) for v in doc["task"]["x0"]),
-            lam=float(doc["cost"]["lambda_input_rate"]), P_ref=float(doc["cost"]["P_ref_W"]),
-            bucket=BucketModel(Theta=float(bucket["Theta_rad"]), r=float(bucket["r_m"]), F_B=float(bucket["F_B_N"]),
-                               rho0=float(bucket["rho0_rad"]), blade_length=float(bucket["blade_length_m"]),
-                               depth_eps=float(smoothing["depth_eps_m"])),
-            solver=str(solver["name"]), max_iter=_whole(solver["max_iter"], "[solver] max_iter"), tol=float(solver["tol"]),
-            check=CheckTolerances(bound=float(check["bound_tol"]), dynamics=float(check["dynamics_tol"]),
-                                  exit=float(check["exit_tol_m"]), payload=float(check["payload_tol_kg"])),
+            m_min=t["task"]["m_min_kg"], x0=t["task"]["x0"],
+            lam=t["cost"]["lambda_input_rate"], P_ref=t["cost"]["P_ref_W"],
+            bucket=BucketModel(Theta=bucket["Theta_rad"], r=bucket["r_m"], F_B=bucket["F_B_N"], rho0=bucket["rho0_rad"],
+                               blade_length=bucket["blade_length_m"], depth_eps=t["smoothing"]["depth_eps_m"]),
+            solver=solver["name"], max_iter=solver["max_iter"], tol=solver["tol"],
+            check=CheckTolerances(bound=check["bound_tol"], dynamics=check["dynamics_tol"], exit=check["exit_tol_m"],
+                                  payload=check["payload_tol_kg"]),
         )
-    except KeyError as exc:
-        raise config.ConfigError(f"{path}: missing key {exc}") from None
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, config.ConfigError):
-            raise
-        raise config.ConfigError(f"{path}: {exc}") from None
