@@ -124,18 +124,10 @@ class LoopSettings:
 def load_loop_settings(path=None) -> LoopSettings:
     """LoopSettings from the optional ``[loop]`` table of ``configs/controller.toml`` (defaults otherwise)."""
     path = path or config.config_dir() / "controller.toml"
-    table = config.load_toml(path).get("loop", {})
-    changes = {}
-    try:
-        for key, value in table.items():
-            if key not in _TOML_KEYS:
-                raise KeyError(f"unknown key {key!r}")
-            name = _TOML_KEYS[key]
-            default = getattr(LoopSettings, name, None)
-            changes[name] = tuple(float(v) for v in value) if isinstance(value, list) else type(default)(value)
-        return replace(LoopSettings(), **changes)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise config.ConfigError(f"{path}: [loop]: {exc}") from None
+    schema = {key: config.Key.like(getattr(LoopSettings, name), required=False) for key, name in _TOML_KEYS.items()}
+    values = config.read_table(config.load_toml(path), path, "loop", schema, required=False)
+    with config.checked(path, "loop"):
+        return replace(LoopSettings(), **{_TOML_KEYS[key]: value for key, value in values.items()})
 
 
 assert set(_TOML_KEYS.values()) == {f.name for f in fields(LoopSettings)}

@@ -34,17 +34,18 @@ class FilterSettings:
 
 
 def load_settings(path=None) -> FilterSettings:
+    """FilterSettings from ``configs/estimation.toml`` (or ``path``)."""
     path = path or config.config_dir() / "estimation.toml"
     doc = config.load_toml(path)
-    try:
-        j, p = doc["joints"], doc["pressures"]
-        return FilterSettings(dt=float(doc["rate"]["dt_s"]), angle_noise=float(j["angle_noise_rad"]),
-                              rate_noise=float(j["rate_noise_rad_per_s"]), distance_noise=float(j["distance_noise_m"]),
-                              speed_noise=float(j["speed_noise_m_per_s"]), joint_accel_psd=float(j["accel_psd_rad2_per_s3"]),
-                              travel_accel_psd=float(j["travel_accel_psd_m2_per_s3"]), pressure_noise=float(p["noise_Pa"]),
-                              pressure_q_over_r=float(p["q_over_R_per_s3"]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise config.ConfigError(f"{path}: {exc!r}") from None
+    rate = config.read_table(doc, path, "rate", {"dt_s": config.NUMBER})
+    j = config.read_table(doc, path, "joints", dict.fromkeys(
+        ("angle_noise_rad", "rate_noise_rad_per_s", "distance_noise_m", "speed_noise_m_per_s", "accel_psd_rad2_per_s3",
+         "travel_accel_psd_m2_per_s3"), config.NUMBER))
+    p = config.read_table(doc, path, "pressures", {"noise_Pa": config.NUMBER, "q_over_R_per_s3": config.NUMBER})
+    return FilterSettings(dt=rate["dt_s"], angle_noise=j["angle_noise_rad"], rate_noise=j["rate_noise_rad_per_s"],
+                          distance_noise=j["distance_noise_m"], speed_noise=j["speed_noise_m_per_s"],
+                          joint_accel_psd=j["accel_psd_rad2_per_s3"], travel_accel_psd=j["travel_accel_psd_m2_per_s3"],
+                          pressure_noise=p["noise_Pa"], pressure_q_over_r=p["q_over_R_per_s3"])
 
 
 class ChannelFilter:

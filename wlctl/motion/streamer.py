@@ -42,15 +42,15 @@ class MotionLimits:
 
 
 def load_limits(path=None) -> MotionLimits:
+    """MotionLimits from the ``[motion]`` table of ``configs/controller.toml`` (or ``path``)."""
     path = path or config.config_dir() / "controller.toml"
-    doc = config.load_toml(path)
-    try:
-        m = doc["motion"]
-        triples = (tuple(float(v) for v in m[k]) for k in ("max_velocity", "max_acceleration", "max_jerk"))
-        return MotionLimits(*triples, lookahead=float(m["lookahead_s"]),
-                            position_gain=tuple(float(v) for v in m["position_gain_per_s"]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise config.ConfigError(f"{path}: [motion]: {exc}") from None
+    triple = config.numbers(3, "[x_b, z_b, tilt]")
+    m = config.read_table(config.load_toml(path), path, "motion", {
+        "max_velocity": triple, "max_acceleration": triple, "max_jerk": triple, "lookahead_s": config.NUMBER,
+        "position_gain_per_s": triple})
+    with config.checked(path, "motion"):
+        return MotionLimits(m["max_velocity"], m["max_acceleration"], m["max_jerk"], lookahead=m["lookahead_s"],
+                            position_gain=m["position_gain_per_s"])
 
 
 @dataclass(frozen=True)
