@@ -6,7 +6,9 @@ factors in cot-form, and the wedge force by a direct 2×2 solve of the wedge's f
 
 from __future__ import annotations
 
+import ast
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -309,6 +311,32 @@ def test_sample_dig_spread_matches_the_documented_relative_std():
     nominal = np.array([soil.params.gamma, soil.params.C, soil.params.k_phi])
     spread = np.std(np.log(draws / nominal), axis=0)
     np.testing.assert_allclose(spread, [soil.rel_std["gamma"], soil.rel_std["C"], soil.rel_std["k_phi"]], rtol=0.08)
+
+
+#: Per-dig truth soils of a very variable sand (σ = 1 for every parameter), printed as repr: some of them are clipped.
+_VARIABLE_SAND = """
+import dataclasses
+import numpy as np
+from wlctl.sim.truth_soil import TRUTH_NAMES, load_truth_soil
+sand = load_truth_soil("sand")
+sand = dataclasses.replace(sand, rel_std=dict.fromkeys(TRUTH_NAMES, 1.0))
+rng = np.random.default_rng(3)
+print(repr([sand.sample_dig(rng).params.as_dict() for _ in range(20)]))
+"""
+
+
+def test_the_identification_bounds_do_not_change_the_truth():
+    """The truth soil's per-dig variation is clipped to limits of its own, not to the controller's identification
+    bounds: with BOUNDS widened (twice as wide each way) before anything is imported, in a fresh interpreter, the
+    per-dig soils are the same to the bit.  The draws do reach the limits, so limits taken from BOUNDS would show."""
+    widen = ("from wlctl.soil import params\n"
+             "params.BOUNDS.update({k: (lo / 2, hi * 2) for k, (lo, hi) in params.BOUNDS.items()})\n")
+    runs = [subprocess.run([sys.executable, "-c", prefix + _VARIABLE_SAND], capture_output=True, text=True, check=True)
+            for prefix in ("", widen)]
+    assert runs[0].stdout == runs[1].stdout
+    soils = ast.literal_eval(runs[0].stdout)
+    clipped = {name for soil in soils for name, value in soil.items() if value in ts.LIMITS[name]}
+    assert {"gamma", "phi", "delta"} <= clipped
 
 
 # --------------------------------------------------------------------------- the gap to the controller's FEE

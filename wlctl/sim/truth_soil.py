@@ -108,7 +108,7 @@ from ..config import (ENVIRONMENT_KEYS, SOIL_KEYS, ConfigError, Key, checked, co
                       read_quantities, read_table)
 from ..soil.beta import InadmissibleGeometry
 from ..soil.forces import RHO_MIN, SAMPLE_FIELDS
-from ..soil.params import BOUNDS, G, PARAM_NAMES, Environment, SoilParams
+from ..soil.params import G, PARAM_NAMES, Environment, SoilParams
 from ..soil.ranges import RANGES
 from ..soil.synthetic import RHO0
 
@@ -144,9 +144,15 @@ DEFAULT_REL_STD: dict[str, float] = {
     "gamma": 0.03, "C": 0.15, "C_a": 0.15, "phi": 0.05, "delta": 0.05,
     "k_c": 0.20, "k_phi": 0.20, "n": 0.05, "inertia": 0.20, "surcharge": 0.15, "surcharge_length": 0.0,
 }
-#: Limits a perturbed parameter is clipped to: θ's identification bounds, κ_v ≥ 0, λ ∈ [0, 1].
-LIMITS: dict[str, tuple[float, float]] = {**BOUNDS, "inertia": (0.0, 10.0), "surcharge": (0.0, 1.0),
-                                          "surcharge_length": (0.1, 10.0)}
+#: Limits a perturbed truth parameter is clipped to (units of :class:`TruthParams`), the truth soil's own.  θ's are
+#: the values the controller's identification bounds (:data:`wlctl.soil.params.BOUNDS`) had when the truth took
+#: them over (issue 13), written out so that changing the identifier's bounds does not change the simulated truth;
+#: κ_v, λ and ℓ_q are their physical ranges (:data:`wlctl.soil.ranges.RANGES` inertia, surcharge, surcharge_length).
+LIMITS: dict[str, tuple[float, float]] = {
+    "gamma": (1200.0, 2500.0), "C": (0.0, 2500.0), "C_a": (0.0, 2500.0), "phi": (0.0, 0.785), "delta": (0.0, 0.785),
+    "k_c": (0.0, 100e3), "k_phi": (0.0, 5000e3), "n": (0.1, 1.5),
+    "inertia": (0.0, 10.0), "surcharge": (0.0, 1.0), "surcharge_length": (0.1, 10.0),
+}
 
 
 @dataclass(frozen=True)
