@@ -42,10 +42,28 @@ def test_shipped_loader_is_consistent_with_planner_and_paper():
     assert MODEL.soil_com_distance == planner["r_m"]
     assert MODEL.soil_com_angle == planner["Theta_rad"]
     assert MODEL.bucket_weight == pytest.approx(planner["F_B_N"], rel=1e-12)
-    assert MODEL.rho0 == pytest.approx(planner["rho0_rad"], abs=1e-3)
-    assert MODEL.blade_length == pytest.approx(planner["blade_length_m"], abs=1e-3)
     assert (MODEL.width, MODEL.blade_thickness) == (env.w, env.b)
     assert "source" in DOC
+
+
+def test_the_bucket_chord_is_declared_once_and_the_drawn_bucket_matches_it():
+    """ρ₀ and the blade length are [bucket] rho0_rad, blade_length_m (1.0 rad, 1.0 m); the drawn bucket's chord
+    (tip E → top of the back wall, at Φ = 0), by hand from the config's points: E = (0.88, 0), W = (0.072, 0.589)
+    in the bucket frame, turned by −atan2(0.362, 0.932)."""
+    assert (MODEL.rho0, MODEL.blade_length) == (1.0, 1.0)
+    psi = -math.atan2(0.362, 0.932)
+    vx, vz = 0.072 - 0.88, 0.589 - 0.0
+    dx, dz = math.cos(psi) * vx - math.sin(psi) * vz, math.sin(psi) * vx + math.cos(psi) * vz
+    angle, length = MODEL.drawn_chord
+    assert (angle, length) == pytest.approx((math.atan2(dz, -dx), math.hypot(dx, dz)), abs=1e-12)
+    assert abs(angle - 1.0) < 1e-3 and abs(length - 1.0) < 1e-3
+    assert (angle, length) != (1.0, 1.0)  # drawn to the mm: 1.00038 rad, 0.99989 m
+
+
+@pytest.mark.parametrize("key, value", [("wall_top_m", [0.072, 0.6]), ("rho0_rad", 1.01), ("blade_length_m", 0.98)])
+def test_a_drawn_bucket_off_the_declared_chord_is_refused(key, value):
+    with pytest.raises(ConfigError, match=r"\[bucket\] tip_m -> wall_top_m is a chord of .* from blade_length_m"):
+        model_from_dict(_mutate(("bucket", key), value), "loader.toml")
 
 
 def test_shipped_loader_class_figures():
@@ -93,6 +111,8 @@ def _mutate(path, value):
     (("lift_cylinder", "bore_m"), 0.0, "bore_m must be > 0"),
     (("tilt_cylinder", "count"), 0, "count must be >= 1"),
     (("tilt_cylinder", "count"), 1.0, "count must be a whole number, got 1.0"),
+    (("bucket", "rho0_rad"), 57.3, "\\[bucket\\] rho0_rad must lie in \\[0.01, 3.13159\\] rad, got 57.3 \\(an angle in degrees"),
+    (("bucket", "blade_length_m"), 0.0, "\\[bucket\\] blade_length_m must be > 0, got 0.0"),
     (("bucket", "width_m"), 1690.0, "\\[bucket\\] width_m must lie in \\[0.1, 10\\] m, got 1690.0"),
     (("tilt_cylinder", "length_range_m"), [1.5, 0.9], "increasing pair"),
     (("tilt_link", "branch"), 0, "branch must be -1 or 1"),
@@ -330,7 +350,8 @@ TOY = {
                    "mass_kg": 40.0, "com_m": [0.0, 0.0]},
     "tilt_link": {"length_m": 0.5, "branch": 1},
     "bucket": {"hinge_m": [0.0, 0.0], "tilt_link_pin_m": [0.0, 1.0], "tip_m": [1.0, -0.5], "floor_direction": [1.0, 0.0],
-               "wall_top_m": [0.5, 0.5], "angle_stops_rad": [-1.0, 1.0], "mass_kg": 300.0, "com_m": [0.4, -0.2],
+               "wall_top_m": [0.5, 0.5], "rho0_rad": math.atan2(1.0, 0.5), "blade_length_m": math.hypot(0.5, 1.0),
+               "angle_stops_rad": [-1.0, 1.0], "mass_kg": 300.0, "com_m": [0.4, -0.2],
                "width_m": 1.69, "blade_thickness_m": 0.03, "soil_com_distance_m": 0.6, "soil_com_angle_rad": 1.099},
     "lift_cylinder": {"count": 2, "bore_m": 0.1, "rod_diameter_m": 0.05, "length_range_m": [0.5, 1.5]},
     "tilt_cylinder": {"count": 1, "bore_m": 0.11, "rod_diameter_m": 0.06, "length_range_m": [1.5, 2.5]},

@@ -1,5 +1,6 @@
 """Planner: plans satisfy their own constraints (checked independently), repeatability, warm starts, failure handling."""
 
+import dataclasses
 import json
 import math
 
@@ -153,6 +154,16 @@ def test_bad_planner_configs_are_refused_naming_the_value(tmp_path, edit, messag
     path.write_text(text.replace(edit[0], edit[1], 1))
     with pytest.raises(config.ConfigError, match=message):
         planner_settings.load(path)
+
+
+def test_the_planners_blade_is_the_machines(monkeypatch):
+    """ρ₀ and the blade length come from the machine config (configs/loader.toml [bucket]: 1.0 rad, 1.0 m), not
+    from planner.toml: a machine with another chord gives the planner that chord."""
+    assert (SETTINGS.bucket.rho0, SETTINGS.bucket.blade_length) == (1.0, 1.0)
+    machine = planner_settings.load_loader()
+    monkeypatch.setattr(planner_settings, "load_loader", lambda: dataclasses.replace(machine, rho0=0.9, blade_length=1.2))
+    bucket = planner_settings.load().bucket
+    assert (bucket.rho0, bucket.blade_length) == (0.9, 1.2)
 
 
 @pytest.mark.parametrize("name", ["paper", "sand", "gravel", "dirt"])

@@ -17,6 +17,12 @@ field                     frame           meaning
 ``link_pin``, ``tip``     bucket          K (tilt link) and E (cutting edge), relative to H
 ========================  ==============  =============================================
 
+The bucket's effective blade, the chord from the cutting edge to the top of the back wall that the soil model
+works with (docs/model.md, "Geometry"), is defined here once: ``[bucket] rho0_rad`` and ``blade_length_m``
+(:attr:`LoaderModel.rho0`, :attr:`LoaderModel.blade_length`), which the planner, the controller's pile map and the
+synthetic digs use.  The simulator's plant uses the chord of the drawn bucket instead (``tip_m`` → ``wall_top_m``,
+:attr:`LoaderModel.drawn_chord`), which loading checks to lie within 1 mrad and 1 mm of it.
+
 Loading validates every value and raises :class:`wlctl.config.ConfigError` (a ``ValueError``)
 naming the file, table and key.
 """
@@ -33,6 +39,11 @@ from ..soil.ranges import RANGES
 
 Point = tuple[float, float]
 
+#: How far the drawn bucket's chord (tip_m → wall_top_m, drawn to the mm) may lie from [bucket] rho0_rad (rad) and
+#: blade_length_m (m).
+CHORD_ANGLE_TOL = 1e-3
+CHORD_LENGTH_TOL = 1e-3
+
 _POINT = numbers(2, "[x, z]")
 _RANGE = numbers(2, "[min, max]")  # and increasing (checked by _parse)
 #: Expected keys of each table: a number, a whole number, a point [x, z] or an increasing pair [min, max].
@@ -45,7 +56,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                    "com_m": _POINT},
     "tilt_link": {"length_m": NUMBER, "branch": WHOLE},
     "bucket": {"hinge_m": _POINT, "tilt_link_pin_m": _POINT, "tip_m": _POINT, "floor_direction": _POINT,
-               "wall_top_m": _POINT, "angle_stops_rad": _RANGE, "mass_kg": NUMBER, "com_m": _POINT,
+               "wall_top_m": _POINT, "rho0_rad": Key(range=RANGES["rho"]), "blade_length_m": Key(range=RANGES["L_t"]),
+               "angle_stops_rad": _RANGE, "mass_kg": NUMBER, "com_m": _POINT,
                "width_m": Key(range=RANGES["w"]), "blade_thickness_m": Key(range=RANGES["b"]),
                "soil_com_distance_m": NUMBER, "soil_com_angle_rad": NUMBER},
     "lift_cylinder": {"count": WHOLE, "bore_m": NUMBER, "rod_diameter_m": NUMBER, "length_range_m": _RANGE},
@@ -123,6 +135,8 @@ class LoaderModel:
     tip: Point
     floor_angle: float  # rad, angle of the floor direction in the bucket frame: Φ = θ1 + θ2 + floor_angle
     wall_top: Point
+    rho0: float  # rad, the effective-blade chord's angle above the horizontal at Φ = 0 (the rake is ρ = ρ₀ − Φ)
+    blade_length: float  # m, the chord's length
     bucket_stops: tuple[float, float]  # rad, BucketAngle range (mechanical stops)
     bucket_mass: float
     bucket_com: Point
@@ -148,21 +162,15 @@ class LoaderModel:
         return math.hypot(*self.tip)
 
     @property
-    def rho0(self) -> float:
-        """Angle of the effective-blade chord (tip → top of the back wall) above the horizontal at Φ = 0, rad."""
-        dx, dz = self._chord_at_zero_tilt()
-        return math.atan2(dz, -dx)
-
-    @property
-    def blade_length(self) -> float:
-        """Length of the effective-blade chord (tip → top of the back wall), m."""
-        return math.hypot(*self._chord_at_zero_tilt())
-
-    def _chord_at_zero_tilt(self) -> Point:
+    def drawn_chord(self) -> tuple[float, float]:
+        """(angle above the horizontal at Φ = 0 in rad, length in m) of the drawn bucket's effective-blade chord, tip
+        → top of the back wall: the simulator's blade.  Within 1 mrad and 1 mm of (:attr:`rho0`, :attr:`blade_length`),
+        the controller's (docs/model.md, "Geometry")."""
         # rotate the bucket frame by ψ = −floor_angle (Φ = 0)
         c, s = math.cos(-self.floor_angle), math.sin(-self.floor_angle)
         vx, vz = self.wall_top[0] - self.tip[0], self.wall_top[1] - self.tip[1]
-        return (c * vx - s * vz, s * vx + c * vz)
+        dx, dz = c * vx - s * vz, s * vx + c * vz
+        return math.atan2(dz, -dx), math.hypot(dx, dz)
 
 
 def loader_path(name_or_path: str | Path = "loader") -> Path:
@@ -220,7 +228,7 @@ def model_from_dict(doc: dict, path: Path | str = "<dict>") -> LoaderModel:
     for table, values in (("boom", boom), ("bell_crank", crank)):
         if values["mass_kg"] < 0:
             raise ConfigError(f"{path}: [{table}] mass_kg must be >= 0, got {values['mass_kg']}")
-    for key in ("mass_kg", "soil_com_distance_m"):
+    for key in ("mass_kg", "blade_length_m", "soil_com_distance_m"):
         if bucket[key] <= 0:
             raise ConfigError(f"{path}: [bucket] {key} must be > 0, got {bucket[key]}")
     if link["length_m"] <= 0:
@@ -246,7 +254,7 @@ def model_from_dict(doc: dict, path: Path | str = "<dict>") -> LoaderModel:
     if lo < -math.pi or hi > math.pi:
         raise ConfigError(f"{path}: [bucket] angle_stops_rad must lie within [-pi, pi], got [{lo}, {hi}]")
 
-    return LoaderModel(
+    model = LoaderModel(
         name=str(doc.get("name", path.stem)),
         start_x=mach["start_x_m"],
         back_pressure=mach["back_pressure_Pa"],
@@ -268,6 +276,8 @@ def model_from_dict(doc: dict, path: Path | str = "<dict>") -> LoaderModel:
         tip=tip,
         floor_angle=math.atan2(fz, fx),
         wall_top=_sub(bucket["wall_top_m"], hinge),
+        rho0=bucket["rho0_rad"],
+        blade_length=bucket["blade_length_m"],
         bucket_stops=(lo, hi),
         bucket_mass=bucket["mass_kg"],
         bucket_com=_sub(bucket["com_m"], hinge),
@@ -278,6 +288,12 @@ def model_from_dict(doc: dict, path: Path | str = "<dict>") -> LoaderModel:
         lift=_cylinder(t["lift_cylinder"], "lift_cylinder", path),
         tilt=_cylinder(t["tilt_cylinder"], "tilt_cylinder", path),
     )
+    rho0, length = model.drawn_chord
+    if not (abs(rho0 - model.rho0) <= CHORD_ANGLE_TOL and abs(length - model.blade_length) <= CHORD_LENGTH_TOL):
+        raise ConfigError(f"{path}: [bucket] tip_m -> wall_top_m is a chord of {length:.4f} m at {rho0:.4f} rad, more "
+                          f"than {CHORD_LENGTH_TOL} m or {CHORD_ANGLE_TOL} rad from blade_length_m = {model.blade_length}"
+                          f" and rho0_rad = {model.rho0}")
+    return model
 
 
 def load_loader(name_or_path: str | Path = "loader") -> LoaderModel:

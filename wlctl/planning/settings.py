@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import config
+from ..machine.model import load_loader
 
 STATE_NAMES: tuple[str, ...] = ("m_p", "v_b", "omega_b", "tilt", "x_b", "z_b")
 STATE_UNITS: tuple[str, ...] = ("kg", "m/s", "rad/s", "rad", "m", "m")
@@ -26,7 +27,8 @@ _INPUT_KEYS = ("u_l_m_per_s2", "u_r_rad_per_s2")
 
 @dataclass(frozen=True)
 class BucketModel:
-    """Bucket constants of the tip dynamics and power (eqs. 15–18) and of the blade geometry."""
+    """Bucket constants of the tip dynamics and power (eqs. 15–18) and of the blade geometry (ρ₀ and the blade
+    length: the machine's, :class:`~wlctl.machine.model.LoaderModel`)."""
 
     Theta: float  # rad, angle between v_b and r·ω_b
     r: float  # m, tip to soil centre of mass
@@ -112,8 +114,7 @@ _TABLES: dict[str, dict[str, config.Key]] = {
     "horizon": {"N": config.WHOLE, "dt_s": config.NUMBER},
     "task": {"m_min_kg": config.NUMBER, "x0": config.numbers(6, f"[{', '.join(STATE_NAMES)}]")},
     "cost": {"lambda_input_rate": config.NUMBER, "P_ref_W": config.NUMBER},
-    "bucket": {"Theta_rad": config.NUMBER, "r_m": config.NUMBER, "F_B_N": config.NUMBER,
-               "rho0_rad": config.NUMBER, "blade_length_m": config.NUMBER},
+    "bucket": {"Theta_rad": config.NUMBER, "r_m": config.NUMBER, "F_B_N": config.NUMBER},
     "smoothing": {"depth_eps_m": config.NUMBER},
     "solver": {"name": config.TEXT, "max_iter": config.WHOLE, "tol": config.NUMBER},
     "check": {"bound_tol": config.NUMBER, "dynamics_tol": config.NUMBER, "exit_tol_m": config.NUMBER,
@@ -122,8 +123,10 @@ _TABLES: dict[str, dict[str, config.Key]] = {
 
 
 def load(path: str | Path | None = None) -> PlannerSettings:
-    """Planner settings from a TOML file (default: the packaged ``configs/planner.toml``)."""
+    """Planner settings from a TOML file (default: the packaged ``configs/planner.toml``); the bucket's
+    effective-blade chord (ρ₀, blade length) is the machine's, ``configs/loader.toml`` ``[bucket]``."""
     path = Path(path) if path else config.config_dir() / "planner.toml"
+    machine = load_loader()
     doc = config.load_toml(path)
     t = {table: config.read_table(doc, path, table, keys) for table, keys in _TABLES.items()}
     bounds = config.read_table(doc, path, "bounds", dict.fromkeys((*_STATE_KEYS, *_INPUT_KEYS),
@@ -137,8 +140,8 @@ def load(path: str | Path | None = None) -> PlannerSettings:
             u_lower=tuple(lo for lo, _ in us), u_upper=tuple(hi for _, hi in us),
             m_min=t["task"]["m_min_kg"], x0=t["task"]["x0"],
             lam=t["cost"]["lambda_input_rate"], P_ref=t["cost"]["P_ref_W"],
-            bucket=BucketModel(Theta=bucket["Theta_rad"], r=bucket["r_m"], F_B=bucket["F_B_N"], rho0=bucket["rho0_rad"],
-                               blade_length=bucket["blade_length_m"], depth_eps=t["smoothing"]["depth_eps_m"]),
+            bucket=BucketModel(Theta=bucket["Theta_rad"], r=bucket["r_m"], F_B=bucket["F_B_N"], rho0=machine.rho0,
+                               blade_length=machine.blade_length, depth_eps=t["smoothing"]["depth_eps_m"]),
             solver=solver["name"], max_iter=solver["max_iter"], tol=solver["tol"],
             check=CheckTolerances(bound=check["bound_tol"], dynamics=check["dynamics_tol"], exit=check["exit_tol_m"],
                                   payload=check["payload_tol_kg"]),

@@ -7,7 +7,8 @@ actuator dynamics (:mod:`.actuators`), then evaluates at the new instant
   :func:`~wlctl.machine.kinematics.tip_rates`);
 * the contact with the pile (:class:`wlctl.soil.surface.Pile`): depth d = (h(x_b) − z_b)⁺, the local
   slope α at the tip, the contact length L_t along the bucket's effective-blade chord to where it
-  leaves the surface (:meth:`Pile.contact_length`, marched on the height map), the rake ρ = ρ₀ − Φ;
+  leaves the surface (:meth:`Pile.contact_length`, marched on the height map), the rake ρ = ρ₀ − Φ
+  (the chord of the drawn bucket, :attr:`LoaderModel.drawn_chord`, not the controller's ρ₀ and blade length);
   all against the surface **the dig started on** (the pile is cut only when the dig ends);
 * the truth soil force (:func:`wlctl.sim.truth_soil.truth_forces`, McKyes wedge + inertia + Bekker
   edge) at the tip speed |v| and the surcharge W_load = g·m_p, with the soil parameters of the
@@ -270,6 +271,7 @@ class SimulatedLoader:
     def __init__(self, model: LoaderModel | None = None, settings: SimSettings | None = None,
                  soil: TruthSoil | str | Path | None = None, seed: int | None = None, pile: Pile | None = None):
         self.model = model if model is not None else load_loader()
+        self._rho0, self._blade_length = self.model.drawn_chord  # rad, m: the drawn bucket's blade (the truth's)
         self.settings = settings if settings is not None else load_settings()
         s = self.settings
         self.soil = soil if isinstance(soil, TruthSoil) else load_truth_soil(soil if soil is not None else s.soil)
@@ -326,11 +328,11 @@ class SimulatedLoader:
 
     def _contact(self, x_b: float, z_b: float, Phi: float):
         """(d, L_t, ρ, α) against the pile the current dig started on."""
-        m, pile = self.model, self.pile
+        pile = self.pile
         d = float(pile.depth(x_b, z_b))
-        rho = m.rho0 - Phi
+        rho = self._rho0 - Phi
         slope = float(pile.local_slope(x_b, self.settings.slope_span))
-        l_t = pile.contact_length(x_b, z_b, rho, m.blade_length) if d > 0 else 0.0
+        l_t = pile.contact_length(x_b, z_b, rho, self._blade_length) if d > 0 else 0.0
         return d, l_t, rho, slope
 
     def _start_dig(self, x_b: float, z_b: float) -> None:
@@ -378,7 +380,7 @@ class SimulatedLoader:
         if d > 0:
             sample = {"d": d, "L_t": l_t, "rho": min(max(rho, RHO_MIN), math.pi - RHO_MIN), "alpha": slope,
                       "W_load": G * self.payload.mass}
-            f = truth_forces(sample, speed, self.dig_soil.params, m.width, m.blade_thickness, m.rho0,
+            f = truth_forces(sample, speed, self.dig_soil.params, m.width, m.blade_thickness, self._rho0,
                              on_inadmissible="clamp")
             F_T, F_N = float(f.F_T), float(f.F_N)
         else:
