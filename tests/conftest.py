@@ -4,11 +4,14 @@ import os
 
 import pytest
 
+from wlctl.machine.model import load_loader
 from wlctl.soil import synthetic
 from wlctl.soil.params import Environment, SoilParams
 
 PAPER_SOIL = SoilParams(gamma=1850.0, C=518.0, C_a=53.8, phi=0.075, delta=0.609, k_c=1930.0, k_phi=190.0, n=0.94)
 PAPER_ENV = Environment(w=1.69, b=0.03, alpha=0.785)
+#: The machine, whose bucket's effective blade (ρ₀, blade length) the synthetic digs use.
+MACHINE = load_loader()
 #: A deliberately wrong first guess (nominal soil) for identification tests.
 GUESS = SoilParams(gamma=1800.0, C=1000.0, C_a=500.0, phi=0.3, delta=0.3, k_c=5000.0, k_phi=1000.0, n=1.0)
 
@@ -25,12 +28,12 @@ def paper_env():
 
 @pytest.fixture(scope="session")
 def reference_dig():
-    return synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV)
+    return synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE)
 
 
 @pytest.fixture(scope="session")
 def next_dig():
-    return synthetic.dig_record(synthetic.NEXT_PATH, PAPER_SOIL, PAPER_ENV)
+    return synthetic.dig_record(synthetic.NEXT_PATH, PAPER_SOIL, PAPER_ENV, MACHINE)
 
 
 # --------------------------------------------------------------------------- tests that must run in CI

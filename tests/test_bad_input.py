@@ -30,6 +30,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import MACHINE
 
 from wlctl import cli, config
 from wlctl.soil import record as record_io
@@ -56,7 +57,7 @@ class Row:
 
 
 def _csv_lines():
-    rec = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, *config.load_soil("paper")), 0.03, 3)
+    rec = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, *config.load_soil("paper"), MACHINE), 0.03, 3)
     lines = record_io.to_csv(rec).splitlines()
     return lines[0].split(","), [line.split(",") for line in lines[1:]]
 

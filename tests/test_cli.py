@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import PAPER_ENV, PAPER_SOIL
+from conftest import MACHINE, PAPER_ENV, PAPER_SOIL
 from wlctl import cli
 from wlctl.soil import record as record_io
 from wlctl.soil import synthetic
@@ -114,7 +114,7 @@ def test_bad_rom_and_unknown_soil_exit_2(tmp_path, dig_csv, capsys):
 def test_sobol_command(tmp_path, capsys):
     out, png = tmp_path / "s.json", tmp_path / "s.png"
     dig = tmp_path / "dig.csv"
-    record_io.write(synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, n=60), dig)
+    record_io.write(synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=60), dig)
     assert cli.main(["sobol", "--samples", "128", "--dig", str(dig), "--plot", str(png), "--json", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert set(doc["S_T"]) == set(doc["S_T_conf"]) == set(doc["S_1"]) == set(PARAM_NAMES)

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import MACHINE
 from worker_jobs import MISBEHAVING
 
 from wlctl import cli, config
@@ -22,7 +23,7 @@ from wlctl.planning.trajectory import Scenario
 from wlctl.soil import synthetic
 
 SOIL, ENV = config.load_soil("paper")
-RECORD = synthetic.dig_record(synthetic.REFERENCE_PATH, SOIL, ENV)
+RECORD = synthetic.dig_record(synthetic.REFERENCE_PATH, SOIL, ENV, MACHINE)
 DIG_KEYS = {"index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s"}
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import PAPER_ENV, PAPER_SOIL
+from conftest import MACHINE, PAPER_ENV, PAPER_SOIL
 from wlctl.soil import synthetic
 from wlctl.soil.derivatives import OUTPUTS, MappedModel
 from wlctl.soil.params import PARAM_NAMES, Environment
@@ -34,7 +34,7 @@ def test_jacobian_matches_finite_differences(case):
     rule, alpha, changes = CASES[case]
     env = Environment(w=PAPER_ENV.w, b=PAPER_ENV.b, alpha=alpha)
     soil = PAPER_SOIL.replace(**changes)
-    record = synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, n=80, rule=rule)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, MACHINE, n=80, rule=rule)
     model = MappedModel({**record.sample, "F_N_obs": record.F_N}, env.w, env.b, rule)
     theta = soil.as_array()
     model.values(theta)

@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from conftest import GUESS, PAPER_ENV, PAPER_SOIL
+from conftest import GUESS, MACHINE, PAPER_ENV, PAPER_SOIL
 from wlctl import config
 from wlctl.soil import synthetic
 from wlctl.soil.identify import IdentifyOptions, identify, predict
@@ -23,7 +23,7 @@ def next_dig_error(result, truth_record, env=PAPER_ENV):
 @pytest.mark.parametrize("rule", ["min_n_gamma", "min_total_force"])
 @pytest.mark.parametrize("refine", [False, True])
 def test_noise_free_dig_forces_recovered(rule, refine):
-    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, rule=rule)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, rule=rule)
     result = identify(record, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(rule=rule, refine=refine))
     assert result.success
     assert result.nrmse["F_T"] <= 1e-6 and result.nrmse["F_N"] <= 1e-6
@@ -38,8 +38,8 @@ def test_noise_free_dig_forces_recovered(rule, refine):
 def test_noisy_next_dig_prediction(soil_name, seed):
     """3 % noise: the next dig (another path, same soil) within 8 % staged and 2 % refined, both channels."""
     truth, env = config.load_soil(soil_name)
-    noisy = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, truth, env), 0.03, seed)
-    following = synthetic.dig_record(synthetic.NEXT_PATH, truth, env)
+    noisy = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, truth, env, MACHINE), 0.03, seed)
+    following = synthetic.dig_record(synthetic.NEXT_PATH, truth, env, MACHINE)
     staged = identify(noisy, env.w, env.b, GUESS, IdentifyOptions(refine=False))
     refined = identify(noisy, env.w, env.b, GUESS, IdentifyOptions(refine=True))
     assert max(next_dig_error(staged, following, env)) <= 0.08
@@ -53,7 +53,7 @@ SUBSETS = [()] + [c for k in range(1, len(FIXABLE) + 1) for c in itertools.combi
 
 def test_all_31_rom_subsets_and_full_model_run():
     assert len(SUBSETS) == 32
-    record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, n=150), 0.03, 7)
+    record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=150), 0.03, 7)
     for fixed in SUBSETS:
         result = identify(record, PAPER_ENV.w, PAPER_ENV.b, PAPER_SOIL, IdentifyOptions(fixed=fixed))
         assert result.success, fixed
@@ -66,7 +66,7 @@ def test_all_31_rom_subsets_and_full_model_run():
 
 
 def test_rom_skips_a_stage_with_nothing_left_to_fit():
-    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, n=100)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=100)
     result = identify(record, PAPER_ENV.w, PAPER_ENV.b, PAPER_SOIL, IdentifyOptions(fixed=("C", "gamma", "phi")))
     assert [s.stage for s in result.stages] == [1, 3, 4]
 
@@ -109,7 +109,7 @@ def test_unidentifiable_parameters_are_reported(reference_dig):
 
 def test_gamma_identifiable_where_n_gamma_is_not_zero():
     env = Environment(w=1.69, b=0.03, alpha=0.3)
-    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, env, rule="min_total_force")
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, env, MACHINE, rule="min_total_force")
     result = identify(record, env.w, env.b, GUESS, IdentifyOptions(rule="min_total_force"))
     assert result.stderr["gamma"] is not None
     assert result.theta.gamma == pytest.approx(PAPER_SOIL.gamma, rel=1e-4)
@@ -138,7 +138,7 @@ def test_stage_3_fits_the_tangential_force():
     phi.  On a dig whose normal force carries a model error (F_N × 1.25) stage 1's n and k (fitted with F^N_obs·tanδ
     in place of F·sinδ) are not the F^T optimum under stage 2's values; without the refinement the result must sit at
     that optimum: the F^T residual stationary in n and k_phi."""
-    exact = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV)
+    exact = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE)
     record = dataclasses.replace(exact, F_N=1.25 * exact.F_N)
     theta = identify(record, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(refine=False)).theta
     for name in ("n", "k_phi"):

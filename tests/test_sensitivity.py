@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import MACHINE
 
 from wlctl.soil import synthetic
 from wlctl.soil.forces import soil_forces
@@ -25,7 +26,7 @@ N_BASE = 256
 
 @pytest.fixture(scope="module")
 def record():
-    return synthetic.dig_record(synthetic.REFERENCE_PATH, SOIL, ENV, n=100)
+    return synthetic.dig_record(synthetic.REFERENCE_PATH, SOIL, ENV, MACHINE, n=100)
 
 
 @pytest.fixture(scope="module")

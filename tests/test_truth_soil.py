@@ -141,6 +141,14 @@ def test_bad_speed_is_rejected(speed):
         truth_forces(SAMPLE, speed, DIRT, W, B)
 
 
+def test_the_chord_resolution_needs_the_chord_angle_and_the_bucket_frame_does_not():
+    with pytest.raises(ValueError, match='resolve="chord" needs rho0'):
+        truth_forces(SAMPLE, 0.5, DIRT, W, B, resolve="chord")
+    with pytest.raises(ValueError, match="rho0 must lie in"):
+        truth_forces(SAMPLE, 0.5, DIRT, W, B, rho0=4.0)
+    assert truth_forces(SAMPLE, 0.5, DIRT, W, B).F_T == truth_forces(SAMPLE, 0.5, DIRT, W, B, rho0=0.7).F_T
+
+
 @pytest.mark.parametrize("name", [*PARAM_NAMES, "inertia", "surcharge", "surcharge_length"])
 @pytest.mark.parametrize("value", [np.nan, np.inf, -1.0])
 def test_bad_truth_parameters_are_rejected(name, value):

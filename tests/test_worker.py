@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from conftest import MACHINE
 from worker_jobs import MISBEHAVING
 
 from wlctl import config
@@ -25,7 +26,7 @@ from wlctl.soil.params import SoilParams
 SOIL, ENV = config.load_soil("paper")
 SETTINGS = planner_settings.load()
 WAIT_S = 60.0
-RECORD = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, SOIL, ENV), 0.03, seed=7)
+RECORD = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, SOIL, ENV, MACHINE), 0.03, seed=7)
 K_EQ_TRUE = SOIL.k_c / ENV.b + SOIL.k_phi
 
 

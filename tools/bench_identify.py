@@ -17,6 +17,7 @@ import platform
 import statistics
 import time
 
+from wlctl.machine.model import load_loader
 from wlctl.soil import synthetic
 from wlctl.soil.identify import IdentifyOptions, identify
 from wlctl.soil.params import Environment, SoilParams
@@ -32,7 +33,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json")
     args = parser.parse_args()
-    record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, TRUTH, ENV, n=500), 0.03, seed=1)
+    record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, TRUTH, ENV, load_loader(), n=500), 0.03, seed=1)
     identify(record, ENV.w, ENV.b, GUESS)  # warm-up: builds the CasADi functions once per process
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
     print(f"dig: {len(record)} samples, 3 % noise; median of {args.repeats} runs")

@@ -15,6 +15,7 @@ import argparse
 import numpy as np
 
 from wlctl import config
+from wlctl.machine.model import load_loader
 from wlctl.soil import synthetic
 from wlctl.soil.identify import IdentifyOptions, identify, predict
 
@@ -30,12 +31,13 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.03)
     args = parser.parse_args()
     guess, _ = config.load_soil("paper")
+    machine = load_loader()
     print(f"next-dig nRMSE over {args.seeds} noise seeds ({args.noise:.0%} noise): median / max")
     print(f"{'soil':<8} {'staged F_T':>16} {'staged F_N':>16} {'refined F_T':>16} {'refined F_N':>16}")
     for name in ("paper", "sand", "gravel", "dirt"):
         truth, env = config.load_soil(name)
-        reference = synthetic.dig_record(synthetic.REFERENCE_PATH, truth, env)
-        following = synthetic.dig_record(synthetic.NEXT_PATH, truth, env)
+        reference = synthetic.dig_record(synthetic.REFERENCE_PATH, truth, env, machine)
+        following = synthetic.dig_record(synthetic.NEXT_PATH, truth, env, machine)
         errors = {False: [], True: []}
         for seed in range(args.seeds):
             noisy = synthetic.add_noise(reference, args.noise, seed)

@@ -26,12 +26,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wlctl.config import load_soil  # noqa: E402
+from wlctl.machine.model import load_loader  # noqa: E402
 from wlctl.sim.truth_soil import load_truth_soil  # noqa: E402
 from wlctl.soil import geometry, synthetic  # noqa: E402
 from wlctl.soil.identify import IdentifyOptions, identify, predict  # noqa: E402
 from wlctl.soil.record import DigRecord  # noqa: E402
 
 SOILS = ("gravel", "sand", "dirt")
+#: The machine: its bucket's effective blade (ρ₀, blade length) is the synthetic digs'.
+MACHINE = load_loader()
 
 
 def truth_dig(path: synthetic.DigPath, truth, n: int = 500, resolve: str = "fee_frame") -> DigRecord:
@@ -39,14 +42,14 @@ def truth_dig(path: synthetic.DigPath, truth, n: int = 500, resolve: str = "fee_
     env = truth.env
     t, x, z, tilt = path.pose(n, env.alpha)
     d = geometry.depth(x, z, env.alpha)
-    rho = geometry.rake_angle(tilt, synthetic.RHO0)
-    l_t = geometry.contact_length(x, z, rho, env.alpha, synthetic.BLADE_LENGTH)
+    rho = geometry.rake_angle(tilt, MACHINE.rho0)
+    l_t = geometry.contact_length(x, z, rho, env.alpha, MACHINE.blade_length)
     x_dot, z_dot = np.gradient(x, t), np.gradient(z, t)
     speed = np.hypot(x_dot, z_dot)
     rate = geometry.payload_rate(x_dot, x, z, env.alpha, truth.params.gamma, env.w)
     mass = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
     sample = {"d": d, "L_t": l_t, "rho": rho, "alpha": np.full(n, env.alpha), "W_load": geometry.surcharge(mass)}
-    out = truth.forces(sample, speed, synthetic.RHO0, resolve=resolve)
+    out = truth.forces(sample, speed, MACHINE.rho0, resolve=resolve)
     return DigRecord(t=t, **sample, F_T=out.F_T, F_N=out.F_N)
 
 

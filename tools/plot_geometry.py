@@ -32,8 +32,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from wlctl.config import load_soil  # noqa: E402
+from wlctl.machine.model import load_loader  # noqa: E402
 from wlctl.soil import beta as beta_mod  # noqa: E402
-from wlctl.soil import geometry, synthetic  # noqa: E402
+from wlctl.soil import geometry  # noqa: E402
 
 SOIL_COLOR = "#e9dcc0"
 WEDGE_COLOR = "#d2b783"
@@ -45,7 +46,8 @@ FRAME_COLOR = "#1f4e9c"
 def dig_points(alpha: float, tilt: float, depth: float, x_b: float):
     """Points O, B, D, A, C, E (chord end), K (bucket floor corner) and the angles, from wlctl's functions."""
     soil, env = load_soil("paper")
-    rho0, chord = synthetic.RHO0, synthetic.BLADE_LENGTH
+    machine = load_loader()
+    rho0, chord = machine.rho0, machine.blade_length
     z_b = float(geometry.pile_height(x_b, alpha)) - depth
     d = float(geometry.depth(x_b, z_b, alpha))
     rho = float(geometry.rake_angle(tilt, rho0))

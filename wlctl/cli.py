@@ -246,10 +246,12 @@ def cmd_predict(args) -> int:
 
 
 def cmd_sobol(args) -> int:
+    from .machine.model import load_loader
     from .soil import sensitivity, synthetic
 
     soil, env = _soil_and_env(args.soil)
-    rec = record_io.read(args.dig) if args.dig else synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, rule=args.beta_rule)
+    rec = record_io.read(args.dig) if args.dig else synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env,
+                                                                         load_loader(), rule=args.beta_rule)
     result = sensitivity.sobol_indices(rec, env.w, env.b, n_base=args.samples, seed=args.seed, rule=args.beta_rule)
     with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:
         out_json.write_text(_json_text(result.as_json()))

@@ -110,7 +110,6 @@ from ..soil.beta import InadmissibleGeometry
 from ..soil.forces import RHO_MIN, SAMPLE_FIELDS
 from ..soil.params import G, PARAM_NAMES, Environment, SoilParams
 from ..soil.ranges import RANGES
-from ..soil.synthetic import RHO0
 
 #: β ≥ max(α, 0) + BETA_MARGIN: the failure plane must be steeper than the surface (rad).
 BETA_MARGIN = 0.05
@@ -210,7 +209,8 @@ class TruthForces:
     edge: np.ndarray
 
 
-def _validate(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float) -> None:
+def _validate(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float | None,
+              resolve: str) -> None:
     for name in SAMPLE_FIELDS:
         if not np.all(np.isfinite(np.asarray(sample[name], dtype=float))):
             raise ValueError(f"sample field {name!r} contains NaN or inf")
@@ -228,7 +228,9 @@ def _validate(sample: Mapping, speed, params: TruthParams, w: float, b: float, r
     for name, value in (("w", w), ("b", b)):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0 m, got {value!r}")
-    if not (math.isfinite(rho0) and 0 < rho0 < np.pi):
+    if rho0 is None and resolve == "chord":
+        raise ValueError('resolve="chord" needs rho0, the chord angle at zero tilt (rad)')
+    if rho0 is not None and not (math.isfinite(rho0) and 0 < rho0 < np.pi):
         raise ValueError(f"rho0 must lie in (0, pi) rad, got {rho0!r}")
     if not isinstance(params, TruthParams):
         raise TypeError("params must be a TruthParams")
@@ -310,13 +312,14 @@ def _minimise_one(f, lo: float, hi: float, points=GRID_POINTS, iterations=GOLDEN
     return node if f(node) < f(x) else x
 
 
-def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float = RHO0,
+def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float | None = None,
                  resolve: str = "fee_frame", on_inadmissible: str = "raise", beta=None) -> TruthForces:
     """Truth tip forces (F^T, F^N) in N per sample (module docstring, T1–T6).
 
     ``sample`` maps :data:`wlctl.soil.forces.SAMPLE_FIELDS` (d m, L_t m, ρ rad, α rad, W_load N) to
     arrays or floats; ``speed`` is the tip speed |v| in m/s; w, b in m; ``rho0`` the chord angle at
-    zero tilt (rad; the generic bucket's 1.0 rad, = ``LoaderModel.rho0``).  ``beta`` (rad) fixes the
+    zero tilt (rad, the bucket's: :class:`~wlctl.machine.model.LoaderModel`), used by ``resolve="chord"`` only
+    (it needs it).  ``beta`` (rad) fixes the
     failure angle instead of minimising (tests).  Raises ``ValueError`` on NaN/inf/negative inputs
     and :class:`~wlctl.soil.beta.InadmissibleGeometry` for inadmissible samples in contact unless
     ``on_inadmissible="clamp"``.
@@ -325,7 +328,7 @@ def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float
         raise ValueError(f"unknown resolve {resolve!r}; choose one of {', '.join(RESOLUTIONS)}")
     if on_inadmissible not in ("raise", "clamp"):
         raise ValueError(f"unknown on_inadmissible {on_inadmissible!r}; choose raise or clamp")
-    _validate(sample, speed, params, w, b, rho0)
+    _validate(sample, speed, params, w, b, rho0, resolve)
     arrays = [np.asarray(sample[k], dtype=float) for k in SAMPLE_FIELDS] + [np.asarray(speed, dtype=float)]
     if beta is not None:
         arrays.append(np.asarray(beta, dtype=float))
@@ -415,7 +418,7 @@ class TruthSoil:
             if not (math.isfinite(value) and 0 <= value <= 1):
                 raise ValueError(f"rel_std[{name!r}] must lie in [0, 1], got {value!r}")
 
-    def forces(self, sample: Mapping, speed, rho0: float = RHO0, **kwargs) -> TruthForces:
+    def forces(self, sample: Mapping, speed, rho0: float | None = None, **kwargs) -> TruthForces:
         """:func:`truth_forces` with this soil's parameters and environment (w, b)."""
         return truth_forces(sample, speed, self.params, self.env.w, self.env.b, rho0, **kwargs)
 

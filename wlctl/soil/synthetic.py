@@ -16,11 +16,6 @@ from .forces import soil_forces
 from .params import Environment, SoilParams
 from .record import DigRecord
 
-#: Generic bucket (until the machine model provides it): effective-blade chord angle at zero
-#: tilt ρ₀ (rad) and chord length (m); docs/model.md.
-RHO0 = 1.0
-BLADE_LENGTH = 1.0
-
 
 @dataclass(frozen=True)
 class DigPath:
@@ -48,13 +43,14 @@ REFERENCE_PATH = DigPath()
 NEXT_PATH = DigPath(duration=4.0, x_start=0.15, length=0.6, depth_max=0.38, shape=0.7, tilt_end=0.45)
 
 
-def dig_record(path: DigPath, soil: SoilParams, env: Environment, n: int = 500, rule: str = "min_n_gamma",
-               rho0: float = RHO0, blade_length: float = BLADE_LENGTH) -> DigRecord:
-    """The noise-free dig record the FEE predicts for ``soil`` along ``path``."""
+def dig_record(path: DigPath, soil: SoilParams, env: Environment, bucket, n: int = 500,
+               rule: str = "min_n_gamma") -> DigRecord:
+    """The noise-free dig record the FEE predicts for ``soil`` along ``path`` with the effective blade of
+    ``bucket``: its ``rho0`` (rad) and ``blade_length`` (m), the machine's (:class:`wlctl.machine.model.LoaderModel`)."""
     t, x, z, tilt = path.pose(n, env.alpha)
     d = geometry.depth(x, z, env.alpha)
-    rho = geometry.rake_angle(tilt, rho0)
-    l_t = geometry.contact_length(x, z, rho, env.alpha, blade_length)
+    rho = geometry.rake_angle(tilt, bucket.rho0)
+    l_t = geometry.contact_length(x, z, rho, env.alpha, bucket.blade_length)
     rate = geometry.payload_rate(np.gradient(x, t), x, z, env.alpha, soil.gamma, env.w)
     mass = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
     alpha = np.full(n, env.alpha)

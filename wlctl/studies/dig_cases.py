@@ -122,10 +122,10 @@ def tip_path(path: DigPath, pile: Pile, alpha: float, n: int = SAMPLES):
     return t, x, np.maximum(pile.height(x) - below, 0.0), tilt
 
 
-def path_geometry(t, x, z, tilt, pile: Pile, gamma: float, w: float, slope_span: float,
-                  rho0: float = synthetic.RHO0, blade_length: float = synthetic.BLADE_LENGTH) -> dict:
-    """Per-sample d, L_t, ρ, α (unclipped local slope), W_load and tip speed of a tip path on ``pile``."""
-    d, l_t, rho, slope = pile.record_geometry(x, z, tilt, rho0, blade_length, slope_span)
+def path_geometry(t, x, z, tilt, pile: Pile, gamma: float, w: float, slope_span: float, bucket) -> dict:
+    """Per-sample d, L_t, ρ, α (unclipped local slope), W_load and tip speed of a tip path on ``pile``, with the
+    effective blade of ``bucket`` (its ``rho0`` in rad and ``blade_length`` in m: the machine's LoaderModel)."""
+    d, l_t, rho, slope = pile.record_geometry(x, z, tilt, bucket.rho0, bucket.blade_length, slope_span)
     work, swept = pile.copy(), np.zeros(len(t))
     for k in range(1, len(t)):
         swept[k] = swept[k - 1] + work.cut(x[k - 1:k + 1], z[k - 1:k + 1])
@@ -137,16 +137,17 @@ def path_geometry(t, x, z, tilt, pile: Pile, gamma: float, w: float, slope_span:
 @functools.lru_cache(maxsize=64)
 def truth_record(case: DigCase) -> DigRecord:
     """The noisy dig record of ``case`` (module docstring); cached per process."""
+    from ..machine.model import load_loader
     from ..sim.plant import load_settings
     from ..sim.truth_soil import load_truth_soil, truth_forces
 
     truth = load_truth_soil(case.soil)
     pile = case.pile.build()
     t, x, z, tilt = tip_path(PATHS[case.path], pile, case.pile.alpha)
-    geo = path_geometry(t, x, z, tilt, pile, truth.params.gamma, truth.env.w, load_settings().slope_span)
+    geo = path_geometry(t, x, z, tilt, pile, truth.params.gamma, truth.env.w, load_settings().slope_span,
+                        load_loader())
     speed = geo.pop("speed")
-    forces = truth_forces(geo, speed, truth.params, truth.env.w, truth.env.b, synthetic.RHO0,
-                          on_inadmissible="clamp")
+    forces = truth_forces(geo, speed, truth.params, truth.env.w, truth.env.b, on_inadmissible="clamp")
     geo["alpha"] = np.clip(geo["alpha"], 0.0, LoopSettings().slope_max)
     clean = DigRecord(t=t, **geo, F_T=forces.F_T, F_N=forces.F_N)
     return synthetic.add_noise(clean, case.noise, case.seed)

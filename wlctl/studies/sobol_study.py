@@ -19,10 +19,11 @@ SEED = 0
 def sobol_item(n_base: int, seed: int):
     """Work item: the Sobol indices of the synthetic reference dig in the paper's soil (as ``wlctl sobol``)."""
     from .. import config
+    from ..machine.model import load_loader
     from ..soil import sensitivity, synthetic
 
     soil, env = config.load_soil("paper")
-    record = synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, load_loader())
     return sensitivity.sobol_indices(record, env.w, env.b, n_base=n_base, seed=seed)
 
 
