@@ -104,12 +104,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ENVIRONMENT_KEYS, SOIL_KEYS, ConfigError, _table, config_dir, default_environment, load_toml
+from ..config import (ENVIRONMENT_KEYS, SOIL_KEYS, ConfigError, Key, checked, config_dir, default_environment, load_toml,
+                      read_quantities, read_table)
 from ..soil.beta import InadmissibleGeometry
 from ..soil.forces import RHO_MIN, SAMPLE_FIELDS
-from ..soil.params import BOUNDS, G, PARAM_NAMES, Environment, SoilParams
-from ..soil.ranges import RANGES, check
-from ..soil.synthetic import RHO0
+from ..soil.params import G, PARAM_NAMES, Environment, SoilParams
+from ..soil.ranges import RANGES
 
 #: β ≥ max(α, 0) + BETA_MARGIN: the failure plane must be steeper than the surface (rad).
 BETA_MARGIN = 0.05
@@ -135,14 +135,23 @@ TRUTH_NAMES: tuple[str, ...] = (*PARAM_NAMES, "inertia", "surcharge", "surcharge
 #: Config key of each truth parameter (``[soil]`` table of configs/soils/truth/*.toml).
 TRUTH_KEYS: dict[str, str] = {**SOIL_KEYS, "inertia": "inertia_coefficient", "surcharge": "surcharge_fraction",
                               "surcharge_length": "surcharge_length_m"}
+#: Keys of the optional ``[variability]`` table: ``<parameter>_rel_std``, each optional (dimensionless).
+VARIABILITY_KEYS: dict[str, Key] = {f"{name}_rel_std": Key(range=RANGES["rel_std"], required=False)
+                                    for name in TRUTH_NAMES}
 #: Per-dig relative standard deviation used where a truth file's ``[variability]`` has no entry.
 DEFAULT_REL_STD: dict[str, float] = {
     "gamma": 0.03, "C": 0.15, "C_a": 0.15, "phi": 0.05, "delta": 0.05,
     "k_c": 0.20, "k_phi": 0.20, "n": 0.05, "inertia": 0.20, "surcharge": 0.15, "surcharge_length": 0.0,
 }
-#: Limits a perturbed parameter is clipped to: θ's identification bounds, κ_v ≥ 0, λ ∈ [0, 1].
-LIMITS: dict[str, tuple[float, float]] = {**BOUNDS, "inertia": (0.0, 10.0), "surcharge": (0.0, 1.0),
-                                          "surcharge_length": (0.1, 10.0)}
+#: Limits a perturbed truth parameter is clipped to (units of :class:`TruthParams`), the truth soil's own.  θ's are
+#: the values the controller's identification bounds (:data:`wlctl.soil.params.BOUNDS`) had when the truth took
+#: them over (issue 13), written out so that changing the identifier's bounds does not change the simulated truth;
+#: κ_v, λ and ℓ_q are their physical ranges (:data:`wlctl.soil.ranges.RANGES` inertia, surcharge, surcharge_length).
+LIMITS: dict[str, tuple[float, float]] = {
+    "gamma": (1200.0, 2500.0), "C": (0.0, 2500.0), "C_a": (0.0, 2500.0), "phi": (0.0, 0.785), "delta": (0.0, 0.785),
+    "k_c": (0.0, 100e3), "k_phi": (0.0, 5000e3), "n": (0.1, 1.5),
+    "inertia": (0.0, 10.0), "surcharge": (0.0, 1.0), "surcharge_length": (0.1, 10.0),
+}
 
 
 @dataclass(frozen=True)
@@ -200,7 +209,8 @@ class TruthForces:
     edge: np.ndarray
 
 
-def _validate(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float) -> None:
+def _validate(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float | None,
+              resolve: str) -> None:
     for name in SAMPLE_FIELDS:
         if not np.all(np.isfinite(np.asarray(sample[name], dtype=float))):
             raise ValueError(f"sample field {name!r} contains NaN or inf")
@@ -218,7 +228,9 @@ def _validate(sample: Mapping, speed, params: TruthParams, w: float, b: float, r
     for name, value in (("w", w), ("b", b)):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0 m, got {value!r}")
-    if not (math.isfinite(rho0) and 0 < rho0 < np.pi):
+    if rho0 is None and resolve == "chord":
+        raise ValueError('resolve="chord" needs rho0, the chord angle at zero tilt (rad)')
+    if rho0 is not None and not (math.isfinite(rho0) and 0 < rho0 < np.pi):
         raise ValueError(f"rho0 must lie in (0, pi) rad, got {rho0!r}")
     if not isinstance(params, TruthParams):
         raise TypeError("params must be a TruthParams")
@@ -300,13 +312,14 @@ def _minimise_one(f, lo: float, hi: float, points=GRID_POINTS, iterations=GOLDEN
     return node if f(node) < f(x) else x
 
 
-def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float = RHO0,
+def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float, rho0: float | None = None,
                  resolve: str = "fee_frame", on_inadmissible: str = "raise", beta=None) -> TruthForces:
     """Truth tip forces (F^T, F^N) in N per sample (module docstring, T1–T6).
 
     ``sample`` maps :data:`wlctl.soil.forces.SAMPLE_FIELDS` (d m, L_t m, ρ rad, α rad, W_load N) to
     arrays or floats; ``speed`` is the tip speed |v| in m/s; w, b in m; ``rho0`` the chord angle at
-    zero tilt (rad; the generic bucket's 1.0 rad, = ``LoaderModel.rho0``).  ``beta`` (rad) fixes the
+    zero tilt (rad, the bucket's: :class:`~wlctl.machine.model.LoaderModel`), used by ``resolve="chord"`` only
+    (it needs it).  ``beta`` (rad) fixes the
     failure angle instead of minimising (tests).  Raises ``ValueError`` on NaN/inf/negative inputs
     and :class:`~wlctl.soil.beta.InadmissibleGeometry` for inadmissible samples in contact unless
     ``on_inadmissible="clamp"``.
@@ -315,7 +328,7 @@ def truth_forces(sample: Mapping, speed, params: TruthParams, w: float, b: float
         raise ValueError(f"unknown resolve {resolve!r}; choose one of {', '.join(RESOLUTIONS)}")
     if on_inadmissible not in ("raise", "clamp"):
         raise ValueError(f"unknown on_inadmissible {on_inadmissible!r}; choose raise or clamp")
-    _validate(sample, speed, params, w, b, rho0)
+    _validate(sample, speed, params, w, b, rho0, resolve)
     arrays = [np.asarray(sample[k], dtype=float) for k in SAMPLE_FIELDS] + [np.asarray(speed, dtype=float)]
     if beta is not None:
         arrays.append(np.asarray(beta, dtype=float))
@@ -405,7 +418,7 @@ class TruthSoil:
             if not (math.isfinite(value) and 0 <= value <= 1):
                 raise ValueError(f"rel_std[{name!r}] must lie in [0, 1], got {value!r}")
 
-    def forces(self, sample: Mapping, speed, rho0: float = RHO0, **kwargs) -> TruthForces:
+    def forces(self, sample: Mapping, speed, rho0: float | None = None, **kwargs) -> TruthForces:
         """:func:`truth_forces` with this soil's parameters and environment (w, b)."""
         return truth_forces(sample, speed, self.params, self.env.w, self.env.b, rho0, **kwargs)
 
@@ -438,19 +451,11 @@ def load_truth_soil(name_or_path: str | Path) -> TruthSoil:
         extra = sorted(set(TRUTH_KEYS.values()) - set(SOIL_KEYS.values()))
         raise ConfigError(f"{path}: a controller soil file (FEE parameters only), not a truth soil file: the simulator's "
                           f"(configs/soils/truth/*.toml) [soil] also has {', '.join(extra)}")
-    try:
-        params = TruthParams(**_table(doc, "soil", TRUTH_KEYS, path, RANGES))
-        rel_std = dict(DEFAULT_REL_STD)
-        for key, value in doc.get("variability", {}).items():
-            name = key.removesuffix("_rel_std")
-            if not key.endswith("_rel_std") or name not in TRUTH_NAMES:
-                raise ConfigError(f"{path}: [variability] has unknown key {key}; expected <parameter>_rel_std")
-            rel_std[name] = check("rel_std", value, f"[variability] {key}")
-        env = (Environment(**_table(doc, "environment", ENVIRONMENT_KEYS, path, RANGES)) if "environment" in doc
+    with checked(path):
+        params = TruthParams(**read_quantities(doc, path, "soil", TRUTH_KEYS))
+        variability = read_table(doc, path, "variability", VARIABILITY_KEYS, required=False)
+        rel_std = {**DEFAULT_REL_STD, **{key.removesuffix("_rel_std"): value for key, value in variability.items()}}
+        env = (Environment(**read_quantities(doc, path, "environment", ENVIRONMENT_KEYS)) if "environment" in doc
                else default_environment())
         return TruthSoil(name=str(doc.get("name", path.stem)), params=params, env=env, rel_std=rel_std,
                          source=str(doc.get("source", "")))
-    except ValueError as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{path}: {exc}") from None
