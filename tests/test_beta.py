@@ -12,24 +12,24 @@ from wlctl.soil import beta as beta_mod
 from wlctl.soil.beta import BETA_MIN, SIN_MARGIN, InadmissibleGeometry, solve, upper_limits
 from wlctl.soil.fee import n_factors, wedge_force
 from wlctl.soil.forces import soil_forces
-from wlctl.soil.params import BOUNDS, PARAM_NAMES
+from wlctl.soil.params import BOUNDS, PARAM_NAMES, SoilParams
 
 W = 1.69  # bucket width, m
-PAPER_SOIL = {"gamma": 1850.0, "C": 518.0, "C_a": 53.8, "phi": 0.075, "delta": 0.609, "k_c": 1930.0, "k_phi": 190.0, "n": 0.94}
+PAPER_SOIL = SoilParams(gamma=1850.0, C=518.0, C_a=53.8, phi=0.075, delta=0.609, k_c=1930.0, k_phi=190.0, n=0.94)
 SETTINGS = settings(deadline=None, max_examples=80)
 
 
 def hi_limits(sample, theta):
     hi_gamma = np.pi / 2 - sample["alpha"]
-    hi_sin = np.pi - SIN_MARGIN - (sample["rho"] + theta["delta"] + theta["phi"])
+    hi_sin = np.pi - SIN_MARGIN - (sample["rho"] + theta.delta + theta.phi)
     return hi_gamma, hi_sin
 
 
 @st.composite
 def cases(draw, margin="any"):
     """(sample, theta) with a non-empty interval; ``margin`` = "inactive" | "binding" | "any" for the S-margin."""
-    theta = {name: draw(st.floats(*BOUNDS[name])) for name in PARAM_NAMES}
-    phi, delta = theta["phi"], theta["delta"]
+    theta = SoilParams(**{name: draw(st.floats(*BOUNDS[name])) for name in PARAM_NAMES})
+    phi, delta = theta.phi, theta.delta
     alpha = draw(st.floats(0.0, np.pi / 2 - BETA_MIN - 1e-3))
     rho_top = np.pi - SIN_MARGIN - BETA_MIN - 1e-3 - phi - delta  # keeps beta_hi > beta_min
     switch = np.pi / 2 + alpha - SIN_MARGIN - delta - phi  # S-margin binds for rho above this
@@ -46,10 +46,10 @@ def cases(draw, margin="any"):
 
 
 def objective(rule, beta, sample, theta):
-    factors = n_factors(sample["alpha"], beta, sample["rho"], theta["delta"], theta["phi"])
+    factors = n_factors(sample["alpha"], beta, sample["rho"], theta.delta, theta.phi)
     if rule == "min_n_gamma":
         return factors[0]
-    return wedge_force(sample["d"], W, theta["gamma"], theta["C"], theta["C_a"], sample["W_load"], factors)
+    return wedge_force(sample["d"], W, theta.gamma, theta.C, theta.C_a, sample["W_load"], factors)
 
 
 def brute_force_min(rule, sample, theta, points=4001):
@@ -71,7 +71,7 @@ def brute_force_min(rule, sample, theta, points=4001):
 @given(case=cases())
 def test_upper_limits_are_the_gamma_and_sin_margin_bounds(case):
     sample, theta = case
-    limits = upper_limits(sample["alpha"], sample["rho"], theta["delta"], theta["phi"])
+    limits = upper_limits(sample["alpha"], sample["rho"], theta.delta, theta.phi)
     np.testing.assert_allclose(limits, hi_limits(sample, theta), rtol=0, atol=1e-15)
 
 
@@ -94,7 +94,7 @@ def test_solution_lies_in_the_admissible_interval_and_flags_its_position(rule, c
     if lower:
         assert beta == BETA_MIN
     # S = sin(rho + delta + beta + phi) never falls below sin(margin).
-    assert np.sin(sample["rho"] + theta["delta"] + beta + theta["phi"]) >= np.sin(SIN_MARGIN) - 1e-12
+    assert np.sin(sample["rho"] + theta.delta + beta + theta.phi) >= np.sin(SIN_MARGIN) - 1e-12
 
 
 # --------------------------------------------------------------------------- min_n_gamma
@@ -125,7 +125,7 @@ def test_min_n_gamma_matches_brute_force_when_the_margin_binds(case):
 @pytest.mark.parametrize("phi", [0.075, 0.2, 0.4, 0.785])  # phi = 0: N_gamma = 1/2 for every beta
 def test_min_n_gamma_finds_the_rankine_passive_plane(phi):
     """Smooth vertical blade in level ground: the S-margin binds and beta* = pi/4 - phi/2 (closed form)."""
-    theta = {**PAPER_SOIL, "phi": phi, "delta": 0.0}
+    theta = PAPER_SOIL.replace(phi=phi, delta=0.0)
     sample = {"d": 0.3, "L_t": 0.3, "rho": np.pi / 2, "alpha": 0.0, "W_load": 0.0}
     sol = solve("min_n_gamma", sample, theta, W)
     assert float(sol.beta) == pytest.approx(np.pi / 4 - phi / 2, abs=1e-6)
@@ -136,7 +136,7 @@ def test_min_n_gamma_vectorised_rows_match_their_scalar_solutions():
     """A batch mixing inactive and binding rows: the masked search must not mix rows up."""
     rho = np.array([0.5, 2.6, 1.0, 2.8, 1.6, 2.2])
     sample = {"d": np.full(6, 0.3), "L_t": np.full(6, 0.2), "rho": rho, "alpha": np.array([0.785, 0.0, 0.3, 0.1, 0.0, 0.5]), "W_load": np.zeros(6)}
-    theta = {**PAPER_SOIL, "phi": 0.1, "delta": 0.05}
+    theta = PAPER_SOIL.replace(phi=0.1, delta=0.05)
     batch = solve("min_n_gamma", sample, theta, W)
     hi_gamma, hi_sin = hi_limits(sample, theta)
     assert np.any(hi_sin < hi_gamma) and np.any(hi_gamma <= hi_sin)
@@ -184,9 +184,9 @@ def test_min_total_force_wedge_is_never_heavier_than_min_n_gamma():
 def test_symbolic_solve_matches_numpy(rule):
     names = ("d", "L_t", "rho", "alpha", "W_load")
     x, p = ca.SX.sym("x", 5), ca.SX.sym("p", len(PARAM_NAMES))
-    sym_beta = solve(rule, dict(zip(names, ca.vertsplit(x))), dict(zip(PARAM_NAMES, ca.vertsplit(p))), W)
+    sym_beta = solve(rule, dict(zip(names, ca.vertsplit(x))), SoilParams.unchecked(ca.vertsplit(p)), W)
     f = ca.Function("beta", [x, p], [sym_beta])
-    theta = [PAPER_SOIL[k] for k in PARAM_NAMES]
+    theta = PAPER_SOIL.as_array()
     for row in ([0.3, 0.2, 1.0, 0.785, 500.0], [0.6, 0.4, 2.3, 0.1, 0.0], [0.1, 0.1, 0.4, 0.0, 3e3], [0.0, 0.0, 1.0, 0.3, 2e3]):
         numeric = float(solve(rule, dict(zip(names, row)), PAPER_SOIL, W).beta)
         assert float(f(row, theta)) == pytest.approx(numeric, abs=1e-9)
@@ -198,7 +198,7 @@ def test_symbolic_solve_matches_numpy(rule):
 @pytest.mark.parametrize("rule", beta_mod.RULES)
 @pytest.mark.parametrize("excess", [1e-9, 0.1, 1.0])
 def test_inadmissible_when_rho_delta_phi_is_too_large(rule, excess):
-    theta = {**PAPER_SOIL, "phi": 0.5, "delta": 0.6}
+    theta = PAPER_SOIL.replace(phi=0.5, delta=0.6)
     rho = np.pi - SIN_MARGIN - BETA_MIN - 1.1 + excess
     sample = {"d": 0.3, "L_t": 0.2, "rho": rho, "alpha": 0.0, "W_load": 0.0}
     with pytest.raises(InadmissibleGeometry, match="rho \\+ delta \\+ phi"):
@@ -210,7 +210,7 @@ def test_inadmissible_when_rho_delta_phi_is_too_large(rule, excess):
 
 
 def test_inadmissible_names_the_first_bad_sample():
-    theta = {**PAPER_SOIL, "phi": 0.5, "delta": 0.6}
+    theta = PAPER_SOIL.replace(phi=0.5, delta=0.6)
     rho = np.array([1.0, 1.2, 2.5, 2.6, 0.4])
     sample = {"d": np.full(5, 0.3), "L_t": np.full(5, 0.2), "rho": rho, "alpha": np.zeros(5), "W_load": np.zeros(5)}
     with pytest.raises(InadmissibleGeometry, match="2 sample.*first index 2"):
@@ -237,7 +237,7 @@ def test_inadmissible_message_for_a_steep_pile_names_the_slope():
 @pytest.mark.parametrize("rule", beta_mod.RULES)
 def test_out_of_contact_samples_need_no_admissible_angle(rule):
     """Documented in solve(): only samples with d > 0 raise; forces there are zero anyway."""
-    theta = {**PAPER_SOIL, "phi": 0.5, "delta": 0.6}
+    theta = PAPER_SOIL.replace(phi=0.5, delta=0.6)
     sample = {"d": np.array([0.0, 0.3]), "L_t": np.array([0.0, 0.2]), "rho": np.array([2.0, 1.0]), "alpha": np.zeros(2), "W_load": np.zeros(2)}
     assert min(hi_limits({k: v[0] for k, v in sample.items()}, theta)) <= BETA_MIN
     sol = solve(rule, sample, theta, W)

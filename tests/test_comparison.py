@@ -29,7 +29,7 @@ def st():
 @pytest.fixture(scope="module")
 def scenario():
     soil, env = config.load_soil("paper")
-    return trajectory.Scenario(soil.as_dict(), env.w, env.b, env.alpha)
+    return trajectory.Scenario(soil, env.w, env.b, env.alpha)
 
 
 def _inputs(t_c, s):
@@ -115,7 +115,7 @@ def test_enclosed_area_matches_the_plan(rows, plan_area, scenario):
 
 
 def test_payload_equals_designed_payload(rows, plan_area, plan, scenario):
-    designed = scenario.theta["gamma"] * scenario.w * plan_area
+    designed = scenario.theta.gamma * scenario.w * plan_area
     # Measured here: comparison paths 2.0e-5 … 4.1e-5 relative, the plan 4.4e-5.  With the exact
     # depth (p − z)⁺ the sampled payload matches γ·w·A to 1e-6 (discretisation only, below);
     # the rest is the smoothing d = ½(h + √(h² + ε²)), ε = 1 mm, which adds ≈ ε²/(4|h|) along the
@@ -127,7 +127,7 @@ def test_payload_equals_designed_payload(rows, plan_area, plan, scenario):
     for r in rows[1:]:
         p = r["path"]
         rate = geometry.payload_rate(np.gradient(p["x_b"], p["t"], edge_order=2), p["x_b"], p["z_b"],
-                                     scenario.alpha, scenario.theta["gamma"], scenario.w)
+                                     scenario.alpha, scenario.theta.gamma, scenario.w)
         exact = float(np.sum(0.5 * (rate[1:] + rate[:-1]) * np.diff(p["t"])))
         assert exact == pytest.approx(designed, rel=1e-5), r["name"]
 
@@ -242,7 +242,7 @@ def test_compare_json_and_plot(plan, scenario, st, rows, tmp_path):
     doc = C.compare_json({"t": plan["t"].tolist(), "x": plan["x"].tolist()}, scenario, st)
     text = json.dumps(doc)
     assert set(doc) >= {"paths", "plan_area_m2", "soil", "alpha", "skipped"}
-    assert doc["skipped"] == [] and doc["alpha"] == scenario.alpha and doc["soil"] == scenario.theta
+    assert doc["skipped"] == [] and doc["alpha"] == scenario.alpha and doc["soil"] == scenario.theta.as_dict()
     assert doc["plan_area_m2"] == pytest.approx(rows[0]["area_m2"], rel=1e-12)
     assert [r["name"] for r in json.loads(text)["paths"]] == [r["name"] for r in rows]
     for a, b in zip(doc["paths"], rows):

@@ -48,7 +48,7 @@ def test_a_linear_job_returns_the_matched_linear_path_of_the_optimal_plan(worker
     _, px, pz = comparison.plan_path(optimal.t, plan_x, worker.settings)
     area = comparison.enclosed_area(px, pz, ENV.alpha)
     assert comparison.enclosed_area(linear.x[:, 4], linear.x[:, 5], ENV.alpha) == pytest.approx(area, rel=1e-6)
-    scenario = Scenario(optimal.theta.as_dict(), ENV.w, ENV.b, ENV.alpha)
+    scenario = Scenario(optimal.theta, ENV.w, ENV.b, ENV.alpha)
     made = next(c for c in comparison.comparison_paths(optimal.t, plan_x, scenario, worker.settings)
                 if c["name"] == "linear")
     np.testing.assert_allclose(linear.x[:, 4:6], np.column_stack([made["x_b"], made["z_b"]]), atol=1e-12)

@@ -19,7 +19,7 @@ from wlctl.soil import beta as beta_mod
 from wlctl.soil import geometry
 from wlctl.soil.fee import bekker_pressure, n_factors
 from wlctl.soil.forces import RHO_MIN, SAMPLE_FIELDS, soil_forces
-from wlctl.soil.params import BOUNDS, G, PARAM_NAMES
+from wlctl.soil.params import BOUNDS, G, PARAM_NAMES, SoilParams
 
 BETA_MIN = beta_mod.BETA_MIN
 EPS = beta_mod.SIN_MARGIN
@@ -198,8 +198,8 @@ def test_bekker_pressure_derivatives_are_finite_at_zero_depth(n):
 @st.composite
 def dig_cases(draw, rho_min=RHO_MIN, n_a_nonnegative=False):
     """(sample, theta): admissible geometry, theta anywhere in the identification bounds, d > 0."""
-    theta = {name: draw(st.floats(*BOUNDS[name])) for name in PARAM_NAMES}
-    phi, delta = theta["phi"], theta["delta"]
+    theta = SoilParams(**{name: draw(st.floats(*BOUNDS[name])) for name in PARAM_NAMES})
+    phi, delta = theta.phi, theta.delta
     if n_a_nonnegative:  # rho + beta + phi >= pi/2 for every admissible beta, so N_a >= 0
         rho_min = max(rho_min, np.pi / 2 - phi - BETA_MIN)
     sample = {
@@ -213,7 +213,7 @@ def dig_cases(draw, rho_min=RHO_MIN, n_a_nonnegative=False):
 
 
 def forces(sample, theta, rule, **changes):
-    theta = {**theta, **{k: v for k, v in changes.items() if k in theta}}
+    theta = theta.replace(**{k: v for k, v in changes.items() if k in PARAM_NAMES})
     sample = {**sample, **{k: v for k, v in changes.items() if k in sample}}
     f_t, f_n = soil_forces(sample, theta, W, B, rule)
     assert np.isfinite(f_t) and np.isfinite(f_n)
@@ -232,15 +232,15 @@ def test_soil_forces_follow_eqs_1_2_and_4_at_the_chosen_beta(rule, case):
     """F^T = w b P + F sin(delta) + C_a w L_t, F^N = F cos(delta), F from eq. (4) with the paper's N-factors."""
     sample, theta = case
     beta = float(beta_mod.solve(rule, sample, theta, W).beta)
-    angles = (sample["alpha"], beta, sample["rho"], theta["delta"], theta["phi"])
+    angles = (sample["alpha"], beta, sample["rho"], theta.delta, theta.phi)
     d = sample["d"]
-    coefficients = (d * d * W * theta["gamma"] * G, theta["C"] * W * d, theta["C_a"] * W * d, sample["W_load"])
+    coefficients = (d * d * W * theta.gamma * G, theta.C * W * d, theta.C_a * W * d, sample["W_load"])
     wedge = sum(c * n for c, n in zip(coefficients, paper_n_factors(*angles)))
-    pressure = (theta["k_c"] / B + theta["k_phi"]) * d ** theta["n"]
+    pressure = (theta.k_c / B + theta.k_phi) * d ** theta.n
     f_t, f_n = soil_forces(sample, theta, W, B, rule)
-    scale = sum(c * n for c, n in zip(coefficients, natural_scales(*angles))) + W * B * pressure + theta["C_a"] * W * sample["L_t"]
-    assert f_n == pytest.approx(wedge * np.cos(theta["delta"]), rel=1e-10, abs=1e-10 * (1 + scale))
-    expected_t = W * B * pressure + wedge * np.sin(theta["delta"]) + theta["C_a"] * W * sample["L_t"]
+    scale = sum(c * n for c, n in zip(coefficients, natural_scales(*angles))) + W * B * pressure + theta.C_a * W * sample["L_t"]
+    assert f_n == pytest.approx(wedge * np.cos(theta.delta), rel=1e-10, abs=1e-10 * (1 + scale))
+    expected_t = W * B * pressure + wedge * np.sin(theta.delta) + theta.C_a * W * sample["L_t"]
     assert f_t == pytest.approx(expected_t, rel=1e-10, abs=1e-10 * (1 + scale))
 
 
@@ -273,8 +273,8 @@ def test_tangential_force_increases_with_bekker_moduli(rule, name, case, fractio
 def test_bekker_moduli_enter_only_through_k_c_over_b_plus_k_phi(rule, case, shift):
     sample, theta = case
     t = shift * 1e3  # (k_c, k_phi) -> (k_c + b t, k_phi - t) keeps k_c/b + k_phi
-    k_c, k_phi = theta["k_c"] + 1e5 + B * t, theta["k_phi"] + 1e5 - t
-    reference = forces(sample, theta, rule, k_c=theta["k_c"] + 1e5, k_phi=theta["k_phi"] + 1e5)
+    k_c, k_phi = theta.k_c + 1e5 + B * t, theta.k_phi + 1e5 - t
+    reference = forces(sample, theta, rule, k_c=theta.k_c + 1e5, k_phi=theta.k_phi + 1e5)
     np.testing.assert_allclose(forces(sample, theta, rule, k_c=k_c, k_phi=k_phi), reference, rtol=1e-12)
 
 
@@ -300,9 +300,9 @@ def test_adhesion_can_lower_the_tangential_force_for_a_shallow_rake():
     x_b = 1.0
     z_b = geometry.pile_height(x_b, alpha) - d
     l_t = float(geometry.contact_length(x_b, z_b, rho, alpha, 1.0))
-    theta = {"gamma": 1850.0, "C": 518.0, "C_a": 0.0, "phi": 0.0, "delta": 0.785, "k_c": 1930.0, "k_phi": 190.0, "n": 0.94}
+    theta = SoilParams(gamma=1850.0, C=518.0, C_a=0.0, phi=0.0, delta=0.785, k_c=1930.0, k_phi=190.0, n=0.94)
     sample = {"d": d, "L_t": l_t, "rho": rho, "alpha": alpha, "W_load": 0.0}
-    assert n_factors(alpha, np.pi / 2 - alpha, rho, theta["delta"], theta["phi"])[2] < 0
+    assert n_factors(alpha, np.pi / 2 - alpha, rho, theta.delta, theta.phi)[2] < 0
     assert forces(sample, theta, "min_n_gamma", C_a=1000.0)[0] < forces(sample, theta, "min_n_gamma", C_a=0.0)[0]
 
 
@@ -313,7 +313,7 @@ def test_normal_force_increases_with_cohesion(rule, case, c, step):
     """N_c = cos(phi)/(sin(beta) S) >= cos(phi), so dF^N >= w d dC cos(phi) cos(delta) under either rule."""
     sample, theta = case
     (_, n1), (_, n2) = forces(sample, theta, rule, C=c), forces(sample, theta, rule, C=c + step)
-    least = W * sample["d"] * step * np.cos(theta["phi"]) * np.cos(theta["delta"])
+    least = W * sample["d"] * step * np.cos(theta.phi) * np.cos(theta.delta)
     assert n2 - n1 >= least * (1 - 1e-9) - slack(n1, n2)
     assert n2 > n1
 
@@ -325,8 +325,8 @@ def test_normal_force_increases_with_surcharge(rule, case, load, step):
     """N_q = sin(alpha+beta+phi)/S >= min(sin(alpha+beta_min+phi), cos(phi)) on the admissible interval."""
     sample, theta = case
     (_, n1), (_, n2) = forces(sample, theta, rule, W_load=load), forces(sample, theta, rule, W_load=load + step)
-    n_q_least = min(np.sin(sample["alpha"] + BETA_MIN + theta["phi"]), np.cos(theta["phi"]))
-    assert n2 - n1 >= step * n_q_least * np.cos(theta["delta"]) * (1 - 1e-9) - slack(n1, n2)
+    n_q_least = min(np.sin(sample["alpha"] + BETA_MIN + theta.phi), np.cos(theta.phi))
+    assert n2 - n1 >= step * n_q_least * np.cos(theta.delta) * (1 - 1e-9) - slack(n1, n2)
     assert n2 > n1
 
 
@@ -341,7 +341,7 @@ def test_forces_are_nonnegative_without_adhesion(rule, case):
 
 def test_adhesion_can_make_the_normal_force_negative():
     """Characterisation: with N_gamma = 0 (min_n_gamma), C = 0 and N_a < 0 the wedge force F < 0."""
-    theta = {"gamma": 1850.0, "C": 0.0, "C_a": 2500.0, "phi": 0.0, "delta": 0.3, "k_c": 1930.0, "k_phi": 190.0, "n": 0.94}
+    theta = SoilParams(gamma=1850.0, C=0.0, C_a=2500.0, phi=0.0, delta=0.3, k_c=1930.0, k_phi=190.0, n=0.94)
     sample = {"d": 0.3, "L_t": 0.3, "rho": 0.4, "alpha": 0.6, "W_load": 0.0}
     assert forces(sample, theta, "min_n_gamma")[1] < 0
 
@@ -353,7 +353,7 @@ def test_forces_finite_over_the_admissible_domain(rule, case, size, seed):
     """Vectorised: many geometries at once (rows admissible by construction), theta from the case."""
     rng = np.random.default_rng(seed)
     _, theta = case
-    phi, delta = theta["phi"], theta["delta"]
+    phi, delta = theta.phi, theta.delta
     rho_max = min(np.pi - RHO_MIN, np.pi - EPS - BETA_MIN - 1e-3 - phi - delta)
     sample = {
         "d": rng.choice([0.0, 1e-9, 0.3, 1.5], size) * rng.uniform(0, 1, size),
@@ -377,7 +377,7 @@ def symbolic_forces(rule: str) -> ca.Function:
     p = ca.SX.sym("theta", len(PARAM_NAMES))
     wb = ca.SX.sym("wb", 2)
     sample = dict(zip(SAMPLE_FIELDS, ca.vertsplit(x)))
-    theta = dict(zip(PARAM_NAMES, ca.vertsplit(p)))
+    theta = SoilParams.unchecked(ca.vertsplit(p))
     f_t, f_n = soil_forces(sample, theta, wb[0], wb[1], rule)
     assert isinstance(f_t, ca.SX) and isinstance(f_n, ca.SX)
     return ca.Function(f"forces_{rule}", [x, p, wb], [ca.vertcat(f_t, f_n)])
@@ -386,11 +386,11 @@ def symbolic_forces(rule: str) -> ca.Function:
 def force_scale(sample, theta):
     """Sum of the magnitudes of all terms of F^T and F (eqs. 1, 3, 4) at the numpy beta."""
     beta = beta_mod.solve(beta_mod.DEFAULT_RULE, sample, theta, W).beta
-    factors = np.abs(n_factors(sample["alpha"], beta, sample["rho"], theta["delta"], theta["phi"]))
+    factors = np.abs(n_factors(sample["alpha"], beta, sample["rho"], theta.delta, theta.phi))
     d = sample["d"]
-    wedge = d * d * W * theta["gamma"] * G * factors[0] + theta["C"] * W * d * factors[1]
-    wedge += theta["C_a"] * W * d * factors[2] + sample["W_load"] * factors[3]
-    return 1.0 + W * B * float(bekker_pressure(d, theta["k_c"], theta["k_phi"], theta["n"], B)) + 10 * wedge + theta["C_a"] * W * sample["L_t"]
+    wedge = d * d * W * theta.gamma * G * factors[0] + theta.C * W * d * factors[1]
+    wedge += theta.C_a * W * d * factors[2] + sample["W_load"] * factors[3]
+    return 1.0 + W * B * float(bekker_pressure(d, theta.k_c, theta.k_phi, theta.n, B)) + 10 * wedge + theta.C_a * W * sample["L_t"]
 
 
 @pytest.mark.parametrize("rule", RULES)
@@ -400,7 +400,7 @@ def test_casadi_evaluation_matches_numpy(rule, case):
     sample, theta = case
     numeric = np.array(soil_forces(sample, theta, W, B, rule), dtype=float)
     symbolic = np.array(
-        symbolic_forces(rule)([sample[k] for k in SAMPLE_FIELDS], [theta[k] for k in PARAM_NAMES], [W, B])
+        symbolic_forces(rule)([sample[k] for k in SAMPLE_FIELDS], theta.as_array(), [W, B])
     ).ravel()
     np.testing.assert_allclose(symbolic, numeric, rtol=1e-12, atol=1e-12 * force_scale(sample, theta))
 

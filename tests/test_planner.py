@@ -60,7 +60,7 @@ def planner(request):
 
 
 def test_optimal_plan_satisfies_every_constraint(planner):
-    plan = planner.plan(SOIL.as_dict(), ENV.alpha, warm_start=False)
+    plan = planner.plan(SOIL, ENV.alpha, warm_start=False)
     assert plan.success and plan.status == "optimal" and not plan.fallback
     assert_feasible(plan)
     assert plan.energy.payload_kg == pytest.approx(plan.x[-1, 0])
@@ -68,23 +68,23 @@ def test_optimal_plan_satisfies_every_constraint(planner):
 
 
 def test_repeated_cold_solves_are_identical(planner):
-    first = planner.plan(SOIL.as_dict(), ENV.alpha, warm_start=False)
-    second = planner.plan(SOIL.as_dict(), ENV.alpha, warm_start=False)
+    first = planner.plan(SOIL, ENV.alpha, warm_start=False)
+    second = planner.plan(SOIL, ENV.alpha, warm_start=False)
     assert first.x.tobytes() == second.x.tobytes() and first.u.tobytes() == second.u.tobytes()
 
 
 def test_warm_replan_for_a_new_soil(planner):
-    cold = planner.plan(SOIL.as_dict(), ENV.alpha, warm_start=False)
+    cold = planner.plan(SOIL, ENV.alpha, warm_start=False)
     new_soil = SOIL.replace(k_c=1.2 * SOIL.k_c, n=0.97, C=600.0)
-    warm = planner.plan(new_soil.as_dict(), ENV.alpha)
+    warm = planner.plan(new_soil, ENV.alpha)
     assert warm.success and warm.warm
     assert warm.iterations < cold.iterations
-    fresh = planner.plan(new_soil.as_dict(), ENV.alpha, warm_start=False)
+    fresh = planner.plan(new_soil, ENV.alpha, warm_start=False)
     np.testing.assert_allclose(warm.x, fresh.x, atol=1e-4)  # the same optimum either way
 
 
 def test_both_solvers_find_the_same_optimum():
-    plans = [Planner(SETTINGS, ENV.w, ENV.b, s).plan(SOIL.as_dict(), ENV.alpha) for s in ("fatrop", "ipopt")]
+    plans = [Planner(SETTINGS, ENV.w, ENV.b, s).plan(SOIL, ENV.alpha) for s in ("fatrop", "ipopt")]
     assert all(p.success for p in plans)
     np.testing.assert_allclose(plans[0].x, plans[1].x, atol=1e-5)
     assert plans[0].energy.energy_J == pytest.approx(plans[1].energy.energy_J, rel=1e-6)
@@ -93,13 +93,13 @@ def test_both_solvers_find_the_same_optimum():
 @pytest.mark.parametrize("name", ["sand", "gravel", "dirt"])
 def test_plans_for_other_soils(planner, name):
     soil, env = config.load_soil(name)
-    plan = planner.plan(soil.as_dict(), env.alpha, warm_start=False)
+    plan = planner.plan(soil, env.alpha, warm_start=False)
     assert plan.success, plan.status
     assert not violations(plan.x, plan.u, plan.scenario, plan.settings)
 
 
 def test_infeasible_request_returns_a_clear_failure_and_a_feasible_fallback(planner):
-    plan = planner.plan(SOIL.as_dict(), ENV.alpha, m_min=5000.0)
+    plan = planner.plan(SOIL, ENV.alpha, m_min=5000.0)
     assert not plan.success and plan.fallback
     assert "no optimal plan" in plan.status and "payload" in plan.status
     assert_feasible(plan, m_min=0.0)  # dynamics, bounds, exit hold; only the payload is short
@@ -109,9 +109,9 @@ def test_infeasible_request_returns_a_clear_failure_and_a_feasible_fallback(plan
 def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_delta_inside(planner):
     bucket, tilt_min = SETTINGS.bucket, SETTINGS.x_lower[3]
     top = delta_limit(0.785, ENV.alpha, bucket, tilt_min)
-    plan = planner.plan(SOIL.replace(delta=top + 0.05, phi=0.785).as_dict(), ENV.alpha)
+    plan = planner.plan(SOIL.replace(delta=top + 0.05, phi=0.785), ENV.alpha)
     assert plan.success and plan.status.startswith("optimal (for delta = ") and "failure-angle" in plan.status
-    assert plan.scenario.theta["delta"] == top
+    assert plan.scenario.theta.delta == top
     rake_max = geometry.rake_angle(tilt_min, bucket.rho0)
     assert beta.s_margin_inactive(ENV.alpha, rake_max, top, 0.785)  # the planned soil is inside the model
     assert not beta.s_margin_inactive(ENV.alpha, rake_max, top + 1e-8, 0.785)  # and on its edge
@@ -121,7 +121,7 @@ def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_
 def test_a_soil_outside_the_failure_angle_model_at_any_delta_is_refused(planner):
     alpha = 0.0  # a flat pile: the model's limit on phi is then 0.52 rad, a physical soil (wlctl.soil.ranges)
     phi = delta_limit(0.0, alpha, SETTINGS.bucket, SETTINGS.x_lower[3]) + 0.01  # too large even at delta = 0
-    plan = planner.plan(SOIL.replace(delta=0.3, phi=phi).as_dict(), alpha)
+    plan = planner.plan(SOIL.replace(delta=0.3, phi=phi), alpha)
     assert not plan.success and "failure-angle model" in plan.status and plan.fallback
 
 
@@ -133,7 +133,7 @@ def test_a_soil_outside_the_failure_angle_model_at_any_delta_is_refused(planner)
 ])
 def test_the_solver_is_never_started_on_impossible_numbers(planner, theta, alpha, m_min, message):
     with pytest.raises(ValueError, match=message):
-        planner.plan(SOIL.replace(**theta).as_dict(), alpha, m_min=m_min)
+        planner.plan(SOIL.replace(**theta), alpha, m_min=m_min)
 
 
 @pytest.mark.parametrize("edit,message", [
@@ -155,7 +155,7 @@ def test_bad_planner_configs_are_refused_naming_the_value(tmp_path, edit, messag
 @pytest.mark.parametrize("name", ["paper", "sand", "gravel", "dirt"])
 def test_fallback_template_is_feasible(name):
     soil, env = config.load_soil(name)
-    x, u, found = fallback(Scenario(soil.as_dict(), env.w, env.b, env.alpha), SETTINGS)
+    x, u, found = fallback(Scenario(soil, env.w, env.b, env.alpha), SETTINGS)
     assert found == []
     assert x[-1, 0] >= SETTINGS.m_min
 
@@ -205,7 +205,7 @@ def test_excavation_power_out_of_the_soil_is_lifting_the_bucket_weight():
     for tilt, v_b, omega in ((0.4, 0.5, 0.3), (0.0, 0.2, -0.6), (0.65, 0.8, 0.9)):
         state = [0.0, v_b, omega, tilt, 0.0, 0.8]  # x_b = 0: the pile is at z = 0 there, the tip 0.8 m above it
         z_dot = v_b * np.sin(tilt) + b.r * omega * np.sin(tilt + b.Theta)
-        p_r = float(dynamics.power(state, SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, b))
+        p_r = float(dynamics.power(state, SOIL, ENV.alpha, ENV.w, ENV.b, b))
         # the smoothed depth there is ε²/(4·0.8 m) ≈ 3e-7 m: its soil forces add milliwatts
         assert p_r == pytest.approx(b.F_B * z_dot, rel=0, abs=0.05), (tilt, v_b, omega)
 
@@ -215,9 +215,9 @@ def test_excavation_power_level_in_the_soil_is_the_tangential_force_times_the_sp
     bucket weight, vertical, does no work on a horizontal motion)."""
     b = SETTINGS.bucket
     state = [20.0, 0.4, 0.0, 0.0, 0.5, 0.2]
-    f_t, _ = dynamics.tip_forces(state, SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, b)
+    f_t, _ = dynamics.tip_forces(state, SOIL, ENV.alpha, ENV.w, ENV.b, b)
     assert float(f_t) > 100.0
-    assert float(dynamics.power(state, SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, b)) == pytest.approx(float(f_t) * 0.4, rel=1e-12)
+    assert float(dynamics.power(state, SOIL, ENV.alpha, ENV.w, ENV.b, b)) == pytest.approx(float(f_t) * 0.4, rel=1e-12)
 
 
 def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
@@ -227,12 +227,12 @@ def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
     from wlctl.planning.nlp import ShootingNLP
 
     nlp = ShootingNLP(SETTINGS, ENV.w, ENV.b, "ipopt")
-    scenario = Scenario(SOIL.as_dict(), ENV.w, ENV.b, ENV.alpha)
+    scenario = Scenario(SOIL, ENV.w, ENV.b, ENV.alpha)
     x, _, _ = fallback(scenario, SETTINGS)
     n, dt = SETTINGS.N, SETTINGS.dt
     rng = np.random.default_rng(3)
     u1, u2 = rng.uniform(-1, 1, (n, 2)), rng.uniform(-1, 1, (n, 2))
-    p = nlp.parameters(SOIL.as_dict(), SETTINGS.x0, ENV.alpha, SETTINGS.m_min)
+    p = nlp.parameters(SOIL, SETTINGS.x0, ENV.alpha, SETTINGS.m_min)
 
     def cost(u):
         return float(nlp.cost(nlp.pack(x, u), p))
@@ -243,6 +243,6 @@ def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
     lam = SETTINGS.lam
     assert lam * abs(rate_sum(u1) - rate_sum(u2)) > 1e-3  # the rate term is not lost in the power sum's rounding
     assert cost(u1) - cost(u2) == pytest.approx(lam * (rate_sum(u1) - rate_sum(u2)), rel=1e-9)
-    power_sum = sum((float(dynamics.power(list(x[i]), SOIL.as_dict(), ENV.alpha, ENV.w, ENV.b, SETTINGS.bucket))
+    power_sum = sum((float(dynamics.power(list(x[i]), SOIL, ENV.alpha, ENV.w, ENV.b, SETTINGS.bucket))
                      / SETTINGS.P_ref) ** 2 for i in range(1, n + 1))
     assert cost(u1) == pytest.approx(power_sum + lam * rate_sum(u1), rel=1e-9)

@@ -216,7 +216,7 @@ def test_digs_jsonl_lines_parse_and_follow_the_json_rule(tmp_path):
     }
     with Recorder(tmp_path, background=False, clock=lambda: T0) as rec:
         rec.write_dig(1, make_record(), result)
-        rec.write_dig(2, make_record(), {"theta": SOIL_B.as_array()})
+        rec.write_dig(2, make_record(), {"theta": SOIL_B})
     lines = (tmp_path / "digs.jsonl").read_text().splitlines()
     assert len(lines) == 2
 

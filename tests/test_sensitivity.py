@@ -96,17 +96,19 @@ def test_collapsed_interval_gets_zero_index(record):
 def test_mean_resultant_force_matches_per_soil_loop(record):
     rng = np.random.default_rng(3)
     rows = 7
-    thetas = {p: rng.uniform(*BOUNDS[p], size=rows) for p in PARAM_NAMES}
-    thetas["n"] = rng.uniform(0.1, 1.5, size=rows)
+    columns = {p: rng.uniform(*BOUNDS[p], size=rows) for p in PARAM_NAMES}
+    columns["n"] = rng.uniform(0.1, 1.5, size=rows)
+    thetas = SoilParams.unchecked([columns[p] for p in PARAM_NAMES])
     expected = []
     for i in range(rows):
-        f_t, f_n = soil_forces(record.sample, {p: thetas[p][i] for p in PARAM_NAMES}, ENV.w, ENV.b, "min_n_gamma")
+        soil = SoilParams(**{p: columns[p][i] for p in PARAM_NAMES})
+        f_t, f_n = soil_forces(record.sample, soil, ENV.w, ENV.b, "min_n_gamma")
         expected.append(np.mean(np.sqrt(f_t**2 + f_n**2)))
     for chunk in (1, 3, 256):
         got = mean_resultant_force(record, thetas, ENV.w, ENV.b, "min_n_gamma", chunk_rows=chunk)
         np.testing.assert_allclose(got, expected, rtol=1e-12)
     # The reference soil reproduces the record's own forces.
-    own = mean_resultant_force(record, {p: [v] for p, v in SOIL.as_dict().items()}, ENV.w, ENV.b)
+    own = mean_resultant_force(record, SoilParams.unchecked([[v] for v in SOIL.as_tuple()]), ENV.w, ENV.b)
     np.testing.assert_allclose(own, np.mean(np.hypot(record.F_T, record.F_N)), rtol=1e-12)
 
 

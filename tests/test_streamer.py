@@ -18,7 +18,7 @@ DT = 0.01
 def waypoints():
     soil, env = config.load_soil("paper")
     st = planner_settings.load()
-    plan = Planner(st, env.w, env.b).plan(soil.as_dict(), env.alpha)
+    plan = Planner(st, env.w, env.b).plan(soil, env.alpha)
     assert plan.success
     x_dot, z_dot = tip_velocity(list(plan.x.T), st.bucket)
     pos = np.column_stack([plan.x[:, 4], plan.x[:, 5], plan.x[:, 3]])

@@ -50,8 +50,8 @@ def main() -> None:
     args = parser.parse_args()
     settings = planner_settings.load()
     soil, env = config.load_soil("paper")
-    scenario = Scenario(soil.as_dict(), env.w, env.b, env.alpha)
-    next_soil = soil.replace(k_c=1.1 * soil.k_c, n=soil.n + 0.02, C=soil.C + 30.0).as_dict()
+    scenario = Scenario(soil, env.w, env.b, env.alpha)
+    next_soil = soil.replace(k_c=1.1 * soil.k_c, n=soil.n + 0.02, C=soil.C + 30.0)
     u0 = np.zeros((settings.N, 2))
     x_guess = simulate(settings.x0, u0, scenario, settings)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; "

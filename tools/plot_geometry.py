@@ -51,8 +51,7 @@ def dig_points(alpha: float, tilt: float, depth: float, x_b: float):
     rho = float(geometry.rake_angle(tilt, rho0))
     l_t = float(geometry.contact_length(x_b, z_b, rho, alpha, chord))
     sample = {"d": np.array(d), "L_t": np.array(l_t), "rho": np.array(rho), "alpha": np.array(alpha), "W_load": np.array(0.0)}
-    theta = {k: np.array(v) for k, v in soil.as_dict().items()}
-    beta = float(beta_mod.solve(beta_mod.DEFAULT_RULE, sample, theta, env.w).beta)
+    beta = float(beta_mod.solve(beta_mod.DEFAULT_RULE, sample, soil, env.w).beta)
     # The failure plane rises forward from B at β: the same ray as a blade at rake π − β, so the
     # surface crossing C comes from contact_length (uncapped).
     l_f = float(geometry.contact_length(x_b, z_b, math.pi - beta, alpha, 1e3))

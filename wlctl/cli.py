@@ -156,7 +156,8 @@ def _soil_of(values, path: str, where: str, what: str) -> SoilParams:
     missing = [name for name in PARAM_NAMES if name not in values]
     if missing:
         raise UsageError(f"{path}: {where} is missing {', '.join(missing)}; not {what}")
-    return SoilParams(**{name: ranges.check(name, values[name], f"{path}: {where}.{name}") for name in PARAM_NAMES})
+    checked = {name: ranges.check(name, values[name], f"{path}: {where}.{name}") for name in PARAM_NAMES}
+    return SoilParams.from_dict(checked)
 
 
 def _rom(text: str | None) -> tuple[str, ...]:
@@ -279,7 +280,7 @@ def cmd_plan(args) -> int:
     soil, env = _scenario_source(args)
     settings = planner_settings.load(args.config)
     planner = Planner(settings, env.w, env.b, args.solver)
-    plan = planner.plan(soil.as_dict(), env.alpha, m_min=args.m_min)
+    plan = planner.plan(soil, env.alpha, m_min=args.m_min)
     with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:
         out_json.write_text(_json_text(plan.as_json()))
         if out_plot:
@@ -314,7 +315,7 @@ def _load_plan(path: str):
     soil = _soil_of(_field(doc, "settings.soil", path, PLAN_DOCUMENT), path, "settings.soil", PLAN_DOCUMENT)
     w, b, alpha = (ranges.check(k, _field(doc, f"settings.{k}", path, PLAN_DOCUMENT), f"{path}: settings.{k}")
                    for k in ("w", "b", "alpha"))
-    return doc, Scenario(soil.as_dict(), w, b, alpha)
+    return doc, Scenario(soil, w, b, alpha)
 
 
 def cmd_compare(args) -> int:
@@ -326,7 +327,7 @@ def cmd_compare(args) -> int:
     settings = planner_settings.load(args.config)
     if args.soil:
         soil, env = _soil_and_env(args.soil)
-        scenario = Scenario(soil.as_dict(), env.w, env.b, env.alpha)
+        scenario = Scenario(soil, env.w, env.b, env.alpha)
     else:
         scenario = recorded
     doc = comparison.compare_json(plan_doc, scenario, settings)

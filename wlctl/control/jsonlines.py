@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..soil.params import PARAM_NAMES, SoilParams
+from ..soil.params import SoilParams
 from .rundir import fsync_path
 
 #: Keys the recorder sets in every digs.jsonl line.
@@ -60,23 +60,11 @@ def _jsonable(value: Any, path: str, converted: dict[str, str]) -> Any:
     return repr(value)
 
 
-def _theta_dict(theta: Any) -> Any:
-    """``theta`` as ``{name: value}`` when it is a SoilParams or an 8-vector; otherwise unchanged."""
-    if isinstance(theta, SoilParams):
-        return theta.as_dict()
-    if isinstance(theta, (list, tuple, np.ndarray)) and np.shape(theta) == (len(PARAM_NAMES),):
-        return dict(zip(PARAM_NAMES, np.asarray(theta).tolist()))
-    return theta
-
-
 def json_line(index: int, timestamp: float, csv: str | None, result: Mapping[str, Any]) -> dict[str, Any]:
     """The JSON object of one dig (:mod:`wlctl.control.recorder`: ``digs.jsonl``; the JSON rule); never contains NaN or inf."""
     converted: dict[str, str] = {}
-    body = dict(result)
-    if "theta" in body:
-        body["theta"] = _theta_dict(body["theta"])
     out: dict[str, Any] = {"index": int(index), "timestamp": float(timestamp), "csv": csv}
-    for key, value in body.items():
+    for key, value in result.items():
         key = str(key)
         if key in RESERVED_KEYS or key == "converted":
             continue

@@ -321,8 +321,7 @@ class ControlLoop:
         """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with) and, once its result
         is back (or it is known there will be none), to the recorder."""
         if self.recorder is not None:
-            self._unrecorded[dig.index] = (dig.record, {**dig.entry, "soil": dig.entry["soil"].as_dict(),
-                                                        "t_end": dig.t_end})
+            self._unrecorded[dig.index] = (dig.record, {**dig.entry, "t_end": dig.t_end})
         if self.worker is None:
             self._counters["no_worker"] += 1
             why = "no_worker"

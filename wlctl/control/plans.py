@@ -52,6 +52,6 @@ def template_plan(soil, env, settings=None) -> TipPlan:
     from ..planning.trajectory import Scenario
 
     settings = settings or planner_settings_mod.load()
-    x, _, _ = template.fallback(Scenario(soil.as_dict(), env.w, env.b, env.alpha), settings)
+    x, _, _ = template.fallback(Scenario(soil, env.w, env.b, env.alpha), settings)
     t = settings.dt * np.arange(len(x))
     return TipPlan.from_states(t, x, settings.bucket, "template")

@@ -70,7 +70,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..soil.params import PARAM_NAMES, SoilParams
+from ..soil.params import SoilParams
 from ..soil.surface import Pile
 
 if TYPE_CHECKING:
@@ -153,8 +153,8 @@ def theta_of(entry: Mapping[str, Any]) -> SoilParams | None:
     if not isinstance(theta, Mapping):
         return None
     try:
-        return SoilParams(**{name: float(theta[name]) for name in PARAM_NAMES})
-    except (KeyError, TypeError, ValueError):
+        return SoilParams.from_dict(theta)
+    except (TypeError, ValueError):
         return None
 
 

@@ -175,7 +175,7 @@ def path_states(t, x_path, z_path, scenario: Scenario, settings: PlannerSettings
         tilt[k + 1] = phi
     v_b, omega = _invert(tilt, x_dot, z_dot, bucket)
     depth = dynamics.smooth_depth(x, z, scenario.alpha, bucket.depth_eps)
-    rate = geometry.swept_mass_rate(x_dot, depth, scenario.theta["gamma"], scenario.w)
+    rate = geometry.swept_mass_rate(x_dot, depth, scenario.theta.gamma, scenario.w)
     m_p = float(settings.x0[0]) + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
     return np.column_stack([m_p, v_b, omega, tilt, x, z])
 
@@ -464,7 +464,7 @@ def _check_force_model(name, states, scenario, settings):
     if np.any((rho < RHO_MIN) | (rho > np.pi - RHO_MIN)):
         raise ValueError(f"{name}: the bucket tilt leaves the admissible rake while cutting "
                          f"(tilt in [{x[cutting, 3].min():.3g}, {x[cutting, 3].max():.3g}] rad)")
-    if not np.all(beta_mod.s_margin_inactive(scenario.alpha, rho, scenario.theta["delta"], scenario.theta["phi"])):
+    if not np.all(beta_mod.s_margin_inactive(scenario.alpha, rho, scenario.theta.delta, scenario.theta.phi)):
         raise ValueError(f"{name}: the tilt {x[cutting, 3].min():.3g} rad makes the rake so large that the "
                          "S-margin binds and beta = pi/2 - alpha is not the min_n_gamma angle")
 
@@ -486,7 +486,7 @@ def compare_json(plan_doc: dict, scenario: Scenario, settings: PlannerSettings) 
         if not np.isfinite(row["energy_per_kg"]):
             row["energy_per_kg"] = None
     return {"paths": rows, "skipped": skipped, "plan_area_m2": rows[0]["area_m2"],
-            "soil": {k: float(v) for k, v in scenario.theta.items()}, "alpha": float(scenario.alpha)}
+            "soil": scenario.theta.as_dict(), "alpha": float(scenario.alpha)}
 
 
 def plot_comparison(rows_and_paths, path: str | Path, alpha: float | None = None) -> None:

@@ -1,10 +1,11 @@
 """Bucket-tip dynamics, contact geometry and excavation power (paper eqs. 14–18), numpy or CasADi.
 
 State x = [m_p, v_b, ω_b, Φ, x_b, z_b] (kg, m/s, rad/s, rad, m, m), input u = [u_l, u_r]
-(m/s², rad/s²), frames and signs of docs/model.md.  The soil forces come from the shared FEE
-(:func:`wlctl.soil.forces.forces_at`) with the failure angle of the ``min_n_gamma`` rule,
-β = π/2 − α, which is exact while the S-margin is inactive (the planner checks that for the
-soil it is given: :func:`delta_limit`).
+(m/s², rad/s²), frames and signs of docs/model.md.  The soil θ is a :class:`~wlctl.soil.params.SoilParams`
+of floats or of CasADi symbols.  The soil forces come from the shared FEE
+(:func:`wlctl.soil.forces.forces_at`) with the failure angle of the ``min_n_gamma`` rule, β = π/2 − α,
+which is exact while the S-margin is inactive (the planner checks that for the soil it is given:
+:func:`delta_limit`).
 
 Contact is smooth for the NLP: d = ½(h + √(h² + ε²)) with h = p(x_b) − z_b, so d → 0 above
 the surface and d → h below it (ε = ``depth_eps``, 1 mm by default).
@@ -38,7 +39,7 @@ def contact_sample(state, alpha, bucket: BucketModel):
 
 
 def tip_forces(state, theta, alpha, w, b, bucket: BucketModel):
-    """(F^T, F^N) in N at ``state`` for soil ``theta`` (mapping of parameter names to values/symbols)."""
+    """(F^T, F^N) in N at ``state`` for soil ``theta``."""
     sample = contact_sample(state, alpha, bucket)
     f_t, f_n, _ = forces_at(sample, theta, w, b, beta_mod.n_gamma_root(sample["alpha"]))
     return f_t, f_n
@@ -57,7 +58,7 @@ def rhs(state, u, theta, alpha, w, bucket: BucketModel):
     """ẋ = f(x) + B·u (eqs. 14–17); ``state``/``u`` are sequences of 6 / 2 values or symbols."""
     _, v_b, omega, tilt, x_b, z_b = state
     x_dot, z_dot = tip_velocity(state, bucket)
-    m_dot = geometry.swept_mass_rate(x_dot, smooth_depth(x_b, z_b, alpha, bucket.depth_eps), theta["gamma"], w)
+    m_dot = geometry.swept_mass_rate(x_dot, smooth_depth(x_b, z_b, alpha, bucket.depth_eps), theta.gamma, w)
     return [m_dot, u[0], u[1], omega, x_dot, z_dot]
 
 

@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from ..soil import geometry
-from ..soil.params import PARAM_NAMES
+from ..soil.params import PARAM_NAMES, SoilParams
 from .dynamics import power, rk4_step
 from .settings import PlannerSettings
 
@@ -27,7 +27,8 @@ NP = len(PARAM_NAMES) + NX + 2  # θ, x0, α, m_min
 
 
 def _parameter_split(p):
-    theta = dict(zip(PARAM_NAMES, ca.vertsplit(p[: len(PARAM_NAMES)])))
+    """(θ, x0, α, m_min) of the parameter vector p [NP], θ a SoilParams of its symbols."""
+    theta = SoilParams.unchecked(ca.vertsplit(p[: len(PARAM_NAMES)]))
     x0 = p[len(PARAM_NAMES): len(PARAM_NAMES) + NX]
     return theta, x0, p[NP - 2], p[NP - 1]
 
@@ -116,8 +117,9 @@ class ShootingNLP:
         u = np.array([z[k * width + NX + NU: (k + 1) * width] for k in range(n)])
         return x, u
 
-    def parameters(self, theta: dict, x0, alpha: float, m_min: float) -> np.ndarray:
-        return np.concatenate([[theta[name] for name in PARAM_NAMES], np.asarray(x0, float), [alpha, m_min]])
+    def parameters(self, theta: SoilParams, x0, alpha: float, m_min: float) -> np.ndarray:
+        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0, α (rad), m_min (kg)]."""
+        return np.concatenate([theta.as_array(), np.asarray(x0, float), [alpha, m_min]])
 
     def solve(self, z0: np.ndarray, params: np.ndarray, lam_x0=None, lam_g0=None) -> dict:
         args = {"x0": z0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}

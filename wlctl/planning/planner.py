@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..soil import ranges
-from ..soil.params import PARAM_NAMES
+from ..soil.params import PARAM_NAMES, SoilParams
 from .dynamics import delta_limit
 from .energy import EnergyReport, energy
 from .nlp import ShootingNLP
@@ -50,7 +50,7 @@ class Plan:
 
     def as_json(self) -> dict:
         settings = {**self.settings.as_json(), "w": self.scenario.w, "b": self.scenario.b, "alpha": self.scenario.alpha,
-                    "soil": {name: float(self.scenario.theta[name]) for name in PARAM_NAMES}}
+                    "soil": self.scenario.theta.as_dict()}
         return {"success": self.success, "status": self.status, "solver": self.solver, "t": self.t.tolist(),
                 "x": self.x.tolist(), "u": self.u.tolist(), "settings": settings,
                 "solve_time_s": self.solve_time_s, "build_time_s": self.build_time_s, "iterations": self.iterations,
@@ -72,14 +72,16 @@ class Planner:
         self.build_time_s = self.cold.build_time + self.warm.build_time
         self._last: dict | None = None  # decision vector and multipliers of the last good plan
 
-    def plan(self, theta: dict, alpha: float, x0=None, m_min: float | None = None, warm_start: bool = True) -> Plan:
-        """Plan the next dig for soil ``theta`` (name → SI value) on a pile of slope ``alpha`` (rad).
+    def plan(self, theta: SoilParams, alpha: float, x0=None, m_min: float | None = None,
+             warm_start: bool = True) -> Plan:
+        """Plan the next dig for soil ``theta`` on a pile of slope ``alpha`` (rad).
 
         ``ValueError`` for a θ or α outside its physical range (:mod:`wlctl.soil.ranges`) or a non-finite x0 or
         m_min: the solver is never started on them (on NaN or absurd values it can iterate without end)."""
         settings = self.settings.with_(x0=tuple(map(float, x0 if x0 is not None else self.settings.x0)),
                                        m_min=float(self.settings.m_min if m_min is None else m_min))
-        theta = {name: ranges.check(name, theta[name], f"theta.{name}") for name in PARAM_NAMES}
+        for name in PARAM_NAMES:
+            ranges.check(name, getattr(theta, name), f"theta.{name}")
         alpha = ranges.check("alpha", alpha, "alpha")
         theta, note = self._within_beta_rule(theta, float(alpha), settings)
         scenario = Scenario(theta, self.w, self.b, float(alpha))
@@ -108,18 +110,18 @@ class Planner:
         return self._fallback(scenario, settings, " | ".join(reasons), total_time, total_iter, bool(self._last and warm_start))
 
     @staticmethod
-    def _within_beta_rule(theta: dict, alpha: float, settings) -> tuple[dict, str | None]:
+    def _within_beta_rule(theta: SoilParams, alpha: float, settings) -> tuple[SoilParams, str | None]:
         """(θ, note) with δ lowered to :func:`~wlctl.planning.dynamics.delta_limit` if it is above it (the note
         says so; else ""): the nearest soil for which the planner's failure angle is exact.  Note None: no
         δ ≥ 0 is."""
-        top = delta_limit(theta["phi"], alpha, settings.bucket, settings.x_lower[3])
-        if theta["delta"] <= top:
+        top = delta_limit(theta.phi, alpha, settings.bucket, settings.x_lower[3])
+        if theta.delta <= top:
             return theta, ""
         if top < 0.0:
             return theta, None
-        note = (f" (for delta = {top:.4f} rad: the estimate's {theta['delta']:.4f} rad is outside the planner's "
+        note = (f" (for delta = {top:.4f} rad: the estimate's {theta.delta:.4f} rad is outside the planner's "
                 "failure-angle model, rho0 + delta + phi too large)")
-        return {**theta, "delta": top}, note
+        return theta.replace(delta=top), note
 
     def _fallback(self, scenario, settings, why, solve_time, iterations, warm) -> Plan:
         x, u, found = fallback(scenario, settings)

@@ -7,15 +7,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..soil import geometry
+from ..soil.params import SoilParams
 from .dynamics import rk4_step
 from .settings import PlannerSettings
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """What a plan is computed for: soil θ (name → value, SI), bucket width w and blade thickness b (m), pile slope α (rad)."""
+    """What a plan is computed for: soil θ, bucket width w and blade thickness b (m), pile slope α (rad)."""
 
-    theta: dict
+    theta: SoilParams
     w: float
     b: float
     alpha: float

@@ -28,6 +28,7 @@ import numpy as np
 
 from .backend import ops
 from .fee import n_factors, wedge_force
+from .params import SoilParams
 
 RULES: tuple[str, ...] = ("min_n_gamma", "min_total_force")
 DEFAULT_RULE = "min_n_gamma"
@@ -69,10 +70,10 @@ def s_margin_inactive(alpha, rho, delta, phi, margin=SIN_MARGIN):
 
 def rule_objective(rule, beta, sample, theta, w):
     """The function of β the rule minimises: N_γ or F (eq. 4)."""
-    factors = n_factors(sample["alpha"], beta, sample["rho"], theta["delta"], theta["phi"])
+    factors = n_factors(sample["alpha"], beta, sample["rho"], theta.delta, theta.phi)
     if rule == "min_n_gamma":
         return factors[0]
-    return wedge_force(sample["d"], w, theta["gamma"], theta["C"], theta["C_a"], sample["W_load"], factors)
+    return wedge_force(sample["d"], w, theta.gamma, theta.C, theta.C_a, sample["W_load"], factors)
 
 
 def golden_section(f, lo, hi, iterations=GOLDEN_ITERATIONS):
@@ -109,13 +110,13 @@ class BetaSolution:
 def solve(rule, sample, theta, w, beta_min=BETA_MIN, margin=SIN_MARGIN):
     """β for every sample under ``rule``: an array (numpy inputs) or a symbol (CasADi inputs).
 
-    ``sample`` maps ``d, rho, alpha, W_load`` to values; ``theta`` maps soil parameter names
-    to values.  numpy inputs return a :class:`BetaSolution` and raise
+    ``sample`` maps ``d, rho, alpha, W_load`` to values; ``theta`` is a :class:`~wlctl.soil.params.SoilParams`
+    (of floats, arrays or CasADi symbols).  numpy inputs return a :class:`BetaSolution` and raise
     :class:`InadmissibleGeometry` for samples in contact (d > 0) with an empty interval; CasADi inputs return
     the β expression, clamped to β_lo where the interval is empty.
     """
     check_rule(rule)
-    hi_gamma, hi_sin = upper_limits(sample["alpha"], sample["rho"], theta["delta"], theta["phi"], margin)
+    hi_gamma, hi_sin = upper_limits(sample["alpha"], sample["rho"], theta.delta, theta.phi, margin)
     m = ops(hi_gamma, hi_sin)
     hi = m.fmin(hi_gamma, hi_sin)
 
@@ -130,7 +131,7 @@ def solve(rule, sample, theta, w, beta_min=BETA_MIN, margin=SIN_MARGIN):
             return m.where(hi_gamma <= hi_sin, hi_gamma, searched)
         return searched
 
-    shape = np.broadcast_shapes(np.shape(hi), *(np.shape(v) for v in (*sample.values(), *theta.values())))
+    shape = np.broadcast_shapes(np.shape(hi), *(np.shape(v) for v in (*sample.values(), *theta.as_tuple())))
     hi = np.broadcast_to(np.asarray(hi, dtype=float), shape)
     usable = hi > beta_min
     bad = ~usable & np.broadcast_to(np.asarray(sample["d"]) > 0, shape)  # out of contact, β is never used
@@ -150,7 +151,7 @@ def solve(rule, sample, theta, w, beta_min=BETA_MIN, margin=SIN_MARGIN):
     search = usable & (~gamma_bound if rule == "min_n_gamma" else True)
     if np.any(search):
         sub_sample = {k: np.broadcast_to(v, shape)[search] for k, v in sample.items()}
-        sub_theta = {k: np.broadcast_to(v, shape)[search] for k, v in theta.items()}
+        sub_theta = SoilParams.unchecked([np.broadcast_to(v, shape)[search] for v in theta.as_tuple()])
         sub_hi = hi[search]
         a, b = golden_section(lambda x: rule_objective(rule, x, sub_sample, sub_theta, w), np.full_like(sub_hi, beta_min), sub_hi)
         at_hi = b >= sub_hi - 1e-9

@@ -17,7 +17,7 @@ from . import beta as beta_mod
 from .backend import ops
 from .fee import blade_forces
 from .forces import SAMPLE_FIELDS, forces_at
-from .params import PARAM_NAMES
+from .params import PARAM_NAMES, SoilParams
 
 #: Per-sample inputs of the mapped function: the model sample plus the observed normal force.
 INPUT_FIELDS: tuple[str, ...] = (*SAMPLE_FIELDS, "F_N_obs")
@@ -29,7 +29,7 @@ def _values(data, theta, w, b, beta):
     """The :data:`OUTPUTS` of every sample (numpy or CasADi, like the model)."""
     f_t, f_n, f_wedge = forces_at(data, theta, w, b, beta)
     # Stage 1 (eq. 10): F reconstructed from the measured normal force, F·sinδ = F^N_obs·tanδ.
-    f_t1, _ = blade_forces(data["d"], data["L_t"], w, b, theta, data["F_N_obs"] / ops(f_t).cos(theta["delta"]))
+    f_t1, _ = blade_forces(data["d"], data["L_t"], w, b, theta, data["F_N_obs"] / ops(f_t).cos(theta.delta))
     return f_t1, f_t, f_n, f_wedge
 
 
@@ -38,7 +38,7 @@ def _symbols():
     beta = ca.SX.sym("beta")
     data = ca.SX.sym("data", len(INPUT_FIELDS))
     consts = ca.SX.sym("consts", 2)  # w, b
-    theta = dict(zip(PARAM_NAMES, ca.vertsplit(theta_sym)))
+    theta = SoilParams.unchecked(ca.vertsplit(theta_sym))
     sample = dict(zip(INPUT_FIELDS, ca.vertsplit(data)))
     return [theta_sym, beta, data, consts], theta, sample, consts[0], consts[1]
 
@@ -82,8 +82,9 @@ class MappedModel:
         key = theta.tobytes()
         if key != self._key:
             self._key, self._theta, self._jac, self._dbeta = key, theta.copy(), {}, None
-            self._beta = beta_mod.solve(self.rule, self.data, dict(zip(PARAM_NAMES, theta)), self.w)
-            self._y = np.vstack(_values(self.data, dict(zip(PARAM_NAMES, theta)), self.w, self.b, self._beta.beta))
+            soil = SoilParams.unchecked(theta)
+            self._beta = beta_mod.solve(self.rule, self.data, soil, self.w)
+            self._y = np.vstack(_values(self.data, soil, self.w, self.b, self._beta.beta))
 
     def _args(self):
         return self._theta, self._beta.beta[None, :], self._matrix, [self.w, self.b]

@@ -62,11 +62,11 @@ def blade_forces(d, l_t, w, b, theta, f_wedge):
     """Tangential and normal tip forces (F^T, F^N) in N, eqs. (1)–(2), from the wedge force F.
 
     F^T = w·b·P + F·sinδ + C_a·w·L_t, F^N = F·cosδ; both are zero out of contact (d ≤ 0).
-    ``theta`` maps parameter names to values (floats, arrays or CasADi symbols).
+    ``theta`` is a :class:`~wlctl.soil.params.SoilParams` (of floats, arrays or CasADi symbols).
     """
-    m = ops(d, l_t, f_wedge, *theta.values())
-    pressure = bekker_pressure(d, theta["k_c"], theta["k_phi"], theta["n"], b)
+    m = ops(d, l_t, f_wedge, *theta.as_tuple())
+    pressure = bekker_pressure(d, theta.k_c, theta.k_phi, theta.n, b)
     in_contact = d > 0
-    f_t = w * b * pressure + f_wedge * m.sin(theta["delta"]) + theta["C_a"] * w * l_t
-    f_n = f_wedge * m.cos(theta["delta"])
+    f_t = w * b * pressure + f_wedge * m.sin(theta.delta) + theta.C_a * w * l_t
+    f_n = f_wedge * m.cos(theta.delta)
     return m.where(in_contact, f_t, 0.0), m.where(in_contact, f_n, 0.0)

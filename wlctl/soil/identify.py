@@ -284,7 +284,7 @@ def _notes(problem, soil, free_names, stderr, k_eq_stderr, b, options) -> list[s
                      f"identifiable from one blade thickness; k_eq = {soil.k_c / b + soil.k_phi:.6g}{se} N/m^(n+2)")
     if "gamma" in free_names and stderr.get("gamma") is None:
         sample = problem.record.sample
-        sol = solve_beta(options.rule, sample, soil.as_dict(), problem.model.w)
+        sol = solve_beta(options.rule, sample, soil, problem.model.w)
         contact = sample["d"] > 0
         share = float(np.mean(sol.upper[contact] == 1)) if contact.any() else 1.0
         notes.append(f"gamma is not identifiable from this dig: N_gamma = 0 (beta = pi/2 - alpha) on {100 * share:.0f} % "
@@ -307,4 +307,4 @@ def at_bound(value: float, bounds: tuple[float, float]) -> bool:
 
 def predict(record: DigRecord, theta: SoilParams, w: float, b: float, rule: str = DEFAULT_RULE):
     """Predicted (F^T, F^N) in N for every sample of ``record`` (its measured forces are ignored)."""
-    return soil_forces(record.sample, theta.as_dict(), w, b, rule)
+    return soil_forces(record.sample, theta, w, b, rule)

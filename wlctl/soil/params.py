@@ -18,11 +18,27 @@ n       Bekker sinkage exponent             –                  [0.1, 1.5]
 The paper prints the k_c bound in N/m^(n+1) but its calibrated k_c = 1.93 kN/m^(n+1) lies outside
 [0, 100] N; Bekker's tables (dry sand k_c ≈ 0.99 kN, k_φ ≈ 1.5e3 kN) confirm both bounds are in kN.
 wlctl uses kN for both, i.e. the SI bounds above (docs/model.md, "Rough edges").
+
+One type, three forms.  :class:`SoilParams` is the soil of every public API (identification, the force
+model, the planner and its scenario, the worker's job, the recorder, the studies).  Its *vector form*
+is θ in :data:`PARAM_NAMES` order (:meth:`SoilParams.as_array` / :meth:`SoilParams.from_array`, and
+the CasADi parameter vectors of the planner and of the identification Jacobians); its *dict form*
+``{name: value}`` (:meth:`SoilParams.as_dict` / :meth:`SoilParams.from_dict`) is only for the process
+boundary: JSON files and the worker's messages.
+
+The model code reads θ by attribute (``theta.delta``) and evaluates on floats, numpy arrays and CasADi
+symbols alike.  An instance built by the constructor, ``from_array`` or ``from_dict`` holds one checked
+soil (finite floats, all >= 0, γ and n > 0).  :meth:`SoilParams.unchecked` builds an instance from the
+vector form *without* the checks, for values the checks cannot or must not judge: CasADi symbols (the
+planner's NLP, the symbolic Jacobians), arrays of many soils (the Sobol study), the iterates of the
+identification, and bad values a test feeds to the model's own validation
+(:func:`wlctl.soil.forces.soil_forces`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -67,7 +83,7 @@ def _check_finite(owner: str, values: dict[str, float]) -> None:
 
 @dataclass(frozen=True)
 class SoilParams:
-    """One soil: θ in SI units (see module docstring for units)."""
+    """One soil: θ in SI units (see module docstring for units, the vector and dict forms, and unchecked instances)."""
 
     gamma: float
     C: float
@@ -81,26 +97,51 @@ class SoilParams:
     def __post_init__(self) -> None:
         values = asdict(self)
         _check_finite("SoilParams", values)
-        for name in ("gamma", "C", "C_a", "phi", "delta", "k_c", "k_phi", "n"):
+        for name in PARAM_NAMES:
             if values[name] < 0:
                 raise ValueError(f"SoilParams.{name} must be >= 0, got {values[name]!r}")
         if self.gamma == 0 or self.n == 0:
             raise ValueError("SoilParams.gamma and SoilParams.n must be > 0")
 
+    @classmethod
+    def unchecked(cls, values: Sequence) -> "SoilParams":
+        """θ from its vector form (8 values in :data:`PARAM_NAMES` order) as they are, not checked: floats, numpy
+        arrays (one soil per element, broadcast like the samples) or CasADi symbols (module docstring)."""
+        if len(values) != len(PARAM_NAMES):
+            raise ValueError(f"expected {len(PARAM_NAMES)} soil parameters, got {len(values)}")
+        soil = object.__new__(cls)
+        for name, value in zip(PARAM_NAMES, values):
+            object.__setattr__(soil, name, value)
+        return soil
+
+    def as_tuple(self) -> tuple:
+        """The vector form as a tuple of the values as they are (floats, arrays or symbols), :data:`PARAM_NAMES` order."""
+        return tuple(getattr(self, name) for name in PARAM_NAMES)
+
     def as_array(self) -> np.ndarray:
-        return np.array([getattr(self, name) for name in PARAM_NAMES], dtype=float)
+        """The vector form as a float array [8] (:data:`PARAM_NAMES` order, SI)."""
+        return np.array(self.as_tuple(), dtype=float)
 
     @classmethod
     def from_array(cls, values) -> "SoilParams":
+        """θ from its vector form (:data:`PARAM_NAMES` order, SI), checked."""
         values = np.asarray(values, dtype=float).ravel()
         if values.shape != (len(PARAM_NAMES),):
             raise ValueError(f"expected {len(PARAM_NAMES)} soil parameters, got {values.shape}")
         return cls(**dict(zip(PARAM_NAMES, values.tolist())))
 
     def as_dict(self) -> dict[str, float]:
-        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+        """The dict form ``{name: value}`` (floats, SI), for JSON files and the worker's messages."""
+        return {name: float(getattr(self, name)) for name in PARAM_NAMES}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, float]) -> "SoilParams":
+        """θ from its dict form (the inverse of :meth:`as_dict`), checked; ``TypeError`` for a name missing or
+        unknown, ``ValueError`` (or ``TypeError``, not a number) for a value the checks reject."""
+        return cls(**values)
 
     def replace(self, **changes: float) -> "SoilParams":
+        """A copy with the parameters ``changes`` (name = SI value) changed, checked."""
         return SoilParams(**{**self.as_dict(), **changes})
 
 

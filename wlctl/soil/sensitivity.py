@@ -65,7 +65,7 @@ import numpy as np
 
 from . import beta as beta_mod
 from .forces import soil_forces
-from .params import BOUNDS, PARAM_NAMES
+from .params import BOUNDS, PARAM_NAMES, SoilParams
 
 #: Parameter rows evaluated per vectorised soil_forces call (bounds memory to ~rows × samples).
 CHUNK_ROWS = 256
@@ -150,23 +150,23 @@ def _check_n_base(n_base) -> int:
     return n_base
 
 
-def mean_resultant_force(record, thetas: Mapping[str, np.ndarray], w, b, rule: str = beta_mod.DEFAULT_RULE,
+def mean_resultant_force(record, thetas: SoilParams, w, b, rule: str = beta_mod.DEFAULT_RULE,
                          chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
     """Y per parameter row: the record-mean of F_R = sqrt(F_T² + F_N²) in N.
 
-    ``thetas`` maps every name in :data:`PARAM_NAMES` to a 1-D array of length M (one soil per
-    row); returns shape (M,).  Evaluated by broadcasting θ as (rows, 1) against the samples
-    as (1, N_s), ``chunk_rows`` rows at a time.
+    ``thetas`` holds M soils: every parameter a 1-D array of length M (one soil per row,
+    :meth:`~wlctl.soil.params.SoilParams.unchecked`); returns shape (M,).  Evaluated by
+    broadcasting θ as (rows, 1) against the samples as (1, N_s), ``chunk_rows`` rows at a time.
     """
     sample = {k: np.asarray(v, dtype=float)[np.newaxis, :] for k, v in record.sample.items()}
-    columns = {name: np.asarray(thetas[name], dtype=float).ravel() for name in PARAM_NAMES}
-    m = len(columns[PARAM_NAMES[0]])
-    if any(len(c) != m for c in columns.values()):
+    columns = [np.asarray(v, dtype=float).ravel() for v in thetas.as_tuple()]
+    m = len(columns[0])
+    if any(len(c) != m for c in columns):
         raise ValueError("all parameter columns must have the same length")
     out = np.empty(m)
     for start in range(0, m, chunk_rows):
         stop = min(start + chunk_rows, m)
-        theta = {name: columns[name][start:stop, np.newaxis] for name in PARAM_NAMES}
+        theta = SoilParams.unchecked([c[start:stop, np.newaxis] for c in columns])
         f_t, f_n = soil_forces(sample, theta, w, b, rule)
         f_r = np.hypot(np.broadcast_to(f_t, (stop - start, sample["d"].shape[1])), f_n)
         out[start:stop] = f_r.mean(axis=1)
@@ -208,7 +208,8 @@ def sobol_indices(record, w, b, n_base=1024, seed=0, rule="min_n_gamma", bounds=
     problem = {"num_vars": len(free), "names": list(free), "bounds": [list(resolved[n]) for n in free]}
 
     x = sobol_sample.sample(problem, n_base, calc_second_order=False, scramble=True, seed=seed)
-    thetas = {name: x[:, free.index(name)] if name in free else np.full(len(x), fixed[name]) for name in PARAM_NAMES}
+    thetas = SoilParams.unchecked([x[:, free.index(name)] if name in free else np.full(len(x), fixed[name])
+                                   for name in PARAM_NAMES])
     y = mean_resultant_force(record, thetas, w, b, rule)
     if not np.all(np.isfinite(y)):
         raise ValueError("model output is not finite for some parameter rows")

@@ -59,7 +59,7 @@ def dig_record(path: DigPath, soil: SoilParams, env: Environment, n: int = 500, 
     mass = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
     alpha = np.full(n, env.alpha)
     sample = {"d": d, "L_t": l_t, "rho": rho, "alpha": alpha, "W_load": geometry.surcharge(mass)}
-    f_t, f_n = soil_forces(sample, soil.as_dict(), env.w, env.b, rule)
+    f_t, f_n = soil_forces(sample, soil, env.w, env.b, rule)
     return DigRecord(t=t, **sample, F_T=f_t, F_N=f_n)
 
 

@@ -23,8 +23,8 @@ def planner_item(solver: str, repeats: int) -> dict:
 
     soil, env = config.load_soil("paper")
     planner = Planner(planner_settings.load(), env.w, env.b, solver)
-    cold = [planner.plan(soil.as_dict(), env.alpha, warm_start=False) for _ in range(repeats)]
-    warm = [planner.plan(soil.as_dict(), env.alpha, warm_start=True) for _ in range(repeats)]
+    cold = [planner.plan(soil, env.alpha, warm_start=False) for _ in range(repeats)]
+    warm = [planner.plan(soil, env.alpha, warm_start=True) for _ in range(repeats)]
     return {"solver": solver, "build_time_s": planner.build_time_s, "plan": cold[0],
             "cold_s": [p.solve_time_s for p in cold], "warm_s": [p.solve_time_s for p in warm],
             "cold_iterations": cold[0].iterations, "warm_iterations": warm[-1].iterations,

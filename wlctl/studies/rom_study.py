@@ -82,7 +82,7 @@ def _run_row(case: DigCase, fixed, regime: str, run: int, seed: int, starts: int
                 "rmse_F_T": result.rmse["F_T"], "rmse_F_N": result.rmse["F_N"],
                 "nrmse_F_T_s3": staged.rmse_F_T / peak_t, "nrmse_F_N_s3": staged.rmse_F_N / peak_n,
                 "nrmse_F_T": result.nrmse["F_T"], "nrmse_F_N": result.nrmse["F_N"],
-                "success": result.success, "theta": result.theta.as_dict()})
+                "success": result.success, "theta": result.theta})
     return row
 
 
@@ -296,7 +296,7 @@ def finish(values: list, out: Path, quick: bool) -> dict:
     plot_paths(out / "rom_paths.png")
     by = {(r["rom"], r["regime"]): r for r in summary}
     spread = timing_spread(rows)
-    at_bound = {name: float(np.mean([r["theta"]["C"] >= C_HIGH * (1 - 1e-9) for r in rows
+    at_bound = {name: float(np.mean([r["theta"].C >= C_HIGH * (1 - 1e-9) for r in rows
                                      if r["rom"] == name and r["regime"] == "repeated"]))
                 for name in ("full", paper.IDENTIFY_ROM)}
     return {"rows": len(rows), "digs": sorted({r["dig"] for r in rows}), "grid": grid, "by": by,

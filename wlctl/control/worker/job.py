@@ -76,11 +76,11 @@ def run(context: JobContext, request: Mapping[str, Any], *,
            "traceback": None}
     stage = "identify"
     try:
-        record, prior = DigRecord(**request["record"]), SoilParams(**request["prior"])
+        record, prior = DigRecord(**request["record"]), SoilParams.from_dict(request["prior"])
         ident = _timed(out, "identify_s", identify, record, context.w, context.b, prior, context.options)
         out["theta"], out["identification"] = ident.theta.as_dict(), ident.as_json()
         stage = "plan"
-        plan = _timed(out, "plan_s", context.planner.plan, ident.theta.as_dict(), request["alpha"],
+        plan = _timed(out, "plan_s", context.planner.plan, ident.theta, request["alpha"],
                       x0=request.get("x0"), m_min=request.get("m_min"))
         path = request.get("path", "optimal")
         t, x, u = plan.t, plan.x, plan.u

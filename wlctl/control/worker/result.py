@@ -46,7 +46,7 @@ def from_message(job_id: int | str, message: dict, total_s: float, late: bool) -
         from ...soil.params import SoilParams
 
         try:
-            theta = SoilParams(**message["theta"])
+            theta = SoilParams.from_dict(message["theta"])
         except (TypeError, ValueError) as exc:
             error = error or f"identify: invalid soil estimate: {exc}"
     plan = message.get("plan")
