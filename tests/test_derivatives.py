@@ -5,7 +5,7 @@ import pytest
 
 from conftest import PAPER_ENV, PAPER_SOIL
 from wlctl.soil import synthetic
-from wlctl.soil.derivatives import OUTPUTS, MappedModel
+from wlctl.soil.derivatives import MappedModel, Output
 from wlctl.soil.params import PARAM_NAMES, Environment
 
 
@@ -40,9 +40,22 @@ def test_jacobian_matches_finite_differences(case):
     model.values(theta)
     regimes = {"pi/2-alpha": 1, "S-margin": 2, "interior": 0}
     assert np.mean(model._beta.upper[record.d > 0] == regimes[case]) > 0.1  # the case exercises its regime
-    for row in range(len(OUTPUTS)):
+    for row in Output:
         jac = model.jacobian(theta, row)
         for i, name in enumerate(PARAM_NAMES):
             fd = finite_difference(model, theta, row, i)
             scale = np.max(np.abs(fd)) + np.max(np.abs(jac[:, i])) + 1e-12
-            assert np.max(np.abs(jac[:, i] - fd)) <= 1e-5 * scale + 1e-7, (OUTPUTS[row], name)
+            assert np.max(np.abs(jac[:, i] - fd)) <= 1e-5 * scale + 1e-7, (row.name, name)
+
+
+def test_the_named_rows_are_the_forces_they_name():
+    """On a noise-free dig: F^T and F^N are the record's forces (eqs. 1–2), F^N = F·cosδ (eq. 2) with F the wedge force,
+    and F^T of stage 1, F·sinδ replaced by F^N_obs·tanδ (eq. 10), is F^T itself when F^N_obs is the exact F^N."""
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, n=80)
+    values = MappedModel({**record.sample, "F_N_obs": record.F_N}, PAPER_ENV.w, PAPER_ENV.b, "min_n_gamma").values(
+        PAPER_SOIL.as_array())
+    assert np.max(np.abs(record.F_T)) > 1e3 and np.max(np.abs(record.F_N)) > 1e3  # a dig with forces to tell apart
+    np.testing.assert_allclose(values[Output.F_T], record.F_T, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(values[Output.F_N], record.F_N, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(values[Output.F_WEDGE] * np.cos(PAPER_SOIL.delta), record.F_N, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(values[Output.F_T_STAGE1], record.F_T, rtol=1e-12, atol=1e-9)

@@ -8,6 +8,7 @@ samples of a dig.  β itself is solved numerically (:mod:`wlctl.soil.beta`); its
 
 from __future__ import annotations
 
+import enum
 import functools
 
 import casadi as ca
@@ -21,12 +22,19 @@ from .params import PARAM_NAMES, SoilParams
 
 #: Per-sample inputs of the mapped function: the model sample plus the observed normal force.
 INPUT_FIELDS: tuple[str, ...] = (*SAMPLE_FIELDS, "F_N_obs")
-#: Rows of the ``values`` output: F^T of stage 1 (eq. 10), then F^T, F^N, F (eqs. 1, 2, 4).
-OUTPUTS: tuple[str, ...] = ("F_T_stage1", "F_T", "F_N", "F")
+
+
+class Output(enum.IntEnum):
+    """The rows of :meth:`MappedModel.values` (and ``row`` of :meth:`MappedModel.jacobian`), all in N."""
+
+    F_T_STAGE1 = 0  # F^T with F·sinδ replaced by F^N_obs·tanδ: stage 1 (eqs. 1, 10)
+    F_T = 1  # tangential tip force F^T (eq. 1)
+    F_N = 2  # normal tip force F^N (eq. 2)
+    F_WEDGE = 3  # net blade force on the failure wedge F (eq. 4)
 
 
 def _values(data, theta, w, b, beta):
-    """The :data:`OUTPUTS` of every sample (numpy or CasADi, like the model)."""
+    """The :class:`Output` rows of every sample, in that order (numpy or CasADi, like the model)."""
     f_t, f_n, f_wedge = forces_at(data, theta, w, b, beta)
     # Stage 1 (eq. 10): F reconstructed from the measured normal force, F·sinδ = F^N_obs·tanδ.
     f_t1, _ = blade_forces(data["d"], data["L_t"], w, b, theta, data["F_N_obs"] / ops(f_t).cos(theta.delta))
@@ -47,11 +55,11 @@ _INPUT_NAMES = ["theta", "beta", "data", "consts"]
 
 
 @functools.lru_cache(maxsize=None)
-def _output_jacobian(row: int) -> ca.Function:
-    """Per-sample (dy/dθ, dy/dβ) of output ``row`` of :data:`OUTPUTS`."""
+def _output_jacobian(row: Output) -> ca.Function:
+    """Per-sample (dy/dθ, dy/dβ) of output ``row``."""
     inputs, theta, sample, w, b = _symbols()
     y = _values(sample, theta, w, b, inputs[1])[row]
-    return ca.Function(f"d_{OUTPUTS[row]}", inputs, [ca.jacobian(y, inputs[0]), ca.jacobian(y, inputs[1])],
+    return ca.Function(f"d_{row.name}", inputs, [ca.jacobian(y, inputs[0]), ca.jacobian(y, inputs[1])],
                        _INPUT_NAMES, ["dy_dtheta", "dy_dbeta"])
 
 
@@ -74,7 +82,7 @@ class MappedModel:
         self.data = {k: np.asarray(data[k], dtype=float) for k in INPUT_FIELDS}
         self.n = len(self.data["d"])
         self._matrix = np.vstack([self.data[k] for k in INPUT_FIELDS])
-        self._row_jacobians = [_output_jacobian(row).map(self.n) for row in range(len(OUTPUTS))]
+        self._row_jacobians = [_output_jacobian(row).map(self.n) for row in Output]
         self._curvature = _rule_curvature(rule).map(self.n)
         self._key: bytes | None = None
 
@@ -90,17 +98,17 @@ class MappedModel:
         return self._theta, self._beta.beta[None, :], self._matrix, [self.w, self.b]
 
     def values(self, theta: np.ndarray) -> np.ndarray:
-        """values[4, N] (:data:`OUTPUTS`) at θ (SI, :data:`PARAM_NAMES` order), numpy; memoised on θ."""
+        """values[4, N] (rows :class:`Output`) at θ (SI, :data:`PARAM_NAMES` order), numpy; memoised on θ."""
         self._at(np.asarray(theta, dtype=float))
         return self._y
 
-    def jacobian(self, theta: np.ndarray, row: int) -> np.ndarray:
+    def jacobian(self, theta: np.ndarray, row: Output) -> np.ndarray:
         """Total Jacobian [N, 8] of output ``row`` in θ, β's dependence on θ included; memoised on θ."""
         self._at(np.asarray(theta, dtype=float))
         if row not in self._jac:
             dy_dth, dy_db = self._row_jacobians[row](*self._args())
             jac = np.asarray(dy_dth).reshape(self.n, len(PARAM_NAMES))
-            if row != 0:  # F_T of stage 1 does not depend on β
+            if row != Output.F_T_STAGE1:  # that one does not depend on β
                 jac = jac + np.asarray(dy_db).reshape(self.n, 1) * self._beta_gradient()
             self._jac[row] = jac
         return self._jac[row]

@@ -37,7 +37,7 @@ from scipy.optimize import least_squares
 
 from .beta import DEFAULT_RULE, check_rule
 from .beta import solve as solve_beta
-from .derivatives import MappedModel
+from .derivatives import MappedModel, Output
 from .forces import soil_forces
 from .params import BOUNDS, FIXABLE, PARAM_NAMES, SoilParams
 from .record import DigRecord
@@ -146,15 +146,17 @@ class _Problem:
         self.hi = np.array([options.bounds[n][1] for n in PARAM_NAMES])
 
     def _channels(self, stage: int, delta_star: float):
-        """[(output row, observed force, scale)] whose scaled differences make up the residual of ``stage``."""
+        """[(model output, observed force, scale)] whose scaled differences make up the residual of ``stage``:
+        stage 1 F^T with F^N_obs·tanδ (eq. 10), stage 2 F against F_obs = F^N_obs / cosδ* (eq. 12), stage 3 F^T
+        (eq. 13), stage 4 F^T and F^N."""
         rec = self.record
         if stage == 1:
-            return [(0, rec.F_T, self.peak_t)]
+            return [(Output.F_T_STAGE1, rec.F_T, self.peak_t)]
         if stage == 2:
-            return [(3, rec.F_N / np.cos(delta_star), self.peak_n)]
+            return [(Output.F_WEDGE, rec.F_N / np.cos(delta_star), self.peak_n)]
         if stage == 3:
-            return [(1, rec.F_T, self.peak_t)]
-        return [(1, rec.F_T, self.peak_t), (2, rec.F_N, self.peak_n)]
+            return [(Output.F_T, rec.F_T, self.peak_t)]
+        return [(Output.F_T, rec.F_T, self.peak_t), (Output.F_N, rec.F_N, self.peak_n)]
 
     def residual(self, stage: int, theta: np.ndarray, delta_star: float) -> np.ndarray:
         """Residual of ``stage``, dimensionless (forces over the channel peak)."""
@@ -166,8 +168,8 @@ class _Problem:
 
     def rmse(self, theta: np.ndarray) -> tuple[float, float]:
         values = self.model.values(theta)
-        return (float(np.sqrt(np.mean((values[1] - self.record.F_T) ** 2))),
-                float(np.sqrt(np.mean((values[2] - self.record.F_N) ** 2))))
+        return (float(np.sqrt(np.mean((values[Output.F_T] - self.record.F_T) ** 2))),
+                float(np.sqrt(np.mean((values[Output.F_N] - self.record.F_N) ** 2))))
 
     def fit(self, stage: int, theta: np.ndarray, free: list[int], starts: int, rng: np.random.Generator):
         lo, span = self.lo[free], self.hi[free] - self.lo[free]
