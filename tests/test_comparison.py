@@ -15,6 +15,7 @@ import pytest
 from wlctl import config
 from wlctl.planning import comparison as C
 from wlctl.planning import energy, settings, trajectory
+from wlctl.planning.variables import PlanInput, PlanState
 from wlctl.soil import geometry
 
 CURL = 0.3  # rad/s², curl pulse of the hand-made plan
@@ -43,7 +44,7 @@ def _inputs(t_c, s):
 def plan(st, scenario):
     def exit_gap(t_c):
         x = trajectory.simulate(st.x0, _inputs(t_c, st), scenario, st)
-        return x[-1, 5] - float(geometry.pile_height(x[-1, 4], scenario.alpha)), x
+        return x[-1, PlanState.Z_B] - float(geometry.pile_height(x[-1, PlanState.X_B], scenario.alpha)), x
 
     lo, hi = 0.0, 4.0  # early curl leaves the pile too early (gap > 0), late curl not at all
     assert exit_gap(lo)[0] > 0 > exit_gap(hi)[0]
@@ -123,7 +124,7 @@ def test_payload_equals_designed_payload(rows, plan_area, plan, scenario):
     for r in rows:
         assert r["payload_kg"] == pytest.approx(designed, rel=1e-4), r["name"]
         assert r["payload_kg"] >= designed * (1 - 1e-6), r["name"]  # smoothing only adds soil
-    assert plan["x"][-1, 0] == pytest.approx(designed, rel=1e-4)
+    assert plan["x"][-1, PlanState.M_P] == pytest.approx(designed, rel=1e-4)
     for r in rows[1:]:
         p = r["path"]
         rate = geometry.payload_rate(np.gradient(p["x_b"], p["t"], edge_order=2), p["x_b"], p["z_b"],
@@ -140,13 +141,15 @@ def test_energy_is_energy_energy_of_the_path_states(rows, plan, scenario, st):
         report = energy.energy(p["t"], states, scenario, st.bucket)
         assert r["energy_J"] == report.energy_J and r["payload_kg"] == report.payload_kg, r["name"]
         # identical start conditions: empty bucket, the plan's tilt Φ(0) and start point
-        assert np.allclose(states[0, [0, 3, 4, 5]], np.asarray(st.x0)[[0, 3, 4, 5]], rtol=0, atol=1e-12)
+        start = [PlanState.M_P, PlanState.TILT, PlanState.X_B, PlanState.Z_B]
+        assert np.allclose(states[0, start], np.asarray(st.x0)[start], rtol=0, atol=1e-12)
 
 
 def test_plan_evaluation_does_not_depend_on_the_grid(rows, plan, scenario, st):
     """The plan on its own 51 samples and its Hermite-densified path through path_states agree."""
     pt, px, pz = C.plan_path(plan["t"], plan["x"], st)
-    assert np.allclose(px[::10], plan["x"][:, 4], atol=1e-12) and np.allclose(pz[::10], plan["x"][:, 5], atol=1e-12)
+    assert np.allclose(px[::10], plan["x"][:, PlanState.X_B], atol=1e-12)
+    assert np.allclose(pz[::10], plan["x"][:, PlanState.Z_B], atol=1e-12)
     dense = energy.energy(pt, C.path_states(pt, px, pz, scenario, st), scenario, st.bucket)
     assert dense.energy_per_kg == pytest.approx(rows[0]["energy_per_kg"], rel=2e-4)  # measured 2.4e-5
 
@@ -166,15 +169,16 @@ def test_path_states_recovers_simulated_states(plan, scenario, st, refine):
     u = np.repeat(plan["u"], refine, axis=0)  # the same input signal, sampled finer
     x = trajectory.simulate(st.x0, u, scenario, fine)
     t = np.arange(fine.N + 1) * fine.dt
-    states = C.path_states(t, x[:, 4], x[:, 5], scenario, fine)
-    jump = np.max(np.abs(np.diff(u[:, 1])))
+    position = [PlanState.X_B, PlanState.Z_B]
+    states = C.path_states(t, x[:, PlanState.X_B], x[:, PlanState.Z_B], scenario, fine)
+    jump = np.max(np.abs(np.diff(u[:, PlanInput.U_R])))
     err = np.abs(states - x).max(axis=0)
-    assert err[2] <= 1.1 * jump * fine.dt / 4 + 2e-4 * refine**-2  # ω_b
-    assert err[1] <= 3e-4 * refine**-2  # v_b
-    assert err[3] <= 2e-3 * refine**-2  # Φ
-    assert np.array_equal(states[:, 4:], x[:, 4:])
+    assert err[PlanState.OMEGA_B] <= 1.1 * jump * fine.dt / 4 + 2e-4 * refine**-2
+    assert err[PlanState.V_B] <= 3e-4 * refine**-2
+    assert err[PlanState.TILT] <= 2e-3 * refine**-2
+    assert np.array_equal(states[:, position], x[:, position])
     if refine > 1:
-        assert err[0] <= 1e-5 * x[-1, 0]  # m_p, measured 7.5e-6 relative
+        assert err[PlanState.M_P] <= 1e-5 * x[-1, PlanState.M_P]  # measured 7.5e-6 relative
 
 
 def test_stepwise_path_is_a_staircase(rows, scenario):
@@ -259,6 +263,6 @@ def test_compare_json_and_plot(plan, scenario, st, rows, tmp_path):
 
 def test_plan_must_start_at_x0(plan, scenario, st):
     x = plan["x"].copy()
-    x[0, 4] += 0.01
+    x[0, PlanState.X_B] += 0.01
     with pytest.raises(ValueError, match="x0"):
         C.compare(plan["t"], x, scenario, st)

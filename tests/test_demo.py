@@ -19,6 +19,7 @@ from wlctl.rig import VirtualRig, soil_setup
 from wlctl.control.worker import PlanningWorker, WorkerConfig, baseline_paths
 from wlctl.planning import comparison
 from wlctl.planning.trajectory import Scenario
+from wlctl.planning.variables import PlanState
 from wlctl.soil import synthetic
 
 SOIL, ENV = config.load_soil("paper")
@@ -42,17 +43,19 @@ def test_a_linear_job_returns_the_matched_linear_path_of_the_optimal_plan(worker
     np.testing.assert_array_equal(linear.theta.as_array(), optimal.theta.as_array())  # same record, same estimate
     plan_x = np.asarray(linear.plan["x"])  # the optimal plan it was made from
     assert linear.x.shape == (comparison.SAMPLES, 6) and linear.t[-1] == pytest.approx(optimal.t[-1])
-    pose = [0, 3, 4, 5]  # m_p, tilt, x_b, z_b (the path's speed is its own constant speed, not x0's v_b)
+    position = [PlanState.X_B, PlanState.Z_B]
+    pose = [PlanState.M_P, PlanState.TILT, *position]  # the path's speed is its own constant speed, not x0's v_b
     np.testing.assert_allclose(linear.x[0, pose], plan_x[0, pose], atol=1e-12)  # same start
-    np.testing.assert_allclose(linear.x[-1, 4:6], plan_x[-1, 4:6], atol=1e-12)  # same exit point
+    np.testing.assert_allclose(linear.x[-1, position], plan_x[-1, position], atol=1e-12)  # same exit point
     _, px, pz = comparison.plan_path(optimal.t, plan_x, worker.settings)
     area = comparison.enclosed_area(px, pz, ENV.alpha)
-    assert comparison.enclosed_area(linear.x[:, 4], linear.x[:, 5], ENV.alpha) == pytest.approx(area, rel=1e-6)
+    x_b, z_b = linear.x[:, PlanState.X_B], linear.x[:, PlanState.Z_B]
+    assert comparison.enclosed_area(x_b, z_b, ENV.alpha) == pytest.approx(area, rel=1e-6)
     scenario = Scenario(optimal.theta, ENV.w, ENV.b, ENV.alpha)
     made = next(c for c in comparison.comparison_paths(optimal.t, plan_x, scenario, worker.settings)
                 if c["name"] == "linear")
-    np.testing.assert_allclose(linear.x[:, 4:6], np.column_stack([made["x_b"], made["z_b"]]), atol=1e-12)
-    assert np.max(np.abs(np.interp(linear.t, optimal.t, plan_x[:, 5]) - linear.x[:, 5])) > 0.01  # not the plan
+    np.testing.assert_allclose(linear.x[:, position], np.column_stack([made["x_b"], made["z_b"]]), atol=1e-12)
+    assert np.max(np.abs(np.interp(linear.t, optimal.t, plan_x[:, PlanState.Z_B]) - z_b)) > 0.01  # not the plan
 
 
 def test_a_failed_baseline_conversion_is_an_error_without_a_plan_and_a_fallback_is_not_converted(worker):

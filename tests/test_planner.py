@@ -14,6 +14,7 @@ from wlctl.planning.dynamics import delta_limit
 from wlctl.planning.planner import Planner
 from wlctl.planning.template import fallback
 from wlctl.planning.trajectory import Scenario, violations
+from wlctl.planning.variables import PlanInput, PlanState, vector
 
 SETTINGS = planner_settings.load()
 SOIL, ENV = config.load_soil("paper")
@@ -50,8 +51,8 @@ def assert_feasible(plan, m_min=SETTINGS.m_min):
     tol = 1e-6
     assert np.all(plan.x >= np.array(SETTINGS.x_lower) - tol) and np.all(plan.x <= np.array(SETTINGS.x_upper) + tol)
     assert np.all(plan.u >= np.array(SETTINGS.u_lower) - tol) and np.all(plan.u <= np.array(SETTINGS.u_upper) + tol)
-    assert plan.x[-1, 0] >= m_min - 1e-3
-    assert abs(plan.x[-1, 5] - np.tan(ENV.alpha) * plan.x[-1, 4]) <= 1e-4
+    assert plan.x[-1, PlanState.M_P] >= m_min - 1e-3
+    assert abs(plan.x[-1, PlanState.Z_B] - np.tan(ENV.alpha) * plan.x[-1, PlanState.X_B]) <= 1e-4
 
 
 @pytest.fixture(scope="module", params=["fatrop", "ipopt"])
@@ -63,7 +64,7 @@ def test_optimal_plan_satisfies_every_constraint(planner):
     plan = planner.plan(SOIL, ENV.alpha, warm_start=False)
     assert plan.success and plan.status == "optimal" and not plan.fallback
     assert_feasible(plan)
-    assert plan.energy.payload_kg == pytest.approx(plan.x[-1, 0])
+    assert plan.energy.payload_kg == pytest.approx(plan.x[-1, PlanState.M_P])
     assert 0 < plan.energy.energy_per_kg < 100
 
 
@@ -103,11 +104,11 @@ def test_infeasible_request_returns_a_clear_failure_and_a_feasible_fallback(plan
     assert not plan.success and plan.fallback
     assert "no optimal plan" in plan.status and "payload" in plan.status
     assert_feasible(plan, m_min=0.0)  # dynamics, bounds, exit hold; only the payload is short
-    assert plan.violations == (f"payload {plan.x[-1, 0]:.1f} kg < m_min 5000 kg",)
+    assert plan.violations == (f"payload {plan.x[-1, PlanState.M_P]:.1f} kg < m_min 5000 kg",)
 
 
 def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_delta_inside(planner):
-    bucket, tilt_min = SETTINGS.bucket, SETTINGS.x_lower[3]
+    bucket, tilt_min = SETTINGS.bucket, SETTINGS.x_lower[PlanState.TILT]
     top = delta_limit(0.785, ENV.alpha, bucket, tilt_min)
     plan = planner.plan(SOIL.replace(delta=top + 0.05, phi=0.785), ENV.alpha)
     assert plan.success and plan.status.startswith("optimal (for delta = ") and "failure-angle" in plan.status
@@ -120,7 +121,7 @@ def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_
 
 def test_a_soil_outside_the_failure_angle_model_at_any_delta_is_refused(planner):
     alpha = 0.0  # a flat pile: the model's limit on phi is then 0.52 rad, a physical soil (wlctl.soil.ranges)
-    phi = delta_limit(0.0, alpha, SETTINGS.bucket, SETTINGS.x_lower[3]) + 0.01  # too large even at delta = 0
+    phi = delta_limit(0.0, alpha, SETTINGS.bucket, SETTINGS.x_lower[PlanState.TILT]) + 0.01  # too large even at delta = 0
     plan = planner.plan(SOIL.replace(delta=0.3, phi=phi), alpha)
     assert not plan.success and "failure-angle model" in plan.status and plan.fallback
 
@@ -157,7 +158,7 @@ def test_fallback_template_is_feasible(name):
     soil, env = config.load_soil(name)
     x, u, found = fallback(Scenario(soil, env.w, env.b, env.alpha), SETTINGS)
     assert found == []
-    assert x[-1, 0] >= SETTINGS.m_min
+    assert x[-1, PlanState.M_P] >= SETTINGS.m_min
 
 
 def test_plan_cli_json_and_exit_codes(tmp_path):
@@ -246,3 +247,19 @@ def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
     power_sum = sum((float(dynamics.power(list(x[i]), SOIL, ENV.alpha, ENV.w, ENV.b, SETTINGS.bucket))
                      / SETTINGS.P_ref) ** 2 for i in range(1, n + 1))
     assert cost(u1) == pytest.approx(power_sum + lam * rate_sum(u1), rel=1e-9)
+
+
+# --------------------------------------------------------------------------- named states and inputs
+
+
+def test_the_named_states_and_inputs_are_the_settings_order():
+    """PlanState/PlanInput index the vectors whose bounds and x0 configs/planner.toml gives in STATE_NAMES order."""
+    assert [s.name.lower() for s in PlanState] == list(planner_settings.STATE_NAMES)
+    assert [u.name.lower() for u in PlanInput] == list(planner_settings.INPUT_NAMES)
+
+
+def test_vector_puts_named_parts_in_index_order():
+    assert vector({s: s.name for s in reversed(PlanState)}) == ["M_P", "V_B", "OMEGA_B", "TILT", "X_B", "Z_B"]
+    assert vector({PlanInput.U_R: 2.0, PlanInput.U_L: 1.0}) == [1.0, 2.0]
+    with pytest.raises(KeyError):
+        vector({PlanState.M_P: 0.0})

@@ -9,6 +9,7 @@ from wlctl.motion.streamer import TipStreamer, joint_rate_command, load_limits
 from wlctl.planning import settings as planner_settings
 from wlctl.planning.dynamics import tip_velocity
 from wlctl.planning.planner import Planner
+from wlctl.planning.variables import PlanState
 
 LIMITS = load_limits()
 DT = 0.01
@@ -21,8 +22,8 @@ def waypoints():
     plan = Planner(st, env.w, env.b).plan(soil, env.alpha)
     assert plan.success
     x_dot, z_dot = tip_velocity(list(plan.x.T), st.bucket)
-    pos = np.column_stack([plan.x[:, 4], plan.x[:, 5], plan.x[:, 3]])
-    vel = np.column_stack([x_dot, z_dot, plan.x[:, 2]])
+    pos = plan.x[:, [PlanState.X_B, PlanState.Z_B, PlanState.TILT]]
+    vel = np.column_stack([x_dot, z_dot, plan.x[:, PlanState.OMEGA_B]])
     return plan.t, pos, vel
 
 

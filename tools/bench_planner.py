@@ -24,6 +24,7 @@ from wlctl.planning import settings as planner_settings
 from wlctl.planning.nlp import ShootingNLP
 from wlctl.planning.planner import FATROP_WARM, IPOPT_WARM, Planner
 from wlctl.planning.trajectory import Scenario, simulate
+from wlctl.planning.variables import NU
 
 PAPER_SECONDS = 1.2
 CASES = (
@@ -52,7 +53,7 @@ def main() -> None:
     soil, env = config.load_soil("paper")
     scenario = Scenario(soil, env.w, env.b, env.alpha)
     next_soil = soil.replace(k_c=1.1 * soil.k_c, n=soil.n + 0.02, C=soil.C + 30.0)
-    u0 = np.zeros((settings.N, 2))
+    u0 = np.zeros((settings.N, NU))
     x_guess = simulate(settings.x0, u0, scenario, settings)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; "
           f"N = {settings.N}, {args.repeats} repeats; paper: {PAPER_SECONDS} s (IPOPT, 14th-gen i9)")

@@ -19,7 +19,7 @@ Definitions (SI units; frames and signs of docs/model.md)
   runs at constant tip speed along the path over the plan's horizon t_f, and has the plan's A to
   a relative 1e-6 or better (bisection on one shape parameter per family, run to 1e-10; the area
   is that of the sampled polyline that is actually evaluated).  "Identical start conditions":
-  the same point, tilt Φ(0) = x0[3] and empty bucket m_p(0) = x0[0]; the speed is the path's
+  the same point, tilt Φ(0) = Φ of x0 and empty bucket m_p(0) = m_p of x0; the speed is the path's
   constant speed (length / t_f), not x0's v_b.
 
 Choices
@@ -33,12 +33,12 @@ Choices
   :func:`wlctl.planning.dynamics.tip_velocity` are linear in (v_b, ω_b) at a given tilt Φ; the map
   is built from that function (its columns at (v_b, ω_b) = (1, 0) and (0, 1)) and inverted, which
   gives ω_b = across / (r sinΘ) and v_b = along − rω_b cosΘ.  Φ then follows from Φ̇ = ω_b(Φ, ẋ, ż),
-  Φ(0) = x0[3], integrated by classical RK4 with at most 5 ms steps, the velocity interpolated
+  Φ(0) of x0, integrated by classical RK4 with at most 5 ms steps, the velocity interpolated
   linearly between samples (≥ 2 RK4 steps per 10 ms sample interval, 20 per 0.1 s plan interval).
   The equation relaxes Φ towards the direction of travel with time constant r·sinΘ/|v|
   (≈ 1–3 s here), so it is stable and the bucket "trails" the path.  m_p integrates
   ṁ_p = γ·w·ẋ_b·d (geometry.swept_mass_rate) with the planner's smoothed depth
-  d = dynamics.smooth_depth by the trapezoid rule from x0[0].
+  d = dynamics.smooth_depth by the trapezoid rule from m_p of x0.
 * **Evaluation.** The plan row ("optimal") is ``energy.energy`` on the plan's own states; every
   comparison row is ``energy.energy`` on :func:`path_states` of the path.  Both use the planner's
   power model (dynamics.power: smoothed depth, β = π/2 − α).  Nothing here re-integrates P.
@@ -95,6 +95,7 @@ from . import dynamics
 from .energy import energy
 from .settings import PlannerSettings
 from .trajectory import Scenario
+from .variables import NX, PlanState, vector
 
 #: Samples of each comparison path on [0, t_f] (10 per plan interval for N = 50).
 SAMPLES = 501
@@ -124,9 +125,13 @@ BEZIER_VARIANTS: dict[str, tuple[float, float, float, float]] = {
 def _kinematic_map(tilt, bucket):
     """Columns of the linear map (v_b, ω_b) → (ẋ_b, ż_b) at tilt Φ, from dynamics.tip_velocity."""
     zero = 0.0 * tilt
-    col_v = dynamics.tip_velocity([zero, zero + 1.0, zero, tilt, zero, zero], bucket)
-    col_w = dynamics.tip_velocity([zero, zero, zero + 1.0, tilt, zero, zero], bucket)
-    return col_v, col_w
+
+    def column(rate):  # the tip velocity at unit ``rate`` (v_b or ω_b), the other states zero
+        state = [zero] * NX
+        state[PlanState.TILT], state[rate] = tilt, zero + 1.0
+        return dynamics.tip_velocity(state, bucket)
+
+    return column(PlanState.V_B), column(PlanState.OMEGA_B)
 
 
 def _invert(tilt, x_dot, z_dot, bucket):
@@ -137,7 +142,8 @@ def _invert(tilt, x_dot, z_dot, bucket):
 
 
 def path_states(t, x_path, z_path, scenario: Scenario, settings: PlannerSettings) -> np.ndarray:
-    """States [K, 6] = (m_p, v_b, ω_b, Φ, x_b, z_b) of the tip path (t, x_b(t), z_b(t)) (module docstring)."""
+    """States [K, NX] (columns :class:`~wlctl.planning.variables.PlanState`) of the tip path (t, x_b(t), z_b(t))
+    (module docstring)."""
     t, x, z = (np.asarray(a, dtype=float) for a in (t, x_path, z_path))
     if not (t.ndim == 1 and t.shape == x.shape == z.shape and len(t) >= 3):
         raise ValueError("t, x_b, z_b must be 1-D arrays of one length >= 3")
@@ -155,7 +161,7 @@ def path_states(t, x_path, z_path, scenario: Scenario, settings: PlannerSettings
         return _invert(tilt, xd, zd, bucket)[1]
 
     tilt = np.empty_like(t)
-    tilt[0] = float(settings.x0[3])
+    tilt[0] = float(settings.x0[PlanState.TILT])
     for k in range(len(t) - 1):
         t0, t1 = t[k], t[k + 1]
         steps = max(1, math.ceil((t1 - t0) / TILT_MAX_STEP - 1e-9))
@@ -176,8 +182,10 @@ def path_states(t, x_path, z_path, scenario: Scenario, settings: PlannerSettings
     v_b, omega = _invert(tilt, x_dot, z_dot, bucket)
     depth = dynamics.smooth_depth(x, z, scenario.alpha, bucket.depth_eps)
     rate = geometry.swept_mass_rate(x_dot, depth, scenario.theta.gamma, scenario.w)
-    m_p = float(settings.x0[0]) + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
-    return np.column_stack([m_p, v_b, omega, tilt, x, z])
+    swept = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+    m_p = float(settings.x0[PlanState.M_P]) + swept
+    return np.column_stack(vector({PlanState.M_P: m_p, PlanState.V_B: v_b, PlanState.OMEGA_B: omega,
+                                   PlanState.TILT: tilt, PlanState.X_B: x, PlanState.Z_B: z}))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -375,13 +383,13 @@ def plan_path(t, states, settings: PlannerSettings, per_interval: int = 10):
         out[0], out[-1] = p[0], p[-1]
         return out
 
-    return fine, interp(x[:, 4], vx), interp(x[:, 5], vz)
+    return fine, interp(x[:, PlanState.X_B], vx), interp(x[:, PlanState.Z_B], vz)
 
 
 def _check_plan(t, states, settings):
     t, x = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
-    if not (t.ndim == 1 and len(t) >= 3 and x.shape == (len(t), 6)):
-        raise ValueError(f"plan: need t [K] and states [K, 6] with K >= 3, got {t.shape} and {x.shape}")
+    if not (t.ndim == 1 and len(t) >= 3 and x.shape == (len(t), NX)):
+        raise ValueError(f"plan: need t [K] and states [K, {NX}] with K >= 3, got {t.shape} and {x.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x)) and np.all(np.diff(t) > 0)):
         raise ValueError("plan: t and states must be finite and t strictly increasing")
     if np.max(np.abs(x[0] - np.asarray(settings.x0, dtype=float))) > settings.check.bound:
@@ -400,7 +408,8 @@ def comparison_paths(t, states, scenario: Scenario, settings: PlannerSettings, s
     alpha, t_f = scenario.alpha, float(t[-1] - t[0])
     _, px, pz = plan_path(t, x, settings)
     area = enclosed_area(px, pz, alpha)
-    start, exit_ = x[0, 4:6], x[-1, 4:6]
+    position = [PlanState.X_B, PlanState.Z_B]
+    start, exit_ = x[0, position], x[-1, position]
     x_deep = float(px[np.argmax(geometry.depth(px, pz, alpha))])
     families = [(name, "bezier", lambda name=name: bezier_paths(start, exit_, area, alpha, t_f, samples,
                                                                  {name: BEZIER_VARIANTS[name]})[name])
@@ -459,18 +468,19 @@ def _check_force_model(name, states, scenario, settings):
     """The planner's force model must hold along the path where it cuts (d > 0): an admissible
     rake ρ = ρ₀ − Φ and an inactive S-margin, so that β = π/2 − α is the min_n_gamma angle."""
     x = np.asarray(states, dtype=float)
-    cutting = geometry.depth(x[:, 4], x[:, 5], scenario.alpha) > 0
-    rho = geometry.rake_angle(x[cutting, 3], settings.bucket.rho0)
+    cutting = geometry.depth(x[:, PlanState.X_B], x[:, PlanState.Z_B], scenario.alpha) > 0
+    tilt = x[cutting, PlanState.TILT]
+    rho = geometry.rake_angle(tilt, settings.bucket.rho0)
     if np.any((rho < RHO_MIN) | (rho > np.pi - RHO_MIN)):
         raise ValueError(f"{name}: the bucket tilt leaves the admissible rake while cutting "
-                         f"(tilt in [{x[cutting, 3].min():.3g}, {x[cutting, 3].max():.3g}] rad)")
+                         f"(tilt in [{tilt.min():.3g}, {tilt.max():.3g}] rad)")
     if not np.all(beta_mod.s_margin_inactive(scenario.alpha, rho, scenario.theta.delta, scenario.theta.phi)):
-        raise ValueError(f"{name}: the tilt {x[cutting, 3].min():.3g} rad makes the rake so large that the "
+        raise ValueError(f"{name}: the tilt {tilt.min():.3g} rad makes the rake so large that the "
                          "S-margin binds and beta = pi/2 - alpha is not the min_n_gamma angle")
 
 
 def compare_json(plan_doc: dict, scenario: Scenario, settings: PlannerSettings) -> dict:
-    """Comparison of a plan document {"t": [N+1], "x": [[6] × (N+1)], ...} as a JSON-ready dict.
+    """Comparison of a plan document {"t": [N+1], "x": [[NX] × (N+1)], ...} as a JSON-ready dict.
 
     {"paths": rows (paths as lists), "skipped": [{"name", "reason"}], "plan_area_m2": A,
     "soil": θ, "alpha": α}.

@@ -15,6 +15,7 @@ import numpy as np
 from .dynamics import power
 from .settings import BucketModel
 from .trajectory import Scenario
+from .variables import PlanState
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,7 @@ class EnergyReport:
 
 
 def power_profile(states, scenario: Scenario, bucket: BucketModel) -> np.ndarray:
-    """P_r in W at every row of ``states`` [K, 6] (m_p, v_b, ω_b, Φ, x_b, z_b)."""
+    """P_r in W at every row of ``states`` [K, NX] (columns :class:`~wlctl.planning.variables.PlanState`)."""
     states = np.asarray(states, dtype=float)
     return np.asarray(power(list(states.T), scenario.theta, scenario.alpha, scenario.w, scenario.b, bucket), dtype=float)
 
@@ -39,5 +40,5 @@ def energy(t, states, scenario: Scenario, bucket: BucketModel) -> EnergyReport:
     t = np.asarray(t, dtype=float)
     p = power_profile(states, scenario, bucket)
     e = float(np.trapezoid(p, t))
-    payload = float(np.asarray(states, dtype=float)[-1, 0])
+    payload = float(np.asarray(states, dtype=float)[-1, PlanState.M_P])
     return EnergyReport(energy_J=e, payload_kg=payload, energy_per_kg=e / payload if payload > 0 else float("inf"))

@@ -1,7 +1,8 @@
 """The planner NLP (paper eq. 21): RK4 multiple shooting over the bucket-tip dynamics, built once per process.
 
 Decision variables, stage by stage (the order fatrop's structure detection needs):
-X_0, U_0, X_1, U_1, …, X_N with X_k = [x_k (6), u_{k−1} (2)]: the previous input is carried as a
+X_0, U_0, X_1, U_1, …, X_N with X_k = [x_k (NX = 6, :class:`~wlctl.planning.variables.PlanState`), u_{k−1}
+(NU = 2, :class:`~wlctl.planning.variables.PlanInput`)]: the previous input is carried as a
 state so that the input-rate penalty λ‖(u_k − u_{k−1})/ΔT‖² is a stage cost.  Constraints in
 stage order: gap closing X_{k+1} = [RK4(x_k, u_k), u_k], then X_0 = [x0, 0] at k = 0, and the
 exit z_b(t_f) = p(x_b(t_f)) and payload m_p(t_f) ≥ m_min at k = N−1.  Bounds on x and u are
@@ -17,12 +18,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..soil import geometry
 from ..soil.params import PARAM_NAMES, SoilParams
-from .dynamics import power, rk4_step
+from .dynamics import exit_gap, power, rk4_step
 from .settings import PlannerSettings
+from .variables import NU, NX, PlanState
 
-NX, NU = 6, 2
 NP = len(PARAM_NAMES) + NX + 2  # θ, x0, α, m_min
 
 
@@ -49,7 +49,7 @@ class ShootingNLP:
         p_scaled = power(state, theta, alpha, w, b, bucket) / settings.P_ref
         stage_power = ca.Function("stage_power", [xs, p], [p_scaled**2])
         rate = ca.Function("rate", [xs, us], [ca.sumsqr((us - xs[NX:]) / dt)])
-        exit_gap = ca.Function("exit_gap", [xs, p], [xs[5] - geometry.pile_height(xs[4], alpha)])
+        gap = ca.Function("exit_gap", [xs, p], [exit_gap(xs, alpha)])
 
         P = ca.MX.sym("P", NP)
         X = [ca.MX.sym(f"X{k}", NX + NU) for k in range(n + 1)]
@@ -68,7 +68,7 @@ class ShootingNLP:
                 g.append(X[0] - ca.vertcat(x0_mx, ca.DM.zeros(NU)))
                 lbg += [0.0] * (NX + NU); ubg += [0.0] * (NX + NU); equality += [True] * (NX + NU)
             if k == n - 1:
-                g += [exit_gap(X[n], P), X[n][0] - m_min_mx]
+                g += [gap(X[n], P), X[n][PlanState.M_P] - m_min_mx]
                 lbg += [0.0, 0.0]; ubg += [0.0, ca.inf]; equality += [True, False]
             cost += stage_power(X[k + 1], P)
             if k >= 1:
@@ -100,7 +100,7 @@ class ShootingNLP:
         self.build_time = time.perf_counter() - t0
 
     def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Decision vector from states [N+1, 6] and inputs [N, 2]."""
+        """Decision vector from states [N+1, NX] and inputs [N, NU]."""
         n = self.settings.N
         u_prev = np.vstack([np.zeros((1, NU)), u])
         parts = []
@@ -118,7 +118,7 @@ class ShootingNLP:
         return x, u
 
     def parameters(self, theta: SoilParams, x0, alpha: float, m_min: float) -> np.ndarray:
-        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0, α (rad), m_min (kg)]."""
+        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0 [NX], α (rad), m_min (kg)]."""
         return np.concatenate([theta.as_array(), np.asarray(x0, float), [alpha, m_min]])
 
     def solve(self, z0: np.ndarray, params: np.ndarray, lam_x0=None, lam_g0=None) -> dict:

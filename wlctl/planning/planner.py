@@ -22,6 +22,7 @@ from .nlp import ShootingNLP
 from .settings import SOLVERS, PlannerSettings
 from .template import fallback
 from .trajectory import Scenario, simulate, violations
+from .variables import NU, PlanState
 
 #: IPOPT options for warm re-solves (tuned: start close to the old barrier, keep the old point).
 IPOPT_WARM = {"ipopt": {"warm_start_init_point": "yes", "mu_init": 1e-4, "warm_start_bound_push": 1e-6,
@@ -36,8 +37,8 @@ class Plan:
     status: str
     solver: str
     t: np.ndarray  # s, [N+1]
-    x: np.ndarray  # [N+1, 6]
-    u: np.ndarray  # [N, 2]
+    x: np.ndarray  # [N+1, NX], columns PlanState
+    u: np.ndarray  # [N, NU], columns PlanInput
     scenario: Scenario
     settings: PlannerSettings
     solve_time_s: float
@@ -93,7 +94,7 @@ class Planner:
         if warm_start and self._last is not None:
             last = self._last
             attempts.append((self.warm, last["z"], last["lam_x"], last["lam_g"], True))
-        guess_u = np.zeros((settings.N, 2))
+        guess_u = np.zeros((settings.N, NU))
         attempts.append((self.cold, self.cold.pack(simulate(settings.x0, guess_u, scenario, settings), guess_u), None, None, False))
         total_time, total_iter, reasons = 0.0, 0, []
         for nlp, z0, lam_x, lam_g, is_warm in attempts:
@@ -114,7 +115,7 @@ class Planner:
         """(θ, note) with δ lowered to :func:`~wlctl.planning.dynamics.delta_limit` if it is above it (the note
         says so; else ""): the nearest soil for which the planner's failure angle is exact.  Note None: no
         δ ≥ 0 is."""
-        top = delta_limit(theta.phi, alpha, settings.bucket, settings.x_lower[3])
+        top = delta_limit(theta.phi, alpha, settings.bucket, settings.x_lower[PlanState.TILT])
         if theta.delta <= top:
             return theta, ""
         if top < 0.0:

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..soil import geometry
+from .variables import PlanInput, PlanState
 
 
 def plot_plan(plan, path: str | Path) -> None:
@@ -17,20 +18,22 @@ def plot_plan(plan, path: str | Path) -> None:
     import matplotlib.pyplot as plt
 
     t, x, u, alpha = plan.t, plan.x, plan.u, plan.scenario.alpha
+    x_b, z_b, tilt = x[:, PlanState.X_B], x[:, PlanState.Z_B], x[:, PlanState.TILT]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), dpi=120)
     ax = axes[0, 0]
-    xs = np.linspace(min(0.0, x[:, 4].min()) - 0.05, x[:, 4].max() + 0.15, 100)
-    ax.fill_between(xs, geometry.pile_height(xs, alpha), min(0.0, x[:, 5].min()) - 0.05, color="#e8d9b5", label="pile")
-    ax.plot(x[:, 4], x[:, 5], "k.-", lw=1.5, ms=3, label="tip path")
+    xs = np.linspace(min(0.0, x_b.min()) - 0.05, x_b.max() + 0.15, 100)
+    ax.fill_between(xs, geometry.pile_height(xs, alpha), min(0.0, z_b.min()) - 0.05, color="#e8d9b5", label="pile")
+    ax.plot(x_b, z_b, "k.-", lw=1.5, ms=3, label="tip path")
     for k in range(0, len(t), 5):  # orientation markers: the bucket floor direction T at the tilt Φ
-        ax.plot([x[k, 4], x[k, 4] - 0.06 * np.cos(x[k, 3])], [x[k, 5], x[k, 5] - 0.06 * np.sin(x[k, 3])], "r-", lw=1.5)
+        ax.plot([x_b[k], x_b[k] - 0.06 * np.cos(tilt[k])], [z_b[k], z_b[k] - 0.06 * np.sin(tilt[k])], "r-", lw=1.5)
     ax.set(xlabel="x_b [m]", ylabel="z_b [m]", title="(a) tip path, soil profile, bucket orientation", aspect="equal")
     ax.legend(loc="upper left", fontsize=8)
     for ax, (left, right, left_label, right_label, title) in zip(
         (axes[0, 1], axes[1, 0], axes[1, 1]),
-        ((x[:, 0], x[:, 3], "m_p [kg]", "Φ [rad]", "(b) payload and tilt"),
-         (x[:, 1], u[:, 0], "v_b [m/s]", "u_l [m/s²]", "(c) tip speed and its input"),
-         (x[:, 2], u[:, 1], "ω_b [rad/s]", "u_r [rad/s²]", "(d) angular speed and its input")),
+        ((x[:, PlanState.M_P], tilt, "m_p [kg]", "Φ [rad]", "(b) payload and tilt"),
+         (x[:, PlanState.V_B], u[:, PlanInput.U_L], "v_b [m/s]", "u_l [m/s²]", "(c) tip speed and its input"),
+         (x[:, PlanState.OMEGA_B], u[:, PlanInput.U_R], "ω_b [rad/s]", "u_r [rad/s²]",
+          "(d) angular speed and its input")),
     ):
         ax.plot(t, left, "b-", lw=1.8)
         ax.set(xlabel="t [s]", title=title)

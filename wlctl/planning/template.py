@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..soil import geometry
+from .dynamics import exit_gap
 from .settings import PlannerSettings
 from .trajectory import Scenario, simulate, violations
+from .variables import PlanInput, PlanState, vector
 
 PUSH_TIMES = np.linspace(0.05, 0.8, 16)  # s
 CURL_ACCELERATION = 1.0  # rad/s²
@@ -28,28 +29,24 @@ def _overlap(t0, t1, a, b):
 
 
 def template_inputs(settings: PlannerSettings, push, omega_c) -> np.ndarray:
-    """Inputs [N, 2, M] for push times ``push`` (s) and curl speeds ``omega_c`` (rad/s), arrays of M."""
-    dt, v0 = settings.dt, settings.x0[1]
+    """Inputs [N, NU, M] for push times ``push`` (s) and curl speeds ``omega_c`` (rad/s), arrays of M."""
+    dt, v0 = settings.dt, settings.x0[PlanState.V_B]
     t = (np.arange(settings.N) * dt)[:, None]
     push, omega_c = np.atleast_1d(push)[None, :], np.atleast_1d(omega_c)[None, :]
     t_stop = 2 * push + v0
     u_l = (_overlap(t, t + dt, 0.0, push) - _overlap(t, t + dt, push, t_stop)) / dt
     u_r = _overlap(t, t + dt, t_stop, t_stop + omega_c / CURL_ACCELERATION) / dt * CURL_ACCELERATION
-    return np.stack([u_l, u_r], axis=1)
-
-
-def _exit_gap(states, alpha):
-    return states[-1, 5] - geometry.pile_height(states[-1, 4], alpha)
+    return np.stack(vector({PlanInput.U_L: u_l, PlanInput.U_R: u_r}), axis=1)
 
 
 def fallback(scenario: Scenario, settings: PlannerSettings) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(x [N+1, 6], u [N, 2], violations) of the best template member for ``scenario``."""
+    """(x [N+1, NX], u [N, NU], violations) of the best template member for ``scenario``."""
     lo = np.zeros_like(PUSH_TIMES)  # no curl: the tip stays in the pile (gap < 0)
-    hi = np.full_like(PUSH_TIMES, settings.x_upper[2])  # fastest curl: out before t_f (gap > 0)
+    hi = np.full_like(PUSH_TIMES, settings.x_upper[PlanState.OMEGA_B])  # fastest curl: out before t_f (gap > 0)
     for _ in range(_BISECTIONS):
         mid = 0.5 * (lo + hi)
-        inside = _exit_gap(simulate(settings.x0, template_inputs(settings, PUSH_TIMES, mid), scenario, settings),
-                           scenario.alpha) < 0
+        states = simulate(settings.x0, template_inputs(settings, PUSH_TIMES, mid), scenario, settings)
+        inside = exit_gap(states[-1], scenario.alpha) < 0
         lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
     u_all = template_inputs(settings, PUSH_TIMES, 0.5 * (lo + hi))
     x_all = simulate(settings.x0, u_all, scenario, settings)
@@ -57,7 +54,7 @@ def fallback(scenario: Scenario, settings: PlannerSettings) -> tuple[np.ndarray,
     for j in range(len(PUSH_TIMES)):
         x, u = x_all[:, :, j], u_all[:, :, j]
         found = violations(x, u, scenario, settings)
-        key = (not found, -len(found), x[-1, 0])
+        key = (not found, -len(found), x[-1, PlanState.M_P])
         if best is None or key > best[0]:
             best = (key, x, u, found)
     return best[1], best[2], best[3]

@@ -1,4 +1,8 @@
-"""Tip trajectories: integration of input sequences and the plan checks (bounds, dynamics, payload, exit)."""
+"""Tip trajectories: integration of input sequences and the plan checks (bounds, dynamics, payload, exit).
+
+States x [N+1, NX] and inputs u [N, NU] have the columns of :class:`~wlctl.planning.variables.PlanState`
+and :class:`~wlctl.planning.variables.PlanInput`.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..soil import geometry
 from ..soil.params import SoilParams
-from .dynamics import rk4_step
+from .dynamics import exit_gap, rk4_step
 from .settings import PlannerSettings
+from .variables import NU, NX, PlanState
 
 
 @dataclass(frozen=True)
@@ -23,13 +27,13 @@ class Scenario:
 
 
 def simulate(x0, inputs, scenario: Scenario, settings: PlannerSettings) -> np.ndarray:
-    """States [N+1, 6] from x0 under piecewise-constant ``inputs`` [N, 2], one RK4 step per interval.
+    """States [N+1, NX] from x0 under piecewise-constant ``inputs`` [N, NU], one RK4 step per interval.
 
-    A batch of input sequences [N, 2, M] gives states [N+1, 6, M] (all from the same x0).
+    A batch of input sequences [N, NU, M] gives states [N+1, NX, M] (all from the same x0).
     """
     inputs = np.asarray(inputs, dtype=float)
     batch = inputs.shape[2:]
-    state = np.broadcast_to(np.asarray(x0, dtype=float).reshape(6, *([1] * len(batch))), (6, *batch))
+    state = np.broadcast_to(np.asarray(x0, dtype=float).reshape(NX, *([1] * len(batch))), (NX, *batch))
     states = [state]
     for u in inputs:
         states.append(np.array(rk4_step(list(states[-1]), list(u), settings.dt, scenario.theta, scenario.alpha,
@@ -38,12 +42,12 @@ def simulate(x0, inputs, scenario: Scenario, settings: PlannerSettings) -> np.nd
 
 
 def violations(x, u, scenario: Scenario, settings: PlannerSettings) -> list[str]:
-    """Every way the trajectory (x [N+1, 6], u [N, 2]) breaks the plan's constraints; empty if none."""
+    """Every way the trajectory (x [N+1, NX], u [N, NU]) breaks the plan's constraints; empty if none."""
     tol = settings.check
     found = []
     x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
-    if x.shape != (settings.N + 1, 6) or u.shape != (settings.N, 2):
-        return [f"shape: x {x.shape}, u {u.shape}, expected ({settings.N + 1}, 6), ({settings.N}, 2)"]
+    if x.shape != (settings.N + 1, NX) or u.shape != (settings.N, NU):
+        return [f"shape: x {x.shape}, u {u.shape}, expected ({settings.N + 1}, {NX}), ({settings.N}, {NU})"]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
         return ["non-finite values in the trajectory"]
     for name, values, lo, hi in (("state", x, settings.x_lower, settings.x_upper), ("input", u, settings.u_lower, settings.u_upper)):
@@ -55,11 +59,12 @@ def violations(x, u, scenario: Scenario, settings: PlannerSettings) -> list[str]
     defect = _defect(x, u, scenario, settings)
     if defect > tol.dynamics:
         found.append(f"dynamics defect {defect:.3g} > {tol.dynamics:g}")
-    exit_gap = x[-1, 5] - float(geometry.pile_height(x[-1, 4], scenario.alpha))
-    if abs(exit_gap) > tol.exit:
-        found.append(f"exit off the surface by {exit_gap:.3g} m")
-    if x[-1, 0] < settings.m_min - tol.payload:
-        found.append(f"payload {x[-1, 0]:.1f} kg < m_min {settings.m_min:g} kg")
+    gap = exit_gap(x[-1], scenario.alpha)
+    if abs(gap) > tol.exit:
+        found.append(f"exit off the surface by {gap:.3g} m")
+    payload = x[-1, PlanState.M_P]
+    if payload < settings.m_min - tol.payload:
+        found.append(f"payload {payload:.1f} kg < m_min {settings.m_min:g} kg")
     return found
 
 

@@ -2,12 +2,15 @@
 
 State x = [m_p, v_b, ω_b, Φ, x_b, z_b]: payload (kg), tip speed along the bucket (m/s), bucket angular
 rate (rad/s), tilt (rad), tip position in the pile frame (m, m).  Input u = [u_l, u_r]: the rates of
-v_b (m/s²) and of ω_b (rad/s²).  Index a state array with these: ``x[:, PlanState.X_B]``.
+v_b (m/s²) and of ω_b (rad/s²).  Index a state array with these: ``x[:, PlanState.X_B]``; build one from
+named parts with :func:`vector`.
 """
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
+from typing import TypeVar
 
 
 class PlanState(enum.IntEnum):
@@ -25,3 +28,13 @@ class PlanInput(enum.IntEnum):
 
 
 NX, NU = len(PlanState), len(PlanInput)
+
+K = TypeVar("K", PlanState, PlanInput)
+T = TypeVar("T")
+
+
+def vector(parts: Mapping[K, T]) -> list[T]:
+    """The state (or input) vector of ``parts``, one value, array or symbol per member of :class:`PlanState` (or of
+    :class:`PlanInput`), in index order."""
+    kind = type(next(iter(parts)))
+    return [parts[member] for member in kind]

@@ -39,6 +39,7 @@ def items(quick: bool) -> list[Item]:
 def finish(values: list, out: Path, quick: bool) -> dict:
     from ..planning import settings as planner_settings
     from ..planning.plot import plot_plan
+    from ..planning.variables import PlanState
 
     done = [v for v in values if v is not None]
     if not done:
@@ -53,7 +54,7 @@ def finish(values: list, out: Path, quick: bool) -> dict:
                      "build_s": v["build_time_s"], "cold_solve_median_s": median(v["cold_s"]),
                      "warm_solve_median_s": median(v["warm_s"]), "cold_iterations": v["cold_iterations"],
                      "warm_iterations": v["warm_iterations"], "energy_J": e.energy_J, "payload_kg": e.payload_kg,
-                     "energy_per_kg": e.energy_per_kg, "final_tilt_rad": float(v["plan"].x[-1, 3]),
+                     "energy_per_kg": e.energy_per_kg, "final_tilt_rad": float(v["plan"].x[-1, PlanState.TILT]),
                      "repeats": len(v["cold_s"])})
     write_csv(out / "planner.csv", rows)
     return {"rows": rows, "shown": shown["solver"], "figures": ["planner.png"], "tables": ["planner.csv"]}
