@@ -88,7 +88,8 @@ class Planner:
         scenario = Scenario(theta, self.w, self.b, float(alpha))
         if note is None:
             return self._fallback(scenario, settings, "soil outside the planner's failure-angle model "
-                                  "(S-margin binds even at delta = 0: rho0 + phi too large)", 0.0, 0, False)
+                                  "(S-margin binds even at delta = 0: rho0 + phi too large)",
+                                  solve_time=0.0, iterations=0, warm=False)
         params = self.cold.parameters(theta, settings.x0, alpha, settings.m_min)
         attempts = []
         if warm_start and self._last is not None:
@@ -105,10 +106,12 @@ class Planner:
             found = violations(x, u, scenario, settings)
             if result["success"] and not found:
                 self._last = result
-                return self._plan(True, "optimal" + note, x, u, scenario, settings, total_time, total_iter, is_warm, False, ())
+                return self._plan(x, u, scenario, settings, "optimal" + note,
+                                  solve_time=total_time, iterations=total_iter, warm=is_warm)
             reasons.append(f"{'warm' if is_warm else 'cold'} {self.solver}: {result['status']}"
                            + (f", check failed: {found[0]} (+{len(found) - 1} more)" if found else ""))
-        return self._fallback(scenario, settings, " | ".join(reasons), total_time, total_iter, bool(self._last and warm_start))
+        return self._fallback(scenario, settings, " | ".join(reasons), solve_time=total_time, iterations=total_iter,
+                              warm=bool(self._last and warm_start))
 
     @staticmethod
     def _within_beta_rule(theta: SoilParams, alpha: float, settings) -> tuple[SoilParams, str | None]:
@@ -124,16 +127,22 @@ class Planner:
                 "failure-angle model, rho0 + delta + phi too large)")
         return theta.replace(delta=top), note
 
-    def _fallback(self, scenario, settings, why, solve_time, iterations, warm) -> Plan:
+    def _fallback(self, scenario, settings, why: str, *, solve_time: float, iterations: int, warm: bool) -> Plan:
+        """The fallback template's Plan, its status saying ``why`` there is no optimal plan (solver runs as in
+        :meth:`_plan`)."""
         x, u, found = fallback(scenario, settings)
         status = f"no optimal plan ({why}); fallback template returned"
         if found:
             status += f", template violates: {'; '.join(found)}"
-        return self._plan(False, status, x, u, scenario, settings, solve_time, iterations, warm, True, tuple(found))
+        return self._plan(x, u, scenario, settings, status, solve_time=solve_time, iterations=iterations, warm=warm,
+                          is_fallback=True, violations=tuple(found))
 
-    def _plan(self, success, status, x, u, scenario, settings, solve_time, iterations, warm, is_fallback, found) -> Plan:
+    def _plan(self, x, u, scenario, settings, status: str, *, solve_time: float, iterations: int, warm: bool,
+              is_fallback: bool = False, violations: tuple[str, ...] = ()) -> Plan:
+        """The Plan of states ``x`` and inputs ``u``: optimal, or the fallback template breaking ``violations``;
+        ``solve_time`` (s) and ``iterations`` of all solver runs, ``warm``: a warm start found it (or was tried)."""
         t = np.arange(settings.N + 1) * settings.dt
-        return Plan(success=success, status=status, solver=self.solver, t=t, x=x, u=u, scenario=scenario,
+        return Plan(success=not is_fallback, status=status, solver=self.solver, t=t, x=x, u=u, scenario=scenario,
                     settings=settings, solve_time_s=solve_time, build_time_s=self.build_time_s,
-                    iterations=iterations, warm=warm, fallback=is_fallback, violations=found,
+                    iterations=iterations, warm=warm, fallback=is_fallback, violations=violations,
                     energy=energy(t, x, scenario, settings.bucket))
