@@ -33,10 +33,10 @@ Files
 * **digs.jsonl**: one JSON object per line (UTF-8, ``\\n``-terminated) per dig: ``index``,
   ``timestamp`` (unix time, s), ``csv`` (path of the dig record relative to the run directory, or
   ``null`` if it could not be written), then every key of the caller's result (the recorder's
-  three keys win on a clash, and a result key ``converted`` is dropped: the JSON rule's).  ``theta`` (a
-  :class:`~wlctl.soil.params.SoilParams`) is stored in its dict form ``{name: value}`` with the names of
-  :data:`wlctl.soil.params.PARAM_NAMES` (SI).  The traffic of one
-  dig is the CAN log between the dig's times, if the caller puts them in the result.
+  three keys win on a clash, and a result key ``converted`` is dropped: the JSON rule's).  ``theta``, a
+  :class:`~wlctl.soil.params.SoilParams`, is stored in its dict form ``{name: value}`` (the names of
+  :data:`wlctl.soil.params.PARAM_NAMES`, SI).  The traffic of one dig is the CAN log between the dig's
+  times, if the caller puts them in the result.
 * **pile.jsonl**: the pile map's journal (:mod:`wlctl.control.rundir`), one event per line with its
   ``timestamp``, written under the same JSON rule.
 

@@ -19,7 +19,7 @@ The paper prints the k_c bound in N/m^(n+1) but its calibrated k_c = 1.93 kN/m^(
 [0, 100] N; Bekker's tables (dry sand k_c ≈ 0.99 kN, k_φ ≈ 1.5e3 kN) confirm both bounds are in kN.
 wlctl uses kN for both, i.e. the SI bounds above (docs/model.md, "Rough edges").
 
-One type, three forms.  :class:`SoilParams` is the soil of every public API (identification, the force
+One type and its two forms.  :class:`SoilParams` is the soil of every public API (identification, the force
 model, the planner and its scenario, the worker's job, the recorder, the studies).  Its *vector form*
 is θ in :data:`PARAM_NAMES` order (:meth:`SoilParams.as_array` / :meth:`SoilParams.from_array`, and
 the CasADi parameter vectors of the planner and of the identification Jacobians); its *dict form*
