@@ -321,7 +321,7 @@ def test_truth_differs_from_the_controller_fee_by_a_documented_amount(name):
     truth = load_truth_soil(name)
     record = truth_dig(synthetic.REFERENCE_PATH, truth, 200)
     nominal, env = load_soil(name)
-    f_t, f_n = soil_forces(record.sample, nominal.as_dict(), env.w, env.b)
+    f_t, f_n = soil_forces(record.sample, nominal, env.w, env.b)
     rel_t = np.sqrt(np.mean((f_t - record.F_T) ** 2)) / np.max(np.abs(record.F_T))
     rel_n = np.sqrt(np.mean((f_n - record.F_N) ** 2)) / np.max(np.abs(record.F_N))
     assert rel_t >= 0.03 and rel_n >= 0.3
