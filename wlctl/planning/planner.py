@@ -15,13 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..soil import ranges
-from ..soil.params import PARAM_NAMES
+from ..soil.params import PARAM_NAMES, SoilParams
 from .dynamics import delta_limit
 from .energy import EnergyReport, energy
 from .nlp import ShootingNLP
 from .settings import SOLVERS, PlannerSettings
 from .template import fallback
 from .trajectory import Scenario, simulate, violations
+from .variables import NU, PlanState
 
 #: IPOPT options for warm re-solves (tuned: start close to the old barrier, keep the old point).
 IPOPT_WARM = {"ipopt": {"warm_start_init_point": "yes", "mu_init": 1e-4, "warm_start_bound_push": 1e-6,
@@ -36,8 +37,8 @@ class Plan:
     status: str
     solver: str
     t: np.ndarray  # s, [N+1]
-    x: np.ndarray  # [N+1, 6]
-    u: np.ndarray  # [N, 2]
+    x: np.ndarray  # [N+1, NX], columns PlanState
+    u: np.ndarray  # [N, NU], columns PlanInput
     scenario: Scenario
     settings: PlannerSettings
     solve_time_s: float
@@ -50,7 +51,7 @@ class Plan:
 
     def as_json(self) -> dict:
         settings = {**self.settings.as_json(), "w": self.scenario.w, "b": self.scenario.b, "alpha": self.scenario.alpha,
-                    "soil": {name: float(self.scenario.theta[name]) for name in PARAM_NAMES}}
+                    "soil": self.scenario.theta.as_dict()}
         return {"success": self.success, "status": self.status, "solver": self.solver, "t": self.t.tolist(),
                 "x": self.x.tolist(), "u": self.u.tolist(), "settings": settings,
                 "solve_time_s": self.solve_time_s, "build_time_s": self.build_time_s, "iterations": self.iterations,
@@ -72,26 +73,29 @@ class Planner:
         self.build_time_s = self.cold.build_time + self.warm.build_time
         self._last: dict | None = None  # decision vector and multipliers of the last good plan
 
-    def plan(self, theta: dict, alpha: float, x0=None, m_min: float | None = None, warm_start: bool = True) -> Plan:
-        """Plan the next dig for soil ``theta`` (name → SI value) on a pile of slope ``alpha`` (rad).
+    def plan(self, theta: SoilParams, alpha: float, x0=None, m_min: float | None = None,
+             warm_start: bool = True) -> Plan:
+        """Plan the next dig for soil ``theta`` on a pile of slope ``alpha`` (rad).
 
         ``ValueError`` for a θ or α outside its physical range (:mod:`wlctl.soil.ranges`) or a non-finite x0 or
         m_min: the solver is never started on them (on NaN or absurd values it can iterate without end)."""
         settings = self.settings.with_(x0=tuple(map(float, x0 if x0 is not None else self.settings.x0)),
                                        m_min=float(self.settings.m_min if m_min is None else m_min))
-        theta = {name: ranges.check(name, theta[name], f"theta.{name}") for name in PARAM_NAMES}
+        for name in PARAM_NAMES:
+            ranges.check(name, getattr(theta, name), f"theta.{name}")
         alpha = ranges.check("alpha", alpha, "alpha")
         theta, note = self._within_beta_rule(theta, float(alpha), settings)
         scenario = Scenario(theta, self.w, self.b, float(alpha))
         if note is None:
             return self._fallback(scenario, settings, "soil outside the planner's failure-angle model "
-                                  "(S-margin binds even at delta = 0: rho0 + phi too large)", 0.0, 0, False)
+                                  "(S-margin binds even at delta = 0: rho0 + phi too large)",
+                                  solve_time=0.0, iterations=0, warm=False)
         params = self.cold.parameters(theta, settings.x0, alpha, settings.m_min)
         attempts = []
         if warm_start and self._last is not None:
             last = self._last
             attempts.append((self.warm, last["z"], last["lam_x"], last["lam_g"], True))
-        guess_u = np.zeros((settings.N, 2))
+        guess_u = np.zeros((settings.N, NU))
         attempts.append((self.cold, self.cold.pack(simulate(settings.x0, guess_u, scenario, settings), guess_u), None, None, False))
         total_time, total_iter, reasons = 0.0, 0, []
         for nlp, z0, lam_x, lam_g, is_warm in attempts:
@@ -102,35 +106,43 @@ class Planner:
             found = violations(x, u, scenario, settings)
             if result["success"] and not found:
                 self._last = result
-                return self._plan(True, "optimal" + note, x, u, scenario, settings, total_time, total_iter, is_warm, False, ())
+                return self._plan(x, u, scenario, settings, "optimal" + note,
+                                  solve_time=total_time, iterations=total_iter, warm=is_warm)
             reasons.append(f"{'warm' if is_warm else 'cold'} {self.solver}: {result['status']}"
                            + (f", check failed: {found[0]} (+{len(found) - 1} more)" if found else ""))
-        return self._fallback(scenario, settings, " | ".join(reasons), total_time, total_iter, bool(self._last and warm_start))
+        return self._fallback(scenario, settings, " | ".join(reasons), solve_time=total_time, iterations=total_iter,
+                              warm=bool(self._last and warm_start))
 
     @staticmethod
-    def _within_beta_rule(theta: dict, alpha: float, settings) -> tuple[dict, str | None]:
+    def _within_beta_rule(theta: SoilParams, alpha: float, settings) -> tuple[SoilParams, str | None]:
         """(θ, note) with δ lowered to :func:`~wlctl.planning.dynamics.delta_limit` if it is above it (the note
         says so; else ""): the nearest soil for which the planner's failure angle is exact.  Note None: no
         δ ≥ 0 is."""
-        top = delta_limit(theta["phi"], alpha, settings.bucket, settings.x_lower[3])
-        if theta["delta"] <= top:
+        top = delta_limit(theta.phi, alpha, settings.bucket, settings.x_lower[PlanState.TILT])
+        if theta.delta <= top:
             return theta, ""
         if top < 0.0:
             return theta, None
-        note = (f" (for delta = {top:.4f} rad: the estimate's {theta['delta']:.4f} rad is outside the planner's "
+        note = (f" (for delta = {top:.4f} rad: the estimate's {theta.delta:.4f} rad is outside the planner's "
                 "failure-angle model, rho0 + delta + phi too large)")
-        return {**theta, "delta": top}, note
+        return theta.replace(delta=top), note
 
-    def _fallback(self, scenario, settings, why, solve_time, iterations, warm) -> Plan:
+    def _fallback(self, scenario, settings, why: str, *, solve_time: float, iterations: int, warm: bool) -> Plan:
+        """The fallback template's Plan, its status saying ``why`` there is no optimal plan (solver runs as in
+        :meth:`_plan`)."""
         x, u, found = fallback(scenario, settings)
         status = f"no optimal plan ({why}); fallback template returned"
         if found:
             status += f", template violates: {'; '.join(found)}"
-        return self._plan(False, status, x, u, scenario, settings, solve_time, iterations, warm, True, tuple(found))
+        return self._plan(x, u, scenario, settings, status, solve_time=solve_time, iterations=iterations, warm=warm,
+                          is_fallback=True, violations=tuple(found))
 
-    def _plan(self, success, status, x, u, scenario, settings, solve_time, iterations, warm, is_fallback, found) -> Plan:
+    def _plan(self, x, u, scenario, settings, status: str, *, solve_time: float, iterations: int, warm: bool,
+              is_fallback: bool = False, violations: tuple[str, ...] = ()) -> Plan:
+        """The Plan of states ``x`` and inputs ``u``: optimal, or the fallback template breaking ``violations``;
+        ``solve_time`` (s) and ``iterations`` of all solver runs, ``warm``: a warm start found it (or was tried)."""
         t = np.arange(settings.N + 1) * settings.dt
-        return Plan(success=success, status=status, solver=self.solver, t=t, x=x, u=u, scenario=scenario,
+        return Plan(success=not is_fallback, status=status, solver=self.solver, t=t, x=x, u=u, scenario=scenario,
                     settings=settings, solve_time_s=solve_time, build_time_s=self.build_time_s,
-                    iterations=iterations, warm=warm, fallback=is_fallback, violations=found,
+                    iterations=iterations, warm=warm, fallback=is_fallback, violations=violations,
                     energy=energy(t, x, scenario, settings.bucket))

@@ -23,8 +23,8 @@ def planner_item(solver: str, repeats: int) -> dict:
 
     soil, env = config.load_soil("paper")
     planner = Planner(planner_settings.load(), env.w, env.b, solver)
-    cold = [planner.plan(soil.as_dict(), env.alpha, warm_start=False) for _ in range(repeats)]
-    warm = [planner.plan(soil.as_dict(), env.alpha, warm_start=True) for _ in range(repeats)]
+    cold = [planner.plan(soil, env.alpha, warm_start=False) for _ in range(repeats)]
+    warm = [planner.plan(soil, env.alpha, warm_start=True) for _ in range(repeats)]
     return {"solver": solver, "build_time_s": planner.build_time_s, "plan": cold[0],
             "cold_s": [p.solve_time_s for p in cold], "warm_s": [p.solve_time_s for p in warm],
             "cold_iterations": cold[0].iterations, "warm_iterations": warm[-1].iterations,
@@ -39,6 +39,7 @@ def items(quick: bool) -> list[Item]:
 def finish(values: list, out: Path, quick: bool) -> dict:
     from ..planning import settings as planner_settings
     from ..planning.plot import plot_plan
+    from ..planning.variables import PlanState
 
     done = [v for v in values if v is not None]
     if not done:
@@ -53,7 +54,7 @@ def finish(values: list, out: Path, quick: bool) -> dict:
                      "build_s": v["build_time_s"], "cold_solve_median_s": median(v["cold_s"]),
                      "warm_solve_median_s": median(v["warm_s"]), "cold_iterations": v["cold_iterations"],
                      "warm_iterations": v["warm_iterations"], "energy_J": e.energy_J, "payload_kg": e.payload_kg,
-                     "energy_per_kg": e.energy_per_kg, "final_tilt_rad": float(v["plan"].x[-1, 3]),
+                     "energy_per_kg": e.energy_per_kg, "final_tilt_rad": float(v["plan"].x[-1, PlanState.TILT]),
                      "repeats": len(v["cold_s"])})
     write_csv(out / "planner.csv", rows)
     return {"rows": rows, "shown": shown["solver"], "figures": ["planner.png"], "tables": ["planner.csv"]}
