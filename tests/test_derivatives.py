@@ -51,7 +51,7 @@ def test_jacobian_matches_finite_differences(case):
 def test_the_named_rows_are_the_forces_they_name():
     """On a noise-free dig: F^T and F^N are the record's forces (eqs. 1–2), F^N = F·cosδ (eq. 2) with F the wedge force,
     and F^T of stage 1, F·sinδ replaced by F^N_obs·tanδ (eq. 10), is F^T itself when F^N_obs is the exact F^N."""
-    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, n=80)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=80)
     values = MappedModel({**record.sample, "F_N_obs": record.F_N}, PAPER_ENV.w, PAPER_ENV.b, "min_n_gamma").values(
         PAPER_SOIL.as_array())
     assert np.max(np.abs(record.F_T)) > 1e3 and np.max(np.abs(record.F_N)) > 1e3  # a dig with forces to tell apart
