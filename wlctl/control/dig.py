@@ -261,9 +261,7 @@ class DigController:
 
     def _start_dig(self) -> None:
         plan, sp = self.plan, self._sp
-        positions = plan.positions[1:].copy()
-        positions[:, 0] += self.pile_x0
-        self.streamer.start(plan.t[1:], positions, plan.velocities[1:], sp.position, sp.velocity)
+        self.streamer.start(*plan.waypoints(self.pile_x0), sp.position, sp.velocity)
         self.sampler.reset()
         self.map.start_dig(sp.position[0], sp.position[1])
         self._dig_soil = self.soil

@@ -79,7 +79,7 @@ class PileMap:
         untouched pile.
         """
         pile = self.pile
-        px, pz = plan.positions[:, 0], plan.positions[:, 1]
+        px, pz = plan.x_b, plan.z_b
         want = Pile.from_heights(pile.x, geometry.pile_height(pile.x, self.alpha)).swept_area(px, pz)
         x_s, z_s, _ = plan.start
         lo, hi = pile.x[0] - px.min(), min(pile.x[-1] - px.max(), pile.first_above(z_s + floor) - x_s)

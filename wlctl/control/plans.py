@@ -33,6 +33,23 @@ class TipPlan:
     def start(self) -> tuple[float, float, float]:
         return tuple(float(v) for v in self.positions[0])
 
+    @property
+    def x_b(self) -> np.ndarray:
+        """The tip path's x (m, pile frame)."""
+        return self.positions[:, 0]
+
+    @property
+    def z_b(self) -> np.ndarray:
+        """The tip path's z (m, pile frame)."""
+        return self.positions[:, 1]
+
+    def waypoints(self, shift_x: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, positions, velocities) after the start, the path moved by ``shift_x`` m along x: what the
+        streamer follows from the start."""
+        positions = self.positions[1:].copy()
+        positions[:, 0] += shift_x
+        return self.t[1:], positions, self.velocities[1:]
+
     @classmethod
     def from_states(cls, t, x, bucket, source: str) -> "TipPlan":
         t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
