@@ -121,7 +121,9 @@ def _build(d: Path) -> None:
     for name, edit in truths.items():
         _toml(d / f"{name}.toml", TRUTH, *(edit or (None,)))
     planners = {"planner-N": ("N = 50", "N = 1000000"), "planner-N-frac": ("N = 50", "N = 2.5"),
-                "planner-mmin-nan": ("m_min_kg = 150.0", "m_min_kg = nan"), "planner-r-inf": ("r_m = 0.6", "r_m = inf")}
+                "planner-mmin-nan": ("m_min_kg = 150.0", "m_min_kg = nan"), "planner-r-inf": ("r_m = 0.6", "r_m = inf"),
+                "planner-cost": ('kind = "power2"', 'kind = "energy_per_kg"'),
+                "planner-eref": ("E_ref_J = 3000.0", "E_ref_J = -3000.0")}
     for name, (old, new) in planners.items():
         _toml(d / f"{name}.toml", PLANNER, old, new)
 
@@ -151,7 +153,8 @@ def _build(d: Path) -> None:
              "plan-t-text": {**plan, "t": ["soon"] * len(plan["t"])},
              "plan-phi-deg": {**plan, "settings": {**plan["settings"], "soil": {**plan["settings"]["soil"], "phi": 31.0}}},
              "plan-width-mm": {**plan, "settings": {**plan["settings"], "w": 1690.0}},
-             "plan-slope": {**plan, "settings": {**plan["settings"], "alpha": 2.0}}}
+             "plan-slope": {**plan, "settings": {**plan["settings"], "alpha": 2.0}},
+             "plan-cost": {**plan, "settings": {**plan["settings"], "cost": "J/kg"}}}
     for name, doc in plans.items():
         (d / f"{name}.json").write_text(json.dumps(doc))
     (d / "plan-nan.json").write_text(json.dumps(plan).replace(str(plan["t"][1]), "NaN", 1))
@@ -335,6 +338,8 @@ NUMBERS = [
     *[(f"plan --m-min {v} --json o.json", 2, ("argument --m-min", "[0, 10000] kg", repr(v)))
       for v in ("nan", "inf", "-5", "1e9")],
     ("plan --m-min abc --json o.json", 2, ("argument --m-min", "must be a number, got 'abc'")),
+    *[(f"{cmd} --cost energy_per_kg --json o.json", 2, ("argument --cost", "invalid choice: 'energy_per_kg'",
+                                                        "'power2', 'energy'")) for cmd in ("plan", "demo --digs 1")],
     *[(f"plan --alpha {v} --json o.json", 2, ("argument --alpha", "[0, 1.5708) rad")) for v in ("nan", "2", "-0.1", "45")],
     ("identify {in}/dig.csv --seed -1 --json o.json", 2, ("argument --seed", ">= 0, got '-1'")),
     ("identify {in}/dig.csv --seed 1.5 --json o.json", 2, ("argument --seed", "whole number, got '1.5'")),
@@ -426,6 +431,10 @@ IMPOSSIBLE = [
     ("plan --config {in}/planner-N-frac.toml --json o.json", 2, ("[horizon] N must be a whole number, got 2.5",)),
     ("plan --config {in}/planner-mmin-nan.toml --json o.json", 2, ("planner-mmin-nan.toml: [task] m_min_kg must be finite, got nan",)),  # hung
     ("plan --config {in}/planner-r-inf.toml --json o.json", 2, ("planner-r-inf.toml: [bucket] r_m must be finite, got inf",)),
+    ("plan --config {in}/planner-cost.toml --json o.json", 2,
+     ("planner-cost.toml", "unknown cost 'energy_per_kg'; choose one of power2, energy")),
+    ("plan --config {in}/planner-eref.toml --json o.json", 2, ("planner-eref.toml", "E_ref > 0 J", "E_ref -3000.0")),
+    ("compare --plan {in}/plan-cost.json --json o.json", 2, ("plan-cost.json: settings.cost must be one of power2, energy, got 'J/kg'",)),
     ("compare --plan {in}/plan.json --config {in}/planner-mmin-nan.toml --json o.json", 2, ("[task] m_min_kg must be finite",)),
 ]
 

@@ -266,3 +266,27 @@ def test_plan_must_start_at_x0(plan, scenario, st):
     x[0, PlanState.X_B] += 0.01
     with pytest.raises(ValueError, match="x0"):
         C.compare(plan["t"], x, scenario, st)
+
+
+def test_the_verdict_names_each_path_that_beats_the_plan_by_more_than_the_tolerance(rows):
+    """verdict: the plan beats or equals a path while its J/kg is at most (1 + rtol) times the path's."""
+    plan = rows[0]["energy_per_kg"]
+    edited = [rows[0], {**rows[1], "energy_per_kg": plan / (1 + 0.9e-4)}, {**rows[2], "energy_per_kg": plan / (1 + 1.1e-4)},
+              {**rows[3], "energy_per_kg": 2 * plan}]
+    v = C.verdict(edited, rtol=1e-4)
+    assert v["compared"] == [r["name"] for r in rows[1:4]] and not v["beats_or_equals_all"]
+    assert [(b["name"], b["breaks"]) for b in v["beaten_by"]] == [(rows[2]["name"], rows[2]["breaks"])]
+    assert v["beaten_by"][0]["lower_by"] == pytest.approx(1.1e-4 / (1 + 1.1e-4), rel=1e-9)
+    assert C.verdict(edited[:2], rtol=1e-4)["beats_or_equals_all"]
+
+
+def test_planner_constraints_broken_names_the_bound_the_start_state_and_the_input(plan, st):
+    """The hand-made plan keeps every constraint of the planner; the same path with the tilt lowered by 0.1 rad and
+    a v_b kink does not, and each broken constraint is named with its extreme."""
+    t, x = plan["t"], plan["x"]
+    assert C.planner_constraints_broken(t, x, st) == []
+    bad = x.copy()
+    bad[:, PlanState.TILT] -= 0.1
+    bad[20:, PlanState.V_B] += 0.5  # a 0.5 m/s step in one 0.1 s interval: u_l = −0.01 + 2.5 m/s² (central differences)
+    assert C.planner_constraints_broken(t, bad, st) == [
+        f"tilt >= 0 rad (min {x[:, PlanState.TILT].min() - 0.1:.3g})", "u_l <= 1 m/s^2 (max 2.49)", "tilt(0) = 0 rad (-0.1)"]

@@ -107,6 +107,16 @@ def test_demo_optimal_has_no_baseline(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert "baseline" not in doc and doc["path"] == "optimal"
     assert DIG_KEYS <= set(doc["digs"][0]) and doc["digs"][0]["path"] == "template"
+    assert doc["cost"] == "power2" and doc["digs"][0]["plan_cost"] == "power2"  # configs/planner.toml's
+
+
+def test_demo_cost_reaches_the_planning_worker(tmp_path, capsys):
+    """``--cost energy``: the worker process plans with the energy cost (the cost its plan from dig 1 records)."""
+    out = tmp_path / "demo.json"
+    assert cli.main(["demo", "--digs", "1", "--cost", "energy", "--json", str(out)]) == 0
+    assert "plans with the energy cost" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["cost"] == "energy" and doc["digs"][0]["plan_cost"] == "energy" and doc["digs"][0]["error"] is None
 
 
 def test_demo_rejects_an_unknown_path_with_exit_2(capsys):
@@ -175,7 +185,8 @@ def test_the_table_says_what_it_shows_and_marks_values_on_their_identification_b
                                                     "C": 700.0},
            "nrmse_F_T": 0.2, "nrmse_F_N": 0.3, "payload_kg": 190.0, "energy_per_kg": 36.0, "identify_s": 1.0,
            "plan_s": 0.1}
-    lines = demo.format_table({"digs": [row], "loop": {}, "soil": "sand", "nominal": "sand"}).splitlines()
+    lines = demo.format_table({"digs": [row], "loop": {}, "soil": "sand", "nominal": "sand",
+                              "cost": "power2"}).splitlines()
     header, cells = lines[0].split(), lines[1].split()
     assert header[:6] == ["dig", "plan", "k_phi", "n", "delta", "C"]
     assert cells[2:6] == ["2e+05", "1.500*", "0.000*", "700.0"]  # n and delta on a bound, k_phi and C inside
@@ -184,7 +195,7 @@ def test_the_table_says_what_it_shows_and_marks_values_on_their_identification_b
     assert "* = on its identification bound (k_phi [0, 5e+06], n [0.1, 1.5], delta [0, 0.785], C [0, 2500])" in legend
     assert "plan: the plan the dig was dug on (template: the start template; worker:J: the plan made after dig J)" \
         in legend
-    assert lines[3].startswith("truth soil sand, first estimate configs/soils/sand.toml;")
+    assert lines[3].startswith("truth soil sand, first estimate configs/soils/sand.toml; the worker plans with the power2 cost;")
 
 
 class _Tty(io.StringIO):

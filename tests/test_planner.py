@@ -147,6 +147,10 @@ def test_the_solver_is_never_started_on_impossible_numbers(planner, theta, alpha
     (("[bounds]", "[limits]"), r"missing \[bounds\] table"),
     (("tilt_rad = [0.0, 0.69]", "tilt_rad = [0.0]"), r"\[bounds\] tilt_rad must be a list of 2 finite numbers \[low, high\]"),
     (("dt_s = 0.1", "dt_s = 0.1\ndt_ms = 100"), r"\[horizon\] has unknown key\(s\) dt_ms"),
+    (('kind = "power2"', 'kind = "energy_per_kg"'), r"planner.toml: unknown cost 'energy_per_kg'; choose one of power2, energy"),
+    (('kind = "power2"', "kind = 2"), r"\[cost\] kind must be a non-empty string, got 2"),
+    (("E_ref_J = 3000.0", "E_ref_J = 0.0"), r"E_ref > 0 J, got .* E_ref 0.0"),
+    (("E_ref_J = 3000.0", "E_ref_J = nan"), r"\[cost\] E_ref_J must be finite, got nan"),
 ])
 def test_bad_planner_configs_are_refused_naming_the_value(tmp_path, edit, message):
     path = tmp_path / "planner.toml"
@@ -209,6 +213,28 @@ def test_compare_cli_evaluates_plan_and_matched_paths(tmp_path):
     assert cli.main(["compare", "--plan", str(tmp_path / "missing.json"), "--json", str(out)]) == 2
 
 
+def test_plan_and_compare_cli_with_the_energy_cost(tmp_path, capsys):
+    """``plan --cost energy`` plans with the energy cost and records it; ``compare`` says which cost the plan was made
+    with and whether it beats or equals every comparison path, consistently with its own rows."""
+    plan_json, out = tmp_path / "plan.json", tmp_path / "cmp.json"
+    assert cli.main(["plan", "--soil", "sand", "--cost", "energy", "--json", str(plan_json)]) == 0
+    plan = json.loads(plan_json.read_text())
+    assert plan["success"] and plan["settings"]["cost"] == "energy"
+    capsys.readouterr()
+    assert cli.main(["compare", "--plan", str(plan_json), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["cost"] == "energy" and "the plan was made with the energy cost" in text
+    verdict, rows = doc["verdict"], doc["paths"]
+    beaten_by = [r["name"] for r in rows[1:] if rows[0]["energy_per_kg"] > (1 + verdict["rtol"]) * r["energy_per_kg"]]
+    assert verdict["compared"] == [r["name"] for r in rows[1:]] and len(rows) == 5
+    assert [b["name"] for b in verdict["beaten_by"]] == beaten_by and verdict["beats_or_equals_all"] == (not beaten_by)
+    assert ("beats or equals every comparison path" in text) == (not beaten_by)
+    for name in beaten_by:  # each one that beats the plan is named with the constraints of the planner it breaks
+        row = next(r for r in rows if r["name"] == name)
+        assert f"{name} {row['energy_per_kg']:.2f} J/kg" in text and all(b in text for b in row["breaks"])
+
+
 # --------------------------------------------------------------------------- eq. 18 and the cost, by hand
 
 
@@ -261,6 +287,48 @@ def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
     power_sum = sum((float(dynamics.power(list(x[i]), SOIL, ENV.alpha, ENV.w, ENV.b, SETTINGS.bucket))
                      / SETTINGS.P_ref) ** 2 for i in range(1, n + 1))
     assert cost(u1) == pytest.approx(power_sum + lam * rate_sum(u1), rel=1e-9)
+
+
+def test_the_energy_cost_is_the_trapezoid_energy_over_E_ref_plus_lambda_times_the_input_rate_sum():
+    """The energy cost (nlp.py docstring): E/E_ref + λ Σ_{k=1..N−1} ‖(u_k − u_{k−1})/ΔT‖², E the trapezoid rule of P_r
+    (eq. 18) over the plan's N+1 nodes, written out here; it is the energy the plan reports (energy.energy), in J."""
+    from wlctl.planning.energy import energy
+    from wlctl.planning.nlp import ShootingNLP
+
+    settings = SETTINGS.with_(cost="energy")
+    nlp = ShootingNLP(settings, ENV.w, ENV.b, "ipopt")
+    scenario = Scenario(SOIL, ENV.w, ENV.b, ENV.alpha)
+    x, _, _ = fallback(scenario, settings)
+    n, dt = settings.N, settings.dt
+    x[-5:, PlanState.V_B] = -0.3  # the tip backing down out of the pile at the end: negative power, counted as it is
+    u = np.random.default_rng(4).uniform(-1, 1, (n, 2))
+    p = nlp.parameters(SOIL, settings.x0, ENV.alpha, settings.m_min)
+    p_r = [float(dynamics.power(list(x[i]), SOIL, ENV.alpha, ENV.w, ENV.b, settings.bucket)) for i in range(n + 1)]
+    e = sum(0.5 * dt * (p_r[k] + p_r[k + 1]) for k in range(n))  # J
+    assert min(p_r) < -100.0 and e > 0  # signed: a positive part (clipping) would change the cost by > 10 J
+    rate_sum = sum(((u[k, 0] - u[k - 1, 0]) / dt) ** 2 + ((u[k, 1] - u[k - 1, 1]) / dt) ** 2 for k in range(1, n))
+    assert float(nlp.cost(nlp.pack(x, u), p)) == pytest.approx(e / settings.E_ref + settings.lam * rate_sum, rel=1e-9)
+    assert energy(np.arange(n + 1) * dt, x, scenario, settings.bucket).energy_J == pytest.approx(e, rel=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["fatrop", "ipopt"])
+def test_the_energy_cost_plans_less_energy_than_the_paper_cost_and_warm_starts(solver):
+    """The same dig with either cost: the energy cost's plan needs less energy for the same payload (both at m_min);
+    a warm re-plan for the next soil converges, warm, to the cold re-plan's optimum (its energy to 1e-6; the energy
+    optimum is flat, so the states agree to 1e-2 only; iteration counts: tools/bench_planner.py)."""
+    paper = Planner(SETTINGS, ENV.w, ENV.b, solver).plan(SOIL, ENV.alpha)
+    planner = Planner(SETTINGS.with_(cost="energy"), ENV.w, ENV.b, solver)
+    cold = planner.plan(SOIL, ENV.alpha, warm_start=False)
+    assert cold.success and paper.success and cold.settings.cost == "energy"
+    assert_feasible(cold)
+    assert cold.energy.payload_kg == pytest.approx(paper.energy.payload_kg, abs=1e-3)
+    assert cold.energy.energy_J < paper.energy.energy_J - 5.0  # measured 1962 J → 1948 J
+    new_soil = SOIL.replace(k_c=1.1 * SOIL.k_c, n=SOIL.n + 0.02, C=SOIL.C + 30.0)
+    warm = planner.plan(new_soil, ENV.alpha)
+    fresh = planner.plan(new_soil, ENV.alpha, warm_start=False)
+    assert warm.success and warm.warm and fresh.success
+    assert warm.energy.energy_J == pytest.approx(fresh.energy.energy_J, rel=1e-6)
+    np.testing.assert_allclose(warm.x, fresh.x, atol=1e-2)
 
 
 # --------------------------------------------------------------------------- named states and inputs

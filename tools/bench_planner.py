@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Benchmark: planner build time, cold solve and warm re-solve, per solver and option set, beside the paper's 1.2 s.
 
-The paper's problem (configs/planner.toml, soil configs/soils/paper.toml).  Cold: from the
+The paper's problem (configs/planner.toml, soil configs/soils/paper.toml; ``--soil`` another) with the config's cost
+or ``--cost`` (power2, energy: docs/planner.md, "The two costs").  Cold: from the
 zero-input initial guess the planner uses.  Warm re-solve: the next dig's soil (k_c +10 %,
 n +0.02, C +30 Pa), started from the previous optimum and its multipliers.  Medians over
 ``--repeats`` solves; the last column is the full ``Planner.plan`` call (solve + checks + energy).
 
-    python tools/bench_planner.py [--repeats 15]
+    python tools/bench_planner.py [--repeats 15] [--cost power2|energy] [--soil paper]
 """
 
 from __future__ import annotations
@@ -48,15 +49,20 @@ def median_time(fn, repeats):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--cost", choices=planner_settings.COSTS, help="the NLP's cost (default: configs/planner.toml)")
+    parser.add_argument("--soil", default="paper", help="a shipped soil or a soil TOML (default paper)")
     args = parser.parse_args()
     settings = planner_settings.load()
-    soil, env = config.load_soil("paper")
+    if args.cost:
+        settings = settings.with_(cost=args.cost)
+    soil, env = config.load_soil(args.soil)
     scenario = Scenario(soil, env.w, env.b, env.alpha)
     next_soil = soil.replace(k_c=1.1 * soil.k_c, n=soil.n + 0.02, C=soil.C + 30.0)
     u0 = np.zeros((settings.N, NU))
     x_guess = simulate(settings.x0, u0, scenario, settings)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; "
-          f"N = {settings.N}, {args.repeats} repeats; paper: {PAPER_SECONDS} s (IPOPT, 14th-gen i9)")
+          f"N = {settings.N}, {args.repeats} repeats, cost {settings.cost}, soil {args.soil}; "
+          f"paper: {PAPER_SECONDS} s (IPOPT, 14th-gen i9)")
     print(f"{'solver':<7} {'options':<32} {'build [s]':>9} {'cold [ms]':>10} {'iter':>5} {'warm [ms]':>10} {'iter':>5} "
           f"{'ok':>3} {'paper/cold':>10}")
     for solver, label, options in CASES:

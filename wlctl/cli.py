@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import config, outputs
+from .planning.settings import COSTS
 from .soil import ranges
 from .soil import record as record_io
 from .soil.beta import DEFAULT_RULE, RULES
@@ -282,6 +283,8 @@ def cmd_plan(args) -> int:
 
     soil, env = _scenario_source(args)
     settings = planner_settings.load(args.config)
+    if args.cost:
+        settings = settings.with_(cost=args.cost)
     planner = Planner(settings, env.w, env.b, args.solver)
     plan = planner.plan(soil, env.alpha, m_min=args.m_min)
     with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:
@@ -290,7 +293,7 @@ def cmd_plan(args) -> int:
             plot_plan(plan, out_plot)
     e = plan.energy
     print(f"{'optimal' if plan.success else 'FAILED'}: {plan.status}")
-    print(f"solver {plan.solver}: build {plan.build_time_s:.3f} s, solve {1e3 * plan.solve_time_s:.1f} ms, "
+    print(f"solver {plan.solver}, cost {settings.cost}: build {plan.build_time_s:.3f} s, solve {1e3 * plan.solve_time_s:.1f} ms, "
           f"{plan.iterations} iterations; energy {e.energy_J:.1f} J, payload {e.payload_kg:.1f} kg, "
           f"{e.energy_per_kg:.2f} J/kg")
     return 0 if plan.success else EXIT_FAILED
@@ -300,7 +303,8 @@ PLAN_DOCUMENT = "a plan (wlctl plan --json)"
 
 
 def _load_plan(path: str):
-    """A plan document (``t``, ``x`` and the ``settings`` it was made with) and the Scenario recorded in it."""
+    """A plan document (``t``, ``x`` and the ``settings`` it was made with, its cost one of COSTS if recorded) and the
+    Scenario recorded in it."""
     from .planning.settings import STATE_NAMES
     from .planning.trajectory import Scenario
 
@@ -318,6 +322,9 @@ def _load_plan(path: str):
     soil = _soil_of(_field(doc, "settings.soil", path, PLAN_DOCUMENT), path, "settings.soil", PLAN_DOCUMENT)
     w, b, alpha = (ranges.check(k, _field(doc, f"settings.{k}", path, PLAN_DOCUMENT), f"{path}: settings.{k}")
                    for k in ("w", "b", "alpha"))
+    cost = doc["settings"].get("cost")  # None: a plan from before the cost was recorded
+    if cost is not None and cost not in COSTS:
+        raise UsageError(f"{path}: settings.cost must be one of {', '.join(COSTS)}, got {cost!r}")
     return doc, Scenario(soil, w, b, alpha)
 
 
@@ -344,7 +351,25 @@ def cmd_compare(args) -> int:
         print(f"{row['name']:<20} {row['energy_J']:11.1f} {row['payload_kg']:13.1f} {per_kg:>8} {row['area_m2']:11.5f}")
     for skip in doc["skipped"]:
         print(f"skipped {skip['name']}: {skip['reason']}")
+    print(f"the plan was made with the {doc['cost']} cost" if doc["cost"] else "the plan does not record its cost")
+    print(_verdict_text(doc["verdict"], doc["paths"][0]["energy_per_kg"]))
     return 0
+
+
+def _verdict_text(verdict: dict | None, plan_per_kg: float | None) -> str:
+    """The compare verdict (:func:`wlctl.planning.comparison.verdict`) as one line per path that beats the plan."""
+    if verdict is None:
+        return "verdict: none (the plan carries no payload, its J/kg is not finite)"
+    if verdict["beats_or_equals_all"]:
+        return (f"verdict: optimal ({plan_per_kg:.2f} J/kg) beats or equals every comparison path compared "
+                f"({', '.join(verdict['compared']) or 'none'}; equal: within {100 * verdict['rtol']:g} %)")
+    lines = [f"verdict: optimal ({plan_per_kg:.2f} J/kg) is beaten by {len(verdict['beaten_by'])} of "
+             f"{len(verdict['compared'])} comparison paths (by more than {100 * verdict['rtol']:g} %):"]
+    for beat in verdict["beaten_by"]:
+        breaks = ("it breaks the planner's constraints: " + ", ".join(beat["breaks"]) if beat["breaks"]
+                  else "it keeps the planner's constraints")
+        lines.append(f"  {beat['name']} {beat['energy_per_kg']:.2f} J/kg ({100 * beat['lower_by']:.2f} % lower); {breaks}")
+    return "\n".join(lines)
 
 
 def cmd_sim(args) -> int:
@@ -360,7 +385,7 @@ def cmd_demo(args) -> int:
     from . import demo
 
     out = demo.run(digs=args.digs, soil=args.soil, seed=args.seed, path=args.path, run_dir=args.run_dir,
-                   progress=sys.stderr)  # a bad --soil is exit 2 before anything starts
+                   progress=sys.stderr, cost=args.cost)  # a bad --soil is exit 2 before anything starts
     if args.json:
         outputs.write_text(args.json, _json_text(demo.json_doc(out)))
     print(demo.format_table(out))
@@ -516,6 +541,8 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--soil", default="paper", help="soil name or TOML (default paper)")
     source.add_argument("--params", help="identify JSON: plan for the identified soil")
     p.add_argument("--solver", choices=("fatrop", "ipopt"), help="NLP solver (default: configs/planner.toml)")
+    p.add_argument("--cost", choices=COSTS, help="the NLP's cost: power2, the paper's sum of (P_r/P_ref)^2, or energy, "
+                                                 "the excavation energy (default: configs/planner.toml [cost] kind)")
     p.add_argument("--config", help="planner TOML (default: configs/planner.toml)")
     p.add_argument("--m-min", type=number(0, 1e4, unit="kg"), help="minimum payload, 0-10000 kg (default: the config's)")
     p.add_argument("--alpha", type=number(0, math.pi / 2, high_open=True, unit="rad"),
@@ -524,7 +551,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True)
     p.set_defaults(func=cmd_plan, outputs={"json": "file", "plot": "plot"})
 
-    p = sub.add_parser("compare", help="energy of a plan and of matched comparison paths under one force model")
+    p = sub.add_parser("compare", help="energy of a plan and of matched comparison paths under one force model, "
+                                       "and whether the plan beats or equals every one")
     p.add_argument("--plan", required=True, help="plan JSON (wlctl plan --json)")
     p.add_argument("--soil", help="evaluate under this soil (name or TOML; default: the plan's own)")
     p.add_argument("--config", help="planner TOML (default: configs/planner.toml)")
@@ -555,6 +583,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="optimal (default): dig the planner's plans; bezier, linear or stepwise: also run the same digs "
                         "on that comparison path made from each optimal plan, and compare J/kg")
     p.add_argument("--seed", type=SEED, default=1, help="seed of the simulator's noise and variability (default 1)")
+    p.add_argument("--cost", choices=COSTS, help="the cost the worker plans with: power2 or energy (as wlctl plan "
+                                                 "--cost; default: configs/planner.toml [cost] kind)")
     p.add_argument("--json", help="per-dig results and loop timing as JSON")
     p.add_argument("--run-dir", help="record the run here (CAN logs, dig CSVs, digs.jsonl); start from its last soil estimate")
     p.set_defaults(func=cmd_demo, outputs={"json": "file", "run_dir": "dir"})

@@ -1,7 +1,7 @@
 """Closed-loop demo: the simulated loader and the control loop on one in-process virtual bus, in virtual time.
 
     wlctl demo [--digs N] [--soil gravel|sand|dirt|TRUTH.toml] [--path optimal|bezier|linear|stepwise] [--seed S]
-               [--json OUT.json] [--run-dir DIR]
+               [--cost power2|energy] [--json OUT.json] [--run-dir DIR]
 
 ``--soil`` (:func:`wlctl.rig.soil_setup`): a name sets the simulator's truth soil
 ``configs/soils/truth/NAME.toml`` and the controller's first estimate ``configs/soils/NAME.toml``; a file is a
@@ -16,7 +16,8 @@ worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
 Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
 before the dig against what it measured, and the payload (kg), excavation energy (J) and J/kg the
 simulator metered for the bucket's fill (the plant dig that started between APPROACH and CARRY with
-the most payload), and the worker's identify and plan times (s, wall).
+the most payload), the worker's identify and plan times (s, wall) and the cost its plan was made with
+(``plan_cost``: ``cost``, configs/planner.toml ``[cost] kind`` unless given, docs/planner.md "The two costs").
 With ``run_dir`` a :class:`~wlctl.control.recorder.Recorder` records the run (CAN frames, dig CSVs,
 digs.jsonl) and the last soil estimate found there is the starting estimate.
 
@@ -39,6 +40,7 @@ import numpy as np
 from .control.recorder import Recorder
 from .control.rundir import last_soil_estimate
 from .control.states import State
+from .planning import settings as planner_settings
 from .rig import SoilSetup, VirtualRig, soil_setup
 from .soil.identify import at_bound
 from .soil.params import BOUNDS, UNITS
@@ -55,7 +57,7 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
 JSON_DIG_KEYS = ("index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "energy_J", "energy_per_kg", "identify_s",
-                 "plan_s", "path", "plan", "plan_status", "error")
+                 "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
 #: period in s (virtual time: exactly the period); cycle_compute_p99_s the wall time of loop.cycle(), s
@@ -132,9 +134,10 @@ def _dug_path(results, source: str | None) -> str | None:
 
 def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
              run_dir: str | None = None, wait_s: float = WAIT_S, use_worker: bool = True, progress: Progress | None = None,
-             label: str = "") -> dict:
+             label: str = "", planner=None) -> dict:
     """One closed-loop run of ``digs`` digs in ``soil`` (:func:`wlctl.rig.soil_setup`) from soil ``estimate`` (None: its
-    nominal), the worker's jobs returning ``worker_path`` ("optimal" or a comparison path).  ``{"digs": [row, ...],
+    nominal), the worker's jobs returning ``worker_path`` ("optimal" or a comparison path), planned with ``planner``
+    (:class:`~wlctl.planning.settings.PlannerSettings`; None: configs/planner.toml).  ``{"digs": [row, ...],
     "loop": {...}}`` (rows: the module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines."""
     worker = recorder = None
     try:
@@ -144,10 +147,10 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             from .control.worker import PlanningWorker, WorkerConfig
 
             env = soil_setup(soil).env
-            worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path)).start()
+            worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path, planner=planner)).start()
             if not worker.wait_ready(60.0):  # the loop runs on (template plan, refusals counted); say why
                 log.warning("planning worker not ready after 60 s: %s", worker.last_error)
-        rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder)
+        rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder, planner_settings=planner)
     except BaseException:
         if worker is not None:
             worker.stop()
@@ -182,6 +185,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
                    "plan_s": res.plan_s if res is not None else None,
                    "path": _dug_path(rig.loop.results, entry.get("plan")),
                    "plan": entry.get("plan"), "plan_status": res.plan_status if res is not None else None,
+                   "plan_cost": res.plan["settings"]["cost"] if res is not None and res.plan else None,
                    "error": res.error if res is not None else ("no dig" if not entry else None)}
             out["digs"].append(row)
             if progress is not None:
@@ -203,25 +207,28 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
 
 
 def run(digs: int = 5, soil: "str | SoilSetup" = "sand", seed: int = 1, wait_s: float = WAIT_S, use_worker: bool = True,
-        run_dir: str | None = None, path: str = "optimal", progress: TextIO | None = None) -> dict:
-    """Run ``digs`` digs (and, for a baseline ``path``, the baseline run: module docstring).
+        run_dir: str | None = None, path: str = "optimal", progress: TextIO | None = None, cost: str | None = None) -> dict:
+    """Run ``digs`` digs (and, for a baseline ``path``, the baseline run: module docstring), the worker planning with
+    ``cost`` (one of :data:`~wlctl.planning.settings.COSTS`; None: configs/planner.toml's).
 
     Returns :func:`run_once`'s ``{"digs", "loop"}`` of the optimal run with ``soil`` (as given: a name or a truth
     soil file, :func:`wlctl.rig.soil_setup`), ``nominal`` (the controller soil the first estimate came from), ``seed``, ``path``,
-    ``start_estimate``, ``wall_s`` (s) and, for a baseline, ``"baseline": {"path": comparison path name, "digs",
+    ``cost``, ``start_estimate``, ``wall_s`` (s) and, for a baseline, ``"baseline": {"path": comparison path name, "digs",
     "loop"}``.  ``progress``: a stream for the progress bar (None: quiet).
     """
     if path not in PATHS:
         raise ValueError(f"path {path!r}: choose from {', '.join(PATHS)}")
     if path != "optimal" and not use_worker:
         raise ValueError(f"path {path!r}: a baseline is made by the worker")
-    setup = soil_setup(soil)  # a bad soil fails here, before anything starts
+    setup = soil_setup(soil)  # a bad soil or cost fails here, before anything starts
+    planner = planner_settings.load()
+    planner = planner.with_(cost=cost) if cost is not None else planner
     t_wall = time.monotonic()
     estimate = last_soil_estimate(run_dir) if run_dir else None  # before the run records its own digs
     bar = Progress(progress, digs * (1 if path == "optimal" else 2))
     common = {"soil": setup, "seed": seed, "estimate": estimate, "wait_s": wait_s, "use_worker": use_worker,
-              "progress": bar}
-    out = {"soil": setup.label, "nominal": setup.nominal_from, "seed": seed, "path": path,
+              "progress": bar, "planner": planner}
+    out = {"soil": setup.label, "nominal": setup.nominal_from, "seed": seed, "path": path, "cost": planner.cost,
            "start_estimate": "run-dir" if estimate is not None else "nominal", **run_once(digs, run_dir=run_dir, **common)}
     if path != "optimal":
         name = BASELINES[path]
@@ -232,14 +239,14 @@ def run(digs: int = 5, soil: "str | SoilSetup" = "sand", seed: int = 1, wait_s: 
 
 def json_doc(out: dict) -> dict:
     """The ``wlctl demo --json`` document of :func:`run`'s result: ``{"digs": [{JSON_DIG_KEYS}], "loop":
-    {JSON_LOOP_KEYS}, "soil", "nominal", "seed", "path", "start_estimate", "wall_s"}`` and, for a baseline path,
+    {JSON_LOOP_KEYS}, "soil", "nominal", "seed", "path", "cost", "start_estimate", "wall_s"}`` and, for a baseline path,
     ``"baseline": {"path", "digs", "loop"}`` with the same keys."""
 
     def section(part: dict) -> dict:
         return {"digs": [{k: row.get(k) for k in JSON_DIG_KEYS} for row in part["digs"]],
                 "loop": {k: part["loop"].get(k) for k in JSON_LOOP_KEYS}}
 
-    doc = {**section(out), **{k: out[k] for k in ("soil", "nominal", "seed", "path", "start_estimate", "wall_s")}}
+    doc = {**section(out), **{k: out[k] for k in ("soil", "nominal", "seed", "path", "cost", "start_estimate", "wall_s")}}
     if "baseline" in out:
         doc["baseline"] = {"path": out["baseline"]["path"], **section(out["baseline"])}
     return doc
@@ -291,7 +298,7 @@ def format_table(out: dict) -> str:
                  f"measured. payload, J/kg: the simulator's metering. ident s, plan s: the worker's times (wall).")
     first = ("the run directory's last estimate" if out.get("start_estimate") == "run-dir"
              else f"configs/soils/{out.get('nominal')}.toml")
-    lines.append(f"truth soil {out.get('soil')}, first estimate {first}; loop: period p99 {_num(loop.get('period_p99_s'), '.4f')} s, overruns {loop.get('overruns')} "
+    lines.append(f"truth soil {out.get('soil')}, first estimate {first}; the worker plans with the {out.get('cost')} cost; loop: period p99 {_num(loop.get('period_p99_s'), '.4f')} s, overruns {loop.get('overruns')} "
                  f"(virtual time), cycle compute p99 {_num(compute and 1e3 * compute, '.2f')} ms (wall); "
                  f"wall {out.get('wall_s', 0.0):.1f} s")
     if "baseline" in out:

@@ -76,9 +76,24 @@ Choices
 
 Rows (:func:`compare`): ``name``, ``kind`` (plan, bezier, linear, stepwise), ``energy_J``,
 ``payload_kg``, ``energy_per_kg`` (J/kg), ``area_m2``, ``max_depth_m`` (largest (p − z)⁺ over the
-samples) and ``path`` = {"t", "x_b", "z_b"} (numpy arrays; lists in :func:`compare_json`), the
-samples the row was evaluated on (for the plan: :func:`plan_path`), so that
+samples), ``breaks`` and ``path`` = {"t", "x_b", "z_b"} (numpy arrays; lists in :func:`compare_json`),
+the samples the row was evaluated on (for the plan: :func:`plan_path`), so that
 :func:`plot_comparison` can draw them.
+
+The verdict
+-----------
+:func:`verdict` says whether the plan beats or equals every evaluated comparison path: its J/kg
+at most (1 + :data:`EQUAL_RTOL`) times each path's.  The tolerance is the comparison paths'
+discretisation: a path's J/kg changes by at most 7e-6 relative from 501 to 2001 samples (the energy
+plans of the shipped soils), and EQUAL_RTOL is 10× that.  The plan's own meter needs none: it is
+the trapezoid on the plan's N+1 nodes (the energy the plan reports, and what the energy cost
+minimises), and it reads 0.02–0.5 % *below* the energy of the plan's 10× RK4-refined trajectory
+(the energy cost's plans the most, dirt the most), an error in the plan's favour.  A comparison
+path need not satisfy the planner's own constraints; ``breaks`` lists those it does not
+(:func:`planner_constraints_broken`: the ``[bounds]`` of configs/planner.toml on its states and on its
+inputs u = (v̇_b, ω̇_b) of eq. 14, and the start state x0), so that a path that beats the plan says
+whether it could have been planned.  The plan row's ``breaks`` is None: the planner checked the plan
+itself (:func:`wlctl.planning.trajectory.violations`).
 """
 
 from __future__ import annotations
@@ -93,7 +108,7 @@ from ..soil import geometry
 from ..soil.forces import RHO_MIN
 from . import dynamics
 from .energy import energy
-from .settings import PlannerSettings
+from .settings import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS, PlannerSettings
 from .trajectory import Scenario
 from .variables import NX, PlanState, vector
 
@@ -110,6 +125,8 @@ BEZIER_TABLE = 20001
 #: Number of stepwise steps (drive + lift), and the most used for a plan whose area is below the STEPS family's.
 STEPS = 3
 MAX_STEPS = 6
+#: Relative J/kg within which the plan equals a comparison path in the verdict (module docstring, "The verdict").
+EQUAL_RTOL = 1e-4
 
 #: Bézier control polygons: P1 = S + λ·(a1·Δx, −b1·Δx), P2 = E + λ·(−a2·Δx, −b2·Δx), Δx = x_E − x_S.
 BEZIER_VARIANTS: dict[str, tuple[float, float, float, float]] = {
@@ -431,25 +448,49 @@ def comparison_paths(t, states, scenario: Scenario, settings: PlannerSettings, s
     return out
 
 
-def _row(name, kind, t, states, path, scenario, settings):
+def planner_constraints_broken(t, states, settings: PlannerSettings) -> list[str]:
+    """The planner's constraints the path (t [K] in s, states [K, NX]) breaks, beyond ``settings.check.bound``: each
+    ``[bounds]`` limit of a state or of an input u = (v̇_b, ω̇_b) (eq. 14; ``np.gradient``, as :func:`path_states`
+    takes the tip velocity) as ``"tilt >= 0 rad (min -0.116)"``, and each state that differs from x0 at t = 0 as
+    ``"v_b(0) = 0.1 m/s (0.117)"``.  Empty if it breaks none."""
+    t, x = np.asarray(t, dtype=float), np.asarray(states, dtype=float)
+    u = np.column_stack([np.gradient(x[:, PlanState.V_B], t, edge_order=2),
+                         np.gradient(x[:, PlanState.OMEGA_B], t, edge_order=2)])
+    tol, found = settings.check.bound, []
+    for names, units, values, lower, upper in ((STATE_NAMES, STATE_UNITS, x, settings.x_lower, settings.x_upper),
+                                               (INPUT_NAMES, INPUT_UNITS, u, settings.u_lower, settings.u_upper)):
+        for i, (name, unit) in enumerate(zip(names, units)):
+            low, high = float(np.min(values[:, i])), float(np.max(values[:, i]))
+            if low < lower[i] - tol:
+                found.append(f"{name} >= {lower[i]:g} {unit} (min {low:.3g})")
+            if high > upper[i] + tol:
+                found.append(f"{name} <= {upper[i]:g} {unit} (max {high:.3g})")
+    for i in np.flatnonzero(np.abs(x[0] - np.asarray(settings.x0, dtype=float)) > tol):
+        found.append(f"{STATE_NAMES[i]}(0) = {settings.x0[i]:g} {STATE_UNITS[i]} ({x[0, i]:.3g})")
+    return found
+
+
+def _row(name, kind, t, states, path, scenario, settings, breaks):
     report = energy(t, states, scenario, settings.bucket)
     return {"name": name, "kind": kind, "energy_J": report.energy_J, "payload_kg": report.payload_kg,
             "energy_per_kg": report.energy_per_kg, "area_m2": enclosed_area(path["x_b"], path["z_b"], scenario.alpha),
-            "max_depth_m": float(np.max(geometry.depth(path["x_b"], path["z_b"], scenario.alpha))), "path": path}
+            "max_depth_m": float(np.max(geometry.depth(path["x_b"], path["z_b"], scenario.alpha))), "breaks": breaks,
+            "path": path}
 
 
 def compare(t, states, scenario: Scenario, settings: PlannerSettings, samples: int = SAMPLES, steps: int = STEPS,
             skipped: list | None = None) -> list[dict]:
-    """Rows {"name", "kind", "energy_J", "payload_kg", "energy_per_kg", "area_m2", "max_depth_m", "path"}.
+    """Rows {"name", "kind", "energy_J", "payload_kg", "energy_per_kg", "area_m2", "max_depth_m", "breaks", "path"}.
 
     First the plan itself ("optimal", energy on its own states, path densified by
-    :func:`plan_path`), then every matched comparison path (energy on :func:`path_states`).
+    :func:`plan_path`), then every matched comparison path (energy on :func:`path_states`; ``breaks``:
+    :func:`planner_constraints_broken`, None for the plan).
     ``path`` is {"t", "x_b", "z_b"} (numpy arrays).  ``skipped``: as in :func:`comparison_paths`,
     also for paths along which the planner's force model does not apply (:func:`_check_force_model`).
     """
     t, x = _check_plan(t, states, settings)
     pt, px, pz = plan_path(t, x, settings)
-    rows = [_row("optimal", "plan", t, x, {"t": pt, "x_b": px, "z_b": pz}, scenario, settings)]
+    rows = [_row("optimal", "plan", t, x, {"t": pt, "x_b": px, "z_b": pz}, scenario, settings, None)]
     for c in comparison_paths(t, x, scenario, settings, samples, steps, skipped):
         path = {"t": c["t"], "x_b": c["x_b"], "z_b": c["z_b"]}
         path_x = path_states(c["t"], c["x_b"], c["z_b"], scenario, settings)
@@ -460,8 +501,23 @@ def compare(t, states, scenario: Scenario, settings: PlannerSettings, samples: i
                 raise
             skipped.append({"name": c["name"], "reason": str(exc)})
             continue
-        rows.append(_row(c["name"], c["kind"], c["t"], path_x, path, scenario, settings))
+        rows.append(_row(c["name"], c["kind"], c["t"], path_x, path, scenario, settings,
+                         planner_constraints_broken(c["t"], path_x, settings)))
     return rows
+
+
+def verdict(rows: list[dict], rtol: float = EQUAL_RTOL) -> dict:
+    """Whether the plan (``rows[0]``, :func:`compare`) beats or equals every comparison path (the other rows): its
+    J/kg at most (1 + ``rtol``) times each one's (module docstring, "The verdict").
+
+    {"beats_or_equals_all": bool, "rtol": rtol, "compared": [names], "beaten_by": [{"name", "energy_per_kg",
+    "lower_by" (relative to the plan's J/kg), "breaks"}]}, the paths that beat the plan by more than ``rtol``.
+    """
+    plan = rows[0]["energy_per_kg"]
+    beaten_by = [{"name": r["name"], "energy_per_kg": r["energy_per_kg"], "lower_by": 1.0 - r["energy_per_kg"] / plan,
+                  "breaks": r["breaks"]} for r in rows[1:] if plan > (1.0 + rtol) * r["energy_per_kg"]]
+    return {"beats_or_equals_all": not beaten_by, "rtol": rtol, "compared": [r["name"] for r in rows[1:]],
+            "beaten_by": beaten_by}
 
 
 def _check_force_model(name, states, scenario, settings):
@@ -482,20 +538,23 @@ def _check_force_model(name, states, scenario, settings):
 def compare_json(plan_doc: dict, scenario: Scenario, settings: PlannerSettings) -> dict:
     """Comparison of a plan document {"t": [N+1], "x": [[NX] × (N+1)], ...} as a JSON-ready dict.
 
-    {"paths": rows (paths as lists), "skipped": [{"name", "reason"}], "plan_area_m2": A,
-    "soil": θ, "alpha": α}.
+    {"paths": rows (paths as lists), "skipped": [{"name", "reason"}], "plan_area_m2": A, "cost": the cost the plan
+    was made with (its ``settings.cost``: :data:`~wlctl.planning.settings.COSTS`; None if not recorded),
+    "verdict": :func:`verdict` (None if the plan's J/kg is not finite), "soil": θ, "alpha": α}.
     """
     try:
         t, x = np.asarray(plan_doc["t"], dtype=float), np.asarray(plan_doc["x"], dtype=float)
     except KeyError as exc:
         raise ValueError(f"plan document has no {exc} key") from None
+    cost = (plan_doc.get("settings") or {}).get("cost")
     skipped: list = []
     rows = compare(t, x, scenario, settings, skipped=skipped)
+    judged = verdict(rows) if np.isfinite(rows[0]["energy_per_kg"]) else None
     for row in rows:
         row["path"] = {k: np.asarray(v, dtype=float).tolist() for k, v in row["path"].items()}
         if not np.isfinite(row["energy_per_kg"]):
             row["energy_per_kg"] = None
-    return {"paths": rows, "skipped": skipped, "plan_area_m2": rows[0]["area_m2"],
+    return {"paths": rows, "skipped": skipped, "plan_area_m2": rows[0]["area_m2"], "cost": cost, "verdict": judged,
             "soil": scenario.theta.as_dict(), "alpha": float(scenario.alpha)}
 
 

@@ -8,12 +8,26 @@ stage order: gap closing X_{k+1} = [RK4(x_k, u_k), u_k], then X_0 = [x0, 0] at k
 exit z_b(t_f) = p(x_b(t_f)) and payload m_p(t_f) ≥ m_min at k = N−1.  Bounds on x and u are
 simple bounds.  Parameters: θ (8), x0 (6), α, m_min — a new soil, start or pile needs no rebuild.
 
-Cost: Σ_{i=1..N} (P_r(x_i)/P_ref)² + λ Σ_{k=1..N−1} ‖(u_k − u_{k−1})/ΔT‖².
+Cost (``settings.cost``, docs/planner.md "The two costs"): Σ_{i=0..N} w_i·φ(P_r(x_i)) + λ Σ_{k=1..N−1}
+‖(u_k − u_{k−1})/ΔT‖², P_r of eq. 18 (W, :func:`~wlctl.planning.dynamics.power`) at the nodes, :func:`node_cost`:
+
+* ``"power2"`` (the paper's eq. 21): φ(P) = (P/P_ref)², w_0 = 0, w_i = 1 (i ≥ 1): Σ_{i=1..N} (P_r(x_i)/P_ref)².
+* ``"energy"``: φ(P) = P·ΔT/E_ref (dimensionless), w_0 = w_N = ½, w_i = 1 otherwise: E/E_ref with
+  E = Σ_{k=0..N−1} ½ΔT (P_r(x_k) + P_r(x_{k+1})) (J), the trapezoid rule on the plan's nodes.  That is exactly
+  how :func:`wlctl.planning.energy.energy` meters a plan (the trapezoid over its N+1 samples, signed power:
+  negative power is counted, not clipped), so the NLP minimises the energy the plan reports and ``wlctl
+  compare`` compares; P_r is smooth already (the contact depth is smoothed, dynamics.smooth_depth), and
+  a signed integral needs no positive-part smoothing.  P_r(x_0) is fixed by x_0 = x0 and only shifts the
+  cost.
+
+Every term depends on one stage's variables (X_k; the rate term on X_k and U_k), so the cost stays stage-wise
+for fatrop's structure detection.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -33,8 +47,20 @@ def _parameter_split(p):
     return theta, x0, p[NP - 2], p[NP - 1]
 
 
+def node_cost(settings: PlannerSettings) -> tuple[np.ndarray, Callable]:
+    """(w [N+1], φ) of the cost's node sum Σ_{i=0..N} w_i·φ(P_r(x_i)) for ``settings.cost`` (module docstring):
+    ``"power2"`` w = (0, 1, …, 1), φ(P) = (P/P_ref)²; ``"energy"`` w = (½, 1, …, 1, ½), φ(P) = P·ΔT/E_ref
+    (P in W, ΔT in s, E_ref in J; φ dimensionless)."""
+    weights = np.ones(settings.N + 1)
+    if settings.cost == "power2":
+        weights[0] = 0.0
+        return weights, lambda p_r: (p_r / settings.P_ref) ** 2
+    weights[[0, -1]] = 0.5  # "energy" (PlannerSettings admits only COSTS)
+    return weights, lambda p_r: p_r * (settings.dt / settings.E_ref)
+
+
 class ShootingNLP:
-    """The NLP of one planner configuration and the CasADi solver built for it."""
+    """The NLP of one planner configuration (``settings``, the cost kind included) and the CasADi solver built for it."""
 
     def __init__(self, settings: PlannerSettings, w: float, b: float, solver: str, options: dict | None = None):
         t0 = time.perf_counter()
@@ -46,8 +72,8 @@ class ShootingNLP:
         state = ca.vertsplit(xs[:NX])
         step = ca.Function("step", [xs, us, p],
                            [ca.vertcat(*rk4_step(state, ca.vertsplit(us), dt, theta, alpha, w, bucket), us)])
-        p_scaled = power(state, theta, alpha, w, b, bucket) / settings.P_ref
-        stage_power = ca.Function("stage_power", [xs, p], [p_scaled**2])
+        weights, phi = node_cost(settings)
+        stage_power = ca.Function("stage_power", [xs, p], [phi(power(state, theta, alpha, w, b, bucket))])
         rate = ca.Function("rate", [xs, us], [ca.sumsqr((us - xs[NX:]) / dt)])
         gap = ca.Function("exit_gap", [xs, p], [exit_gap(xs, alpha)])
 
@@ -70,7 +96,9 @@ class ShootingNLP:
             if k == n - 1:
                 g += [gap(X[n], P), X[n][PlanState.M_P] - m_min_mx]
                 lbg += [0.0, 0.0]; ubg += [0.0, ca.inf]; equality += [True, False]
-            cost += stage_power(X[k + 1], P)
+            if k == 0 and weights[0]:
+                cost += weights[0] * stage_power(X[0], P)
+            cost += weights[k + 1] * stage_power(X[k + 1], P)
             if k >= 1:
                 cost += settings.lam * rate(X[k], U[k])
         self.lbx, self.ubx = [], []

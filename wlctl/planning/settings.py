@@ -15,6 +15,8 @@ STATE_UNITS: tuple[str, ...] = ("kg", "m/s", "rad/s", "rad", "m", "m")
 INPUT_NAMES: tuple[str, ...] = ("u_l", "u_r")
 INPUT_UNITS: tuple[str, ...] = ("m/s^2", "rad/s^2")
 SOLVERS: tuple[str, ...] = ("fatrop", "ipopt")
+#: The NLP's cost kinds (:mod:`wlctl.planning.nlp`): the paper's Σ (P_r/P_ref)², and the excavation energy ∫ P_r dt / E_ref.
+COSTS: tuple[str, ...] = ("power2", "energy")
 
 #: Largest horizon and solver iteration count accepted: the NLP's size and a solve's time grow with them (the paper:
 #: N = 50, 150 iterations), and past these a plan takes minutes to hours on the ECU.
@@ -60,8 +62,10 @@ class PlannerSettings:
     u_upper: tuple[float, ...]
     m_min: float  # kg
     x0: tuple[float, ...]
-    lam: float  # weight of the input-rate penalty
-    P_ref: float  # W
+    cost: str  # the NLP's cost, one of COSTS (docs/planner.md, "The two costs")
+    lam: float  # weight of the input-rate penalty (both costs)
+    P_ref: float  # W, power scale of the "power2" cost
+    E_ref: float  # J, energy scale of the "energy" cost
     bucket: BucketModel
     solver: str
     max_iter: int
@@ -80,15 +84,18 @@ class PlannerSettings:
             raise ValueError(f"x0 must be 6 finite numbers {STATE_NAMES}, got {self.x0}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {', '.join(SOLVERS)}")
-        numbers = {"dt": self.dt, "m_min": self.m_min, "lambda": self.lam, "P_ref": self.P_ref, "tol": self.tol,
+        if self.cost not in COSTS:
+            raise ValueError(f"unknown cost {self.cost!r}; choose one of {', '.join(COSTS)}")
+        numbers = {"dt": self.dt, "m_min": self.m_min, "lambda": self.lam, "P_ref": self.P_ref, "E_ref": self.E_ref,
+                   "tol": self.tol,
                    **{f"bucket.{f.name}": getattr(self.bucket, f.name) for f in fields(self.bucket)},
                    **{f"check.{f.name}": getattr(self.check, f.name) for f in fields(self.check)}}
         bad = [name for name, value in numbers.items() if not np.isfinite(value)]
         if bad:  # the solver can iterate without end on NaN (NaN bounds fail the low <= high check above)
             raise ValueError(f"must be finite: {', '.join(bad)}")
-        if not (self.m_min >= 0 and self.lam >= 0 and self.P_ref > 0):
-            raise ValueError(f"need m_min >= 0 kg, lambda >= 0 and P_ref > 0 W, got m_min {self.m_min}, "
-                             f"lambda {self.lam}, P_ref {self.P_ref}")
+        if not (self.m_min >= 0 and self.lam >= 0 and self.P_ref > 0 and self.E_ref > 0):
+            raise ValueError(f"need m_min >= 0 kg, lambda >= 0, P_ref > 0 W and E_ref > 0 J, got m_min {self.m_min}, "
+                             f"lambda {self.lam}, P_ref {self.P_ref}, E_ref {self.E_ref}")
 
     @property
     def t_f(self) -> float:
@@ -103,7 +110,7 @@ class PlannerSettings:
             "N": self.N, "dt": self.dt, "t_f": self.t_f, "m_min": self.m_min, "x0": list(self.x0),
             "x_lower": list(self.x_lower), "x_upper": list(self.x_upper),
             "u_lower": list(self.u_lower), "u_upper": list(self.u_upper),
-            "lambda": self.lam, "P_ref": self.P_ref, "Theta": bucket.Theta, "r": bucket.r, "F_B": bucket.F_B,
+            "cost": self.cost, "lambda": self.lam, "P_ref": self.P_ref, "E_ref": self.E_ref, "Theta": bucket.Theta, "r": bucket.r, "F_B": bucket.F_B,
             "rho0": bucket.rho0, "blade_length": bucket.blade_length, "depth_eps": bucket.depth_eps,
             "solver": self.solver, "max_iter": self.max_iter, "tol": self.tol,
         }
@@ -113,7 +120,7 @@ class PlannerSettings:
 _TABLES: dict[str, dict[str, config.Key]] = {
     "horizon": {"N": config.WHOLE, "dt_s": config.NUMBER},
     "task": {"m_min_kg": config.NUMBER, "x0": config.numbers(6, f"[{', '.join(STATE_NAMES)}]")},
-    "cost": {"lambda_input_rate": config.NUMBER, "P_ref_W": config.NUMBER},
+    "cost": {"kind": config.TEXT, "lambda_input_rate": config.NUMBER, "P_ref_W": config.NUMBER, "E_ref_J": config.NUMBER},
     "bucket": {"Theta_rad": config.NUMBER, "r_m": config.NUMBER, "F_B_N": config.NUMBER},
     "smoothing": {"depth_eps_m": config.NUMBER},
     "solver": {"name": config.TEXT, "max_iter": config.WHOLE, "tol": config.NUMBER},
@@ -139,7 +146,8 @@ def load(path: str | Path | None = None) -> PlannerSettings:
             x_lower=tuple(lo for lo, _ in xs), x_upper=tuple(hi for _, hi in xs),
             u_lower=tuple(lo for lo, _ in us), u_upper=tuple(hi for _, hi in us),
             m_min=t["task"]["m_min_kg"], x0=t["task"]["x0"],
-            lam=t["cost"]["lambda_input_rate"], P_ref=t["cost"]["P_ref_W"],
+            cost=t["cost"]["kind"], lam=t["cost"]["lambda_input_rate"], P_ref=t["cost"]["P_ref_W"],
+            E_ref=t["cost"]["E_ref_J"],
             bucket=BucketModel(Theta=bucket["Theta_rad"], r=bucket["r_m"], F_B=bucket["F_B_N"], rho0=machine.rho0,
                                blade_length=machine.blade_length, depth_eps=t["smoothing"]["depth_eps_m"]),
             solver=solver["name"], max_iter=solver["max_iter"], tol=solver["tol"],
