@@ -35,7 +35,11 @@ User-Mode Linux guest is booted (Debian: ``apt-get install user-mode-linux``; it
   with the host's other sessions as a whole, whatever its processes' nice values;
 * on the host the guest's processes are pinned to one CPU (``--cpu``): every guest system call is
   a ptrace round trip between two host processes, 7 µs on one CPU but about 70 µs when they sit on
-  two (waking an idle vCPU of a VM), which made Python's imports in the guest five times slower;
+  two (waking an idle vCPU of a VM), which made Python's imports in the guest five times slower.
+  ``--cpu auto`` takes the last CPU that no other guest of this runner holds (an ``flock`` on
+  ``/tmp/wlctl-vcan-run/cpuN.lock``, held while the runner lives), else the last: two runs at once
+  (two CI runs on one machine) put their guests on different CPUs.  Sharing one, each guest had
+  half a CPU and its 100 Hz controller missed its 30 ms input timeout;
 * the runner, however it ends (even SIGKILL), takes the guest down with it: a guard process
   between them kills linux.uml's process group when the runner's end of a pipe closes.
 
@@ -52,6 +56,7 @@ reported with ``apt-get install gcc``.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
 import re
 import shlex
@@ -77,6 +82,8 @@ START = "@@vcan_run: command start@@"
 END = "@@vcan_run: command end@@"
 FP_FAILURE = "ptrace set fp regs failed"
 INSTALL_UML = "apt-get install user-mode-linux"
+#: Where ``--cpu auto`` claims a CPU for the guest (module docstring).
+CPU_LOCKS = Path(tempfile.gettempdir()) / "wlctl-vcan-run"
 
 XSTATE_SHIM_C = r"""
 /* ptrace wrapper preloaded into linux.uml by tools/vcan_run.py (see its docstring). */
@@ -439,10 +446,31 @@ def guest_cpu(choice: str) -> int | None:
         return None
     allowed = sorted(os.sched_getaffinity(0))
     if choice == "auto":
-        return allowed[-1]
+        return claim_cpu(allowed)
     if not choice.isdigit() or int(choice) not in allowed:
         raise RunnerError(f"--cpu {choice}: not one of this process's CPUs {allowed}")
     return int(choice)
+
+
+#: The lock files' descriptors of the CPUs this process claimed: each flock lasts while the descriptor is open.
+_CLAIMED: list[int] = []
+
+
+def claim_cpu(allowed: list[int], locks: Path = CPU_LOCKS) -> int:
+    """The last of ``allowed`` whose lock file in ``locks`` no other process (or claim) holds, claimed until this
+    process ends (a non-blocking exclusive ``flock``, released by the kernel when the process dies, however); the
+    last of ``allowed`` if every one is held."""
+    locks.mkdir(parents=True, exist_ok=True)
+    for cpu in reversed(allowed):
+        fd = os.open(locks / f"cpu{cpu}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        _CLAIMED.append(fd)
+        return cpu
+    return allowed[-1]
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -459,7 +487,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--nice", type=int, default=-10, help="host nice value of the guest, also of its autogroup "
                    "(default -10, if permitted: its real-time tasks then keep up on a busy host; 0 leaves it)")
     p.add_argument("--cpu", default="auto", help="host CPU the guest's processes are pinned to: a number, 'auto' "
-                   "(default: the last one this process may use) or 'any' (not pinned)")
+                   "(default: the last one this process may use that no other guest holds) or 'any' (not pinned)")
     p.add_argument("--guest", action="store_true", help="boot the guest even if the host has vcan0")
     p.add_argument("--uml", help="the UML kernel (default: linux.uml on PATH)")
     p.add_argument("--keep", action="store_true", help="keep the work directory (init, command file, shim)")
