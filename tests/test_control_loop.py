@@ -291,17 +291,15 @@ def test_the_worker_identifies_and_plans_from_the_dig_and_the_next_dig_uses_it()
 
 
 def _run_digs(r, worker, digs: int, wall_timeout: float = 60.0):
-    """Dig ``digs`` times (virtual time), waiting in IDLE (cycling) for the worker after each dig."""
-    import time
-
+    """Dig ``digs`` times (virtual time), waiting in IDLE for the worker after each dig: ``settle`` (the loop does
+    not cycle meanwhile), then one cycle takes the result, as the demo does, so the run is the same however long
+    the worker takes in wall time (a cycling wait made the number of idle cycles, and so the noise drawn, depend
+    on the machine's load)."""
     for k in range(1, digs + 1):
         r.loop.digs_wanted = k
         assert r.run_until(lambda: r.loop.dig_count >= k and r.loop.state == State.IDLE, 5000), r.loop.status()
-        deadline = time.monotonic() + wall_timeout
-        while worker.busy and time.monotonic() < deadline:
-            r.step(10)
-            time.sleep(0.002)
-        assert not worker.busy, worker.counters
+        assert worker.settle(wall_timeout), worker.counters
+        r.step(1)
 
 
 @pytest.fixture(scope="module")

@@ -472,3 +472,93 @@ def test_no_new_plan_from_the_worker_keeps_the_previous_plan_for_the_next_dig(ca
         assert_within_limits(r.commands)
     finally:
         r.close()
+
+
+class LateWorker(FakeWorker):
+    """Accepts the first job and hands its result back only when ``release()`` is called; refuses every job while
+    that one is out (busy), as PlanningWorker does."""
+
+    def __init__(self, result):
+        super().__init__(True, result)
+        self.out = None
+
+    def submit(self, job_id, record, prior, *, alpha=None, **kwargs):
+        self.submitted.append((job_id, record, prior, alpha))
+        if self.out is not None:
+            return False
+        self.out = job_id
+        return True
+
+    def release(self):
+        self._due, self.out = replace(self.result, job_id=self.out), None
+
+
+class LineRecorder:
+    """A Recorder stand-in keeping the dig lines in the order they were handed over."""
+
+    def __init__(self):
+        self.lines: list[tuple[int, str]] = []
+
+    def submit_dig(self, index, record, result):
+        self.lines.append((index, result["identification"]))
+
+    def submit_pile_event(self, event):
+        pass
+
+    def close(self, timeout=None):
+        pass
+
+
+def test_the_next_dig_waits_in_idle_for_the_previous_digs_plan():
+    """Dig 1's result is 20 s late (a slow worker): the machine stays in IDLE (zero commands) and dig 2 starts only
+    once the result is in, dug with the plan made from dig 1 (docs/control.md, IDLE)."""
+    worker = LateWorker(_result(theta=THETA, t=PLAN.t, x=PLAN.x, plan_success=True, plan_status="Solve_Succeeded"))
+    r = FaultRig(digs=2)
+    r.loop.worker = worker
+    try:
+        assert r.run_until(lambda: worker.out == 1 and r.loop.state == State.IDLE, 3000), r.loop.status()
+        n0 = len(r.commands)
+        r.step(round(20.0 / PERIOD))
+        assert r.loop.state == State.IDLE and r.loop.dig_count == 1
+        assert all(c == (0.0, 0.0, 0.0) for _, c, _ in r.commands[n0:])  # at rest while it waits
+        worker.release()
+        r.run_to(State.APPROACH, 5)
+        assert r.loop.dig.plan.source == "worker:1" and r.loop.dig.soil == THETA
+        assert r.loop.counters["digs_without_new_plan"] == 0 and r.loop.counters["faults"] == 0
+    finally:
+        r.close()
+
+
+def test_after_plan_wait_the_next_dig_starts_on_the_previous_plan():
+    """A worker that never answers: dig 2 starts plan_wait (12 s) after dig 1's DIG ended (its job submitted; EXIT,
+    CARRY and DUMP took 7.5 s of it), on the previous plan, counted."""
+    worker = LateWorker(_result(theta=THETA))
+    r = FaultRig(digs=2)
+    r.loop.worker = worker
+    r.loop.settings = replace(r.loop.settings, plan_wait=12.0)
+    try:
+        assert r.run_until(lambda: worker.out == 1 and r.loop.state == State.IDLE, 3000), r.loop.status()
+        t_end = r.loop._job_t
+        r.run_to(State.APPROACH, round(12.0 / PERIOD))
+        assert r.loop.clock.now() - t_end == pytest.approx(12.0, abs=2 * PERIOD)
+        assert r.loop.dig.plan.source == "template" and r.loop.counters["digs_without_new_plan"] == 1
+    finally:
+        r.close()
+
+
+def test_a_dig_refused_while_an_older_one_is_identified_is_recorded_after_it():
+    """Dig 2 finishes while dig 1's job is still out (the worker refuses dig 2; plan_wait 1 s): dig 2's line waits,
+    then both lines are written in dig order, 1 (identified) then 2 (worker_refused)."""
+    worker, recorder = LateWorker(_result(theta=THETA)), LineRecorder()
+    r = FaultRig(digs=2)
+    r.loop.worker, r.loop.recorder = worker, recorder
+    r.loop.settings = replace(r.loop.settings, plan_wait=1.0)
+    try:
+        assert r.run_until(lambda: r.loop.dig_count == 2 and r.loop.state == State.IDLE, 6000), r.loop.status()
+        assert [job for job, *_ in worker.submitted] == [1, 2] and r.loop.counters["worker_refused"] == 1
+        assert recorder.lines == []  # dig 2's line is held behind dig 1's
+        worker.release()
+        r.step(2)
+        assert recorder.lines == [(1, "identified"), (2, "worker_refused")]
+    finally:
+        r.close()

@@ -105,7 +105,9 @@ class ControlLoop:
         self._t_start = self.clock.now()
         self._rearm_left = self.settings.rearm_cycles
         self._job_dig: int | None = None  # dig whose job is in flight
+        self._job_t = 0.0  # s on the loop's clock: when that dig ended (its job was submitted)
         self._unrecorded: dict = {}  # dig index -> (record, result) waiting for its worker result before the recorder
+        self._held_lines: dict = {}  # dig index -> (record, line) complete, waiting for an older dig's line (dig order)
         self._stop_requested = False  # set by request_stop (signal handler) to end run()
         self._rearm_requested = False  # set by request_rearm (SIGUSR1): the operator re-arms
         self._status_state: State | None = None  # State of the last ControllerStatus sent
@@ -251,7 +253,8 @@ class ControlLoop:
         self._poll_worker()
 
         wanted = self.digs_wanted is None or self.dig_count < self.digs_wanted
-        may_start = wanted and self._rearm_left == 0 and est is not None and est.ready and self.io.inputs_ok
+        may_start = (wanted and self._rearm_left == 0 and est is not None and est.ready and self.io.inputs_ok
+                     and self._plan_waited(now))
         target = self.dig.update(now, est, may_start)
         fault = self.dig.take_fault()
         if fault != Fault.NONE:
@@ -317,6 +320,11 @@ class ControlLoop:
         if result.job_id in self._unrecorded:
             self._record_dig(result.job_id, result)
 
+    def _plan_waited(self, now: float) -> bool:
+        """The next dig may start: no worker job of the previous dig is out, or it has been out ``plan_wait`` (s)
+        since that dig ended (the dig then starts on the previous plan, counted ``digs_without_new_plan``)."""
+        return self._job_dig is None or now - self._job_t >= self.settings.plan_wait
+
     def _hand_off(self, dig: FinishedDig) -> None:
         """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with) and, once its result
         is back (or it is known there will be none), to the recorder."""
@@ -326,7 +334,7 @@ class ControlLoop:
             self._counters["no_worker"] += 1
             why = "no_worker"
         elif self.worker.submit(dig.index, dig.record, self.dig.soil, alpha=self.env.alpha):
-            self._job_dig = dig.index
+            self._job_dig, self._job_t = dig.index, dig.t_end
             return
         else:
             self._counters["worker_refused"] += 1
@@ -343,7 +351,9 @@ class ControlLoop:
         """Hand dig ``index`` (record + result) to the recorder.  Its line says what became of the dig's
         identification (``identification``, one of :data:`IDENTIFICATION`): with a worker result,
         ``identified`` (``theta`` the soil estimate identified from this dig) or ``failed`` (no estimate,
-        ``worker_error`` says why); without one, the given reason and ``theta`` null."""
+        ``worker_error`` says why); without one, the given reason and ``theta`` null.  Lines go to the recorder
+        in dig order: a line whose dig finished after one still waiting for its worker result (the worker refused
+        it, busy with that older dig) is held until the older dig's line is written."""
         record, result = self._unrecorded.pop(index)
         if worker_result is not None:
             identification = "identified" if worker_result.theta is not None else "failed"
@@ -352,8 +362,11 @@ class ControlLoop:
                       "worker_error": worker_result.error}
         else:
             result = {**result, "theta": None}
-        if self.recorder is not None:
-            self.recorder.submit_dig(index, record, {**result, "identification": identification})
+        self._held_lines[index] = (record, {**result, "identification": identification})
+        oldest_waiting = min(self._unrecorded, default=math.inf)
+        for ready in sorted(i for i in self._held_lines if i < oldest_waiting):  # digs.jsonl stays in dig order
+            record, line = self._held_lines.pop(ready)
+            self.recorder.submit_dig(ready, record, line)
 
     # ------------------------------------------------------------------ lifecycle
 

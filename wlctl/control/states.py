@@ -56,7 +56,7 @@ _TOML_KEYS = {
     "approach_standoff_m": "approach_standoff",
     "slope_span_m": "slope_span", "slope_max_rad": "slope_max", "settle_time_s": "settle_time", "move_timeout_s": "move_timeout",
     "exit_lift_m": "exit_lift", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose", "dump_pose": "dump_pose",
-    "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples",
+    "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples", "plan_wait_s": "plan_wait",
 }
 
 
@@ -86,6 +86,8 @@ class LoopSettings:
     dump_pose: tuple[float, float, float] = (-0.9, 1.2, -0.6)  # Φ below the sim's −0.40 rad dump tilt
     dump_hold: float = 0.5  # s at the dump pose
     max_dig_samples: int = 3000  # rows of the preallocated dig record buffer (30 s at 100 Hz)
+    plan_wait: float = 60.0  # s in IDLE waiting for the worker's result of the previous dig (its soil estimate and
+    #                          plan) before the next dig starts without it (the worker's kill_after_s: 60 s)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -108,6 +110,8 @@ class LoopSettings:
             raise ValueError("tracking_limit must be >= approach_tolerance in every axis")
         if not (math.isfinite(self.approach_standoff) and self.approach_standoff >= 0):
             raise ValueError(f"approach_standoff must be finite and >= 0 m, got {self.approach_standoff}")
+        if not (math.isfinite(self.plan_wait) and self.plan_wait >= 0):
+            raise ValueError(f"plan_wait must be finite and >= 0 s, got {self.plan_wait}")
         if not (self.slope_span > 0 and 0 < self.slope_max < math.pi / 2):
             raise ValueError(f"need slope_span > 0 m and 0 < slope_max < pi/2 rad, got {self.slope_span}, {self.slope_max}")
 
