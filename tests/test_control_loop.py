@@ -30,7 +30,9 @@ def rig():
 def test_loop_rearms_the_machine_and_moves_it_under_auto(rig):
     start = rig.plant.truth.pose
     assert rig.node.fault == "startup"
-    rig.step(5)
+    rig.step(1)
+    assert rig.loop.status()["waiting_for"] == "rearm"  # the machine is told Rearm first (docs/control.md)
+    rig.step(4)
     assert [m for _, _, m in rig.commands[:LOOP.rearm_cycles]] == ["Rearm"] * LOOP.rearm_cycles
     assert rig.commands[LOOP.rearm_cycles][2] == "Auto"
     assert rig.node.fault is None and rig.node.counters["rearm"] == 1

@@ -205,6 +205,10 @@ class Listener:
                 with self._lock:
                     self.frames.append(Frame(time.monotonic(), *decoded, msg.timestamp))
 
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2)
@@ -415,7 +419,12 @@ class Scenario:
         moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
                                         t0, timeout)
         if moving is None:
-            raise RuntimeError(f"{what} did not leave IDLE within {timeout:g} s")
+            seen = [f.values["State"] for f in self.listener.since(t0, "ControllerStatus")]
+            doc = ctl.stop() or {}  # a clean stop: its status says what IDLE waited for
+            at_stop = {k: doc.get(k) for k in ("state", "waiting_for", "fault", "last_fault", "digs", "counters", "worker")}
+            raise RuntimeError(f"{what} did not leave IDLE within {timeout:g} s: states {sorted(set(seen))} in "
+                               f"{len(seen)} ControllerStatus frames since, listener alive {self.listener.alive}; "
+                               f"at stop {at_stop}")
         self.t[f"{ctl.name}_moving"] = moving.t
         time.sleep(1.0)
         self.t[f"{ctl.name}_stopped"] = time.monotonic()
@@ -442,7 +451,7 @@ def hil(tmp_path_factory, request):
         keep = os.environ.get("WLCTL_HIL_KEEP")
         if keep and scenario.run_dir.exists():  # after the run: fsyncs to a UML guest's hostfs stall the whole guest
             shutil.copytree(scenario.run_dir, Path(keep) / "run", dirs_exist_ok=True)
-            for path in tmp.glob("*.json"):
+            for path in [*tmp.glob("*.json"), *tmp.glob("*.err")]:  # each process's summary and its log
                 shutil.copy(path, Path(keep))
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries

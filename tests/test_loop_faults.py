@@ -520,9 +520,11 @@ def test_the_next_dig_waits_in_idle_for_the_previous_digs_plan():
         n0 = len(r.commands)
         r.step(round(20.0 / PERIOD))
         assert r.loop.state == State.IDLE and r.loop.dig_count == 1
+        assert r.loop.status()["waiting_for"] == "plan"  # what an operator sees: the machine waits for the plan
         assert all(c == (0.0, 0.0, 0.0) for _, c, _ in r.commands[n0:])  # at rest while it waits
         worker.release()
         r.run_to(State.APPROACH, 5)
+        assert r.loop.status()["waiting_for"] is None
         assert r.loop.dig.plan.source == "worker:1" and r.loop.dig.soil == THETA
         assert r.loop.counters["digs_without_new_plan"] == 0 and r.loop.counters["faults"] == 0
     finally:

@@ -56,6 +56,10 @@ OVERRUN_LOG = 20
 #: (``theta`` identified from this dig), ``failed`` (the worker's job failed: ``worker_error``), ``no_worker``,
 #: ``worker_refused`` (busy with an older dig, or stopped), ``pending_at_stop`` (the process stopped first).
 IDENTIFICATION = ("identified", "failed", "no_worker", "worker_refused", "pending_at_stop")
+#: What keeps the next dig from starting in IDLE (``status()["waiting_for"]``), in the order checked: the digs asked
+#: for are done, the re-arm cycles (Mode Rearm) are still running, the estimate is not ready (an input never measured),
+#: an input missed in the last period, the previous dig's worker result is out (at most ``plan_wait``).
+START_CONDITIONS = ("digs_done", "rearm", "estimate", "inputs", "plan")
 COUNTERS = ("cycles", "faults", "rearms", "estimator_errors", "worker_refused", "worker_failed", "no_worker",
             "rearms_refused")
 
@@ -110,6 +114,7 @@ class ControlLoop:
         self._held_lines: dict = {}  # dig index -> (record, line) complete, waiting for an older dig's line (dig order)
         self._stop_requested = False  # set by request_stop (signal handler) to end run()
         self._rearm_requested = False  # set by request_rearm (SIGUSR1): the operator re-arms
+        self.waiting_for: str | None = None  # in IDLE: the first of START_CONDITIONS not met (None: a dig may start)
         self._status_state: State | None = None  # State of the last ControllerStatus sent
 
     # ------------------------------------------------------------------ public
@@ -157,7 +162,8 @@ class ControlLoop:
     def status(self) -> dict:
         st = self.schedule.stats()
         bus = self.io.bus
-        return {"state": self.state.name, "fault": self.fault.name, "last_fault": self.last_fault.name,
+        return {"state": self.state.name, "waiting_for": self.waiting_for, "fault": self.fault.name,
+                "last_fault": self.last_fault.name,
                 "digs": self.dig_count, "plan": self.dig.plan.source, "counters": self.counters,
                 "decoder": self.decoder.counters, "worker": self.worker.counters if self.worker is not None else None,
                 "bus": bus.status() if hasattr(bus, "status") else None,
@@ -252,10 +258,8 @@ class ControlLoop:
             self._enter_fault(Fault.ESTIMATOR, now)
         self._poll_worker()
 
-        wanted = self.digs_wanted is None or self.dig_count < self.digs_wanted
-        may_start = (wanted and self._rearm_left == 0 and est is not None and est.ready and self.io.inputs_ok
-                     and self._plan_waited(now))
-        target = self.dig.update(now, est, may_start)
+        self._note_waiting(self._start_blocked(est, now) if self.state == State.IDLE else None, now)
+        target = self.dig.update(now, est, self.waiting_for is None)
         fault = self.dig.take_fault()
         if fault != Fault.NONE:
             self._book_fault(fault, now)
@@ -319,6 +323,26 @@ class ControlLoop:
         self._job_dig = None
         if result.job_id in self._unrecorded:
             self._record_dig(result.job_id, result)
+
+    def _start_blocked(self, est, now: float) -> str | None:
+        """The first of :data:`START_CONDITIONS` that keeps the next dig from starting in IDLE, or None (it may)."""
+        if self.digs_wanted is not None and self.dig_count >= self.digs_wanted:
+            return "digs_done"
+        if self._rearm_left > 0:
+            return "rearm"
+        if est is None or not est.ready:
+            return "estimate"
+        if not self.io.inputs_ok:
+            return "inputs"
+        if not self._plan_waited(now):
+            return "plan"
+        return None
+
+    def _note_waiting(self, reason: str | None, now: float) -> None:
+        """Keep what IDLE waits for (``status()["waiting_for"]``), logged when it changes."""
+        if reason != self.waiting_for and reason is not None:
+            log.info("%.3f s: IDLE waits for %s", now - self._t_start, reason)
+        self.waiting_for = reason
 
     def _plan_waited(self, now: float) -> bool:
         """The next dig may start: no worker job of the previous dig is out, or it has been out ``plan_wait`` (s)
