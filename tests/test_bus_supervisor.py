@@ -27,7 +27,7 @@ from wlctl.canbus import (
 )
 from wlctl.config import ConfigError
 
-from test_canbus import cycle_frames  # one cycle of the machine's input frames
+from canframes import cycle_frames
 
 STEP = 1 / 64  # s, fake-clock step (exact)
 FAST = SupervisorSettings(errors_before_down=3, reopen_backoff=1.0, reopen_backoff_factor=2.0, reopen_backoff_max=8.0)

@@ -13,6 +13,7 @@ from crccheck.crc import Crc8SaeJ1850
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from canframes import cycle_frames
 from wlctl.canbus import (
     DRAIN_CAP,
     INPUT_MESSAGES,
@@ -475,15 +476,6 @@ def controller(channel):
     bus = open_bus(BusConfig("virtual", channel), INPUT_MESSAGES)
     yield bus
     bus.shutdown()
-
-
-def cycle_frames(enc):
-    return [
-        enc.encode("HydraulicPressures", {"LiftHeadPressure": 12.5e6, "LiftRodPressure": 1.2e6,
-                                          "TiltHeadPressure": 8.0e6, "TiltRodPressure": 0.4e6}),
-        enc.encode("JointAngles", {"BoomAngle": -0.35, "BucketAngle": 0.8, "BoomRate": 0.05, "BucketRate": -0.2}),
-        enc.encode("MachineMotion", {"TravelSpeed": 0.6, "TravelDistance": 103.25}),
-    ]
 
 
 def test_bus_round_trip(machine, controller):

@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from wlctl.sim.pile import PayloadTracker
 from wlctl.soil import geometry, synthetic
 from wlctl.soil.surface import Pile
-from wlctl.soil.params import G
 
 ALPHA = 0.785
+G = 9.81  # m/s², gravity as the paper takes it (written here, not imported from the code under test)
 FEW = settings(deadline=None, max_examples=40)
 
 

@@ -24,13 +24,14 @@ from wlctl.soil import synthetic
 from wlctl.soil.beta import InadmissibleGeometry
 from wlctl.soil.forces import RHO_MIN, soil_forces
 from wlctl.soil.identify import IdentifyOptions, identify
-from wlctl.soil.params import G, PARAM_NAMES
+from wlctl.soil.params import PARAM_NAMES
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 from fee_fit_to_truth import truth_dig  # noqa: E402
 
 W, B, RHO0 = 1.69, 0.03, 1.0
 SOILS = ("gravel", "sand", "dirt")
+G = 9.81  # m/s², gravity as the paper takes it (written here, not imported from the code under test)
 DIRT = TruthParams(gamma=1700.0, C=1500.0, C_a=700.0, phi=0.49, delta=0.33, k_c=4500.0, k_phi=1.4e6, n=0.75,
                    inertia=1.0, surcharge=0.5)
 SAMPLE = {"d": 0.3, "L_t": 0.35, "rho": 1.0, "alpha": 0.785, "W_load": 2000.0}
