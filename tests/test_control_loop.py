@@ -219,7 +219,7 @@ def test_a_bucket_curled_past_its_chord_in_the_soil_still_gives_a_valid_record()
         loop.dig._start_dig()
         for k, phi in enumerate(np.linspace(0.0, 1.2, 20)):
             est = SimpleNamespace(pose=(0.3 + 0.01 * k, 0.1, float(phi)), tip_rates=(0.1, 0.0, 0.0), F_T=1e4, F_N=5e3)
-            loop.dig._sample(0.01 * k, est)
+            loop.dig._track(0.01 * k, est, record=True)
         rec = loop.dig.sampler.record()
         assert rec.rho.min() == RHO_MIN and rec.rho.max() == pytest.approx(PLANNER.bucket.rho0)
         assert all(v is not None and np.isfinite(v) for v in prediction_error(rec, SOIL, ENV).values())

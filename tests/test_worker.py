@@ -328,6 +328,7 @@ def test_the_job_identifies_plans_and_converts_to_the_requested_path():
     assert out["error"] is None and out["traceback"] is None
     local = identify(RECORD, ENV.w, ENV.b, SOIL, config_for().identify_options())
     assert out["theta"] == local.theta.as_dict() and out["identification"]["nrmse"] == local.as_json()["nrmse"]
+    assert out["theta"]["gamma"] == SOIL.gamma  # not fitted: the weighed density of the prior (WorkerConfig.fixed)
     assert planner.calls == [(local.theta, 0.5, None, 1000.0)]  # planned for the identified soil
     assert converted == [("optimal", "linear")]
     plan = out["plan"]

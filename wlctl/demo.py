@@ -16,7 +16,8 @@ worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
 Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
 before the dig against what it measured, and the payload (kg), excavation energy (J) and J/kg the
 simulator metered for the bucket's fill (the plant dig that started between APPROACH and CARRY with
-the most payload), the worker's identify and plan times (s, wall) and the cost its plan was made with
+the most payload), the payload the controller weighed at the end of CARRY (``payload_weighed_kg``,
+:mod:`wlctl.control.weighing`), the worker's identify and plan times (s, wall) and the cost its plan was made with
 (``plan_cost``: ``cost``, configs/planner.toml ``[cost] kind`` unless given, docs/planner.md "The two costs").
 With ``run_dir`` a :class:`~wlctl.control.recorder.Recorder` records the run (CAN frames, dig CSVs,
 digs.jsonl) and the last soil estimate found there is the starting estimate.
@@ -56,8 +57,8 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
-JSON_DIG_KEYS = ("index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "energy_J", "energy_per_kg", "identify_s",
-                 "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
+JSON_DIG_KEYS = ("index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "payload_weighed_kg", "energy_J",
+                 "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
 #: period in s (virtual time: exactly the period); cycle_compute_p99_s the wall time of loop.cycle(), s
@@ -181,6 +182,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             row = {"index": k, "theta": theta.as_dict() if theta is not None else None,
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
                    **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, **metered(rig, k)},
+                   "payload_weighed_kg": entry.get("payload_weighed_kg"),
                    "identify_s": res.identify_s if res is not None else None,
                    "plan_s": res.plan_s if res is not None else None,
                    "path": _dug_path(rig.loop.results, entry.get("plan")),

@@ -9,7 +9,8 @@ IDLE → APPROACH (to the plan's start, placed on the pile map; the last ``appro
 horizontally) → DIG (the plan streamed through :class:`~wlctl.motion.streamer.TipStreamer` →
 :func:`~wlctl.motion.streamer.joint_rate_command`, one record row per cycle) → EXIT (lift and curl
 out of the pile, rows while still in it) → CARRY (back out: the dig is finished, its
-:class:`FinishedDig` handed out by :meth:`DigController.take_finished`) → DUMP → IDLE; FAULT from
+:class:`FinishedDig` handed out by :meth:`DigController.take_finished`; the bucket is weighed,
+:mod:`wlctl.control.weighing`) → DUMP → IDLE; FAULT from
 anywhere (:meth:`DigController.abort`), left only by :meth:`DigController.rearm`.
 
 A worker result offered with :meth:`DigController.offer` (soil estimate, plan) is taken at the next
@@ -35,6 +36,7 @@ from ..soil.params import G
 from .pilemap import PileMap
 from .plans import TipPlan
 from .states import DigSampler, Fault, LoopSettings, State
+from .weighing import Weighing
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +71,7 @@ class DigController:
     """The dig cycle (module docstring).  ``soil`` the first soil estimate, ``env`` the machine (w, b) and pile
     slope; ``plan`` the first plan; ``pile`` the pile map's surface (default the linear pile); ``digs_before``
     the digs a previous process recorded (the next dig is number ``digs_before + 1``); ``journal`` receives the
-    pile map's events (:mod:`wlctl.control.rundir`); ``policy`` the transition policy."""
+    pile map's events and the weighings (:mod:`wlctl.control.rundir`); ``policy`` the transition policy."""
 
     def __init__(self, model, soil, env, settings: LoopSettings, limits, bucket, plan: TipPlan, *, pile=None,
                  digs_before: int = 0, journal=lambda event: None, policy=own_conditions, clock_now: float = 0.0):
@@ -85,6 +87,8 @@ class DigController:
         self.state_log: list[tuple[float, State]] = [(clock_now, self.state)]
         self.dig_count = self._digs_before = int(digs_before)
         self.m_p = 0.0  # kg, estimated payload (γ·w·swept area along the estimated pose during the dig)
+        self.area = 0.0  # m², swept below the map by the current dig (DIG and EXIT)
+        self.weighing = Weighing(settings.weigh_cycles)
         self.records: list = []  # DigRecord of every finished dig
         self.dig_log: list[dict] = []  # per dig: soil used, plan, pile_x0, predicted-vs-measured nRMSE
         self.pile_x0 = self.map.place(plan)
@@ -125,7 +129,8 @@ class DigController:
         return fault
 
     def abort(self, fault: Fault, now: float) -> None:
-        """Enter FAULT: a dig cut short drops its record, but the soil it moved is cut from the map."""
+        """Enter FAULT: a dig cut short drops its record, but the soil it moved is cut from the map (a fault in CARRY
+        leaves the bucket unweighed)."""
         log.warning("%.3f s: FAULT %s in %s", now, fault.name, self.state.name)
         if self.state in (State.DIG, State.EXIT):
             self._cut_pile(complete=False)
@@ -151,15 +156,17 @@ class DigController:
                 return ZERO3
             if not _within(est.pose, sp.position, self.settings.tracking_limit):
                 return self._motion_fault("dig_off_track", now)  # the machine does not follow the plan
-            self._sample(now, est)
+            self._track(now, est, record=True)
             cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits.position_gain)
             self._advance(sp.done, now, est)
             return cmd
         cmd, finished = self._move(now, est)  # APPROACH, EXIT, CARRY and DUMP are moves
         if self.state != state:  # the move faulted
             return cmd
-        if state == State.EXIT and self.map.in_soil(est.pose[0], est.pose[1]):
-            self._sample(now, est)
+        if state == State.EXIT:
+            self._track(now, est, record=self.map.in_soil(est.pose[0], est.pose[1]))
+        elif state == State.CARRY:
+            self.weighing.add(est.payload_hanging)
         if state == State.DUMP:
             if finished and self._dump_since is None:
                 self._dump_since = now
@@ -198,8 +205,10 @@ class DigController:
             self._start_move(sp.position, sp.velocity, (x, z + s.exit_lift, max(phi, s.exit_tilt)), now, speed=0.4)
         elif target == State.CARRY:
             self._finish_dig(now)
+            self.weighing.start()
             self._start_move(sp.position, sp.velocity, s.carry_pose, now, speed=0.6)
         elif target == State.DUMP:
+            self._weigh()
             self._start_move(sp.position, sp.velocity, s.dump_pose, now, speed=0.6)
             self._dump_since = None
         else:  # IDLE: the bucket is empty
@@ -265,16 +274,19 @@ class DigController:
         self.sampler.reset()
         self.map.start_dig(sp.position[0], sp.position[1])
         self._dig_soil = self.soil
-        self.m_p = 0.0
+        self.m_p = self.area = 0.0
         self.journal({"event": "dig_started", "dig": self.dig_count + 1})
 
-    def _sample(self, now: float, est) -> None:
-        """One dig-record row against the map the dig started on (wlctl.control.pilemap); the payload grows by
-        γ·w·(area the tip swept since the last sample)."""
+    def _track(self, now: float, est, record: bool) -> None:
+        """The tip on the pile map this cycle (wlctl.control.pilemap): the payload grows by γ·w·(area the tip swept
+        since the last cycle); with ``record`` one dig-record row against the map the dig started on."""
         x_b, z_b, phi = est.pose
-        d, l_t, rho, alpha, area = self.map.sample(x_b, z_b, phi)
+        area = self.map.track(x_b, z_b)
+        self.area += area
         self.m_p += self.soil.gamma * self.env.w * area
-        self.sampler.add(now, d, l_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)
+        if record:
+            d, l_t, rho, alpha = self.map.geometry(x_b, z_b, phi)
+            self.sampler.add(now, d, l_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)
 
     def _finish_dig(self, now: float) -> None:
         self.dig_count += 1
@@ -296,9 +308,23 @@ class DigController:
         self.dig_log.append(entry)
         self._finished = FinishedDig(self.dig_count, record, entry, now)
 
+    def _weigh(self) -> None:
+        """CARRY is over: weigh the bucket of the dig just finished (:mod:`wlctl.control.weighing`): its payload and
+        density (``payload_weighed_kg``, ``density_weighed_kg_per_m3``, None if not had) into its ``dig_log`` entry and
+        the journal (``weighed``; its digs.jsonl line went out with the record)."""
+        entry = self.dig_log[-1] if self.dig_log else None
+        if entry is None or entry["index"] != self.dig_count:
+            return
+        weight, rho = self.weighing.finish(self.area, self.env.w)
+        entry.update(payload_weighed_kg=weight, density_weighed_kg_per_m3=rho)
+        if weight is not None:
+            self.journal({"event": "weighed", "dig": self.dig_count, "payload_kg": weight, "area_m2": self.area,
+                          "density_kg_per_m3": rho})
+
     def _cut_pile(self, complete: bool) -> None:
         """Cut the pile map along the current dig's estimated tip path, and journal the cut (a restart rebuilds the
-        map from it: :mod:`wlctl.control.rundir`); ``complete``: the dig finished (False: a fault cut it short)."""
+        map from it: :mod:`wlctl.control.rundir`); ``complete``: the dig finished (False: a fault cut it short
+        before CARRY)."""
         cut = self.map.cut()
         if cut is None:
             return

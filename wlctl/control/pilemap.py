@@ -10,7 +10,9 @@ d = (h(x_b) − z_b)⁺ and L_t marched on the map (the planner's bucket constan
 ρ = ρ₀ − Φ clipped to the FEE's [RHO_MIN, π − RHO_MIN], α the map's local slope at x_b (a secant over
 ``slope_span``, clipped to [0, ``slope_max``]: the FEE needs 0 ≤ α < π/2, and a cut wall is steep).
 The soil the dig has swept so far (m² below the map, times γ·w the payload: the removed-area form of
-eq. 17) is what :meth:`PileMap.sample` returns as the new area of each step.
+eq. 17) is what :meth:`PileMap.track` returns as the new area of each cycle.  The tip is tracked in every
+cycle of DIG and EXIT (the record has rows only where the tip is in the soil), until :meth:`PileMap.cut`
+as CARRY begins.
 
 Placing a plan.  The planner plans on the linear pile with its toe at 0.  :meth:`PileMap.place` gives the
 shift x0 (m) at which a plan's tip path sweeps as much soil on the map as on the planner's pile, moved
@@ -50,15 +52,18 @@ class PileMap:
         self._swept = self.pile.copy()
         self.path_x, self.path_z = [x_b], [z_b]
 
-    def sample(self, x_b: float, z_b: float, tilt: float) -> tuple[float, float, float, float, float]:
+    def geometry(self, x_b: float, z_b: float, tilt: float) -> tuple[float, float, float, float]:
         """One record row's geometry at the tip pose (m, m, rad), against the map the dig started on: (d m,
-        L_t m, ρ rad, α rad clipped to [0, slope_max], m² swept below the map since the previous sample)."""
+        L_t m, ρ rad, α rad clipped to [0, slope_max])."""
         b = self.bucket
         d, l_t, rho, slope = self.pile.record_geometry(x_b, z_b, tilt, b.rho0, b.blade_length, self.slope_span)
+        return d, l_t, rho, min(max(slope, 0.0), self.slope_max)
+
+    def track(self, x_b: float, z_b: float) -> float:
+        """The tip at (x_b, z_b) (m) this cycle: m² swept below the map since the previous cycle."""
         self.path_x.append(x_b)
         self.path_z.append(z_b)
-        area = self._swept.cut(self.path_x[-2:], self.path_z[-2:])
-        return d, l_t, rho, min(max(slope, 0.0), self.slope_max), area
+        return self._swept.cut(self.path_x[-2:], self.path_z[-2:])
 
     def cut(self) -> tuple[list[float], list[float], float] | None:
         """End the dig: cut the map along its estimated tip path.  (path x m, path z m, area removed m²), or None

@@ -14,7 +14,7 @@ Layout
     │   ├── dig-0001.csv     dig record of dig 1 (wlctl.soil.record format, ``#`` comment header)
     │   └── dig-0002.csv
     ├── digs.jsonl           one JSON object per dig, appended
-    └── pile.jsonl           the pile map's journal: dig starts and the cuts (below)
+    └── pile.jsonl           the pile map's journal: dig starts, the cuts, the weighings (below)
 
 The CAN logs (candump ``-L`` text) are written by :mod:`wlctl.control.canlog` and read with
 :class:`can.LogReader` in the order :func:`can_log_files` gives; the dig records, ``digs.jsonl`` and
@@ -50,6 +50,9 @@ line, one JSON object per line):
 ``cut``            ``dig``, ``complete`` (true: the dig finished; false: a fault cut it short, its
                    record was dropped), ``x_m``, ``z_m``: the estimated tip path the map was cut
                    along (pile frame, m), ``timestamp``
+``weighed``        ``dig``, ``payload_kg``: the bucket weighed at the end of CARRY, ``area_m2``: the
+                   area the dig swept below the map, ``density_kg_per_m3``: their bulk density or
+                   null (:mod:`wlctl.control.weighing`), ``timestamp``; a record, not read on a restart
 =================  ==========================================================================
 
 A torn or unreadable line (a crash during the append) is skipped and logged, as in ``digs.jsonl``.
@@ -227,7 +230,7 @@ def read_pile_journal(directory: str | Path) -> list[dict]:
     """The readable events of ``directory/pile.jsonl`` in order (empty if there is none)."""
     path = Path(directory) / PILE_JSONL
     lines = _read_json_lines(path)
-    events = [event for event in lines.entries if event.get("event") in ("dig_started", "cut")]
+    events = [event for event in lines.entries if event.get("event") in ("dig_started", "cut", "weighed")]
     skipped = len(lines.skipped) + len(lines.entries) - len(events)
     if skipped:
         log.warning("%s: skipped %d unreadable line(s)", path, skipped)
@@ -246,7 +249,7 @@ def rebuild_pile(events: list[dict], alpha: float) -> tuple[Pile, int]:
 
 def _unrecorded_dig(events: list[dict], last_recorded: int) -> int | None:
     """The dig the journal shows started (and, if cut, finished) but ``digs.jsonl`` does not hold, or None."""
-    for event in reversed(events):
+    for event in reversed([e for e in events if e["event"] != "weighed"]):
         dig = int(event.get("dig", 0))
         if dig <= last_recorded:
             return None

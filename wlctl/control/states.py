@@ -57,6 +57,7 @@ _TOML_KEYS = {
     "slope_span_m": "slope_span", "slope_max_rad": "slope_max", "settle_time_s": "settle_time", "move_timeout_s": "move_timeout",
     "exit_lift_m": "exit_lift", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose", "dump_pose": "dump_pose",
     "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples", "plan_wait_s": "plan_wait",
+    "weigh_cycles": "weigh_cycles",
 }
 
 
@@ -88,14 +89,15 @@ class LoopSettings:
     max_dig_samples: int = 3000  # rows of the preallocated dig record buffer (30 s at 100 Hz)
     plan_wait: float = 60.0  # s in IDLE waiting for the worker's result of the previous dig (its soil estimate and
     #                          plan) before the next dig starts without it (the worker's kill_after_s: 60 s)
+    weigh_cycles: int = 20  # the bucket is weighed over the last this many cycles of CARRY (wlctl.control.weighing)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
             raise ValueError(f"period must be > 0 s, got {self.period}")
         if not self.status_period >= self.period:
             raise ValueError("status_period must be >= period")
-        if self.input_timeout_cycles < 1 or self.rearm_cycles < 1 or self.max_dig_samples < 10:
-            raise ValueError("input_timeout_cycles, rearm_cycles must be >= 1 and max_dig_samples >= 10")
+        if min(self.input_timeout_cycles, self.rearm_cycles, self.weigh_cycles) < 1 or self.max_dig_samples < 10:
+            raise ValueError("input_timeout_cycles, rearm_cycles, weigh_cycles must be >= 1 and max_dig_samples >= 10")
         if not (0 < self.switch_interval <= self.period):
             raise ValueError(f"switch_interval must lie in (0, period] s, got {self.switch_interval}")
         if self.startup_timeout_cycles < self.input_timeout_cycles:

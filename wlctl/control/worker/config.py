@@ -38,7 +38,7 @@ class WorkerConfig:
     planner: Any = None  # PlannerSettings, or a path to a planner TOML; None = packaged configs/planner.toml
     solver: str | None = None  # None = the settings' solver
     rule: str = "min_n_gamma"
-    fixed: tuple[str, ...] = ()
+    fixed: tuple[str, ...] = ("gamma",)  # γ stays the prior's: the forces do not tell it (docs/control.md, "Weighing")
     starts: int = 1
     seed: int = 0
     refine: bool = True
