@@ -52,9 +52,7 @@ def main() -> None:
     parser.add_argument("--cost", choices=planner_settings.COSTS, help="the NLP's cost (default: configs/planner.toml)")
     parser.add_argument("--soil", default="paper", help="a shipped soil or a soil TOML (default paper)")
     args = parser.parse_args()
-    settings = planner_settings.load()
-    if args.cost:
-        settings = settings.with_(cost=args.cost)
+    settings = planner_settings.load(cost=args.cost)
     soil, env = config.load_soil(args.soil)
     scenario = Scenario(soil, env.w, env.b, env.alpha)
     next_soil = soil.replace(k_c=1.1 * soil.k_c, n=soil.n + 0.02, C=soil.C + 30.0)

@@ -282,9 +282,7 @@ def cmd_plan(args) -> int:
     from .planning.plot import plot_plan
 
     soil, env = _scenario_source(args)
-    settings = planner_settings.load(args.config)
-    if args.cost:
-        settings = settings.with_(cost=args.cost)
+    settings = planner_settings.load(args.config, cost=args.cost)
     planner = Planner(settings, env.w, env.b, args.solver)
     plan = planner.plan(soil, env.alpha, m_min=args.m_min)
     with outputs.atomic(args.json) as out_json, outputs.atomic(args.plot) as out_plot:

@@ -223,8 +223,7 @@ def run(digs: int = 5, soil: "str | SoilSetup" = "sand", seed: int = 1, wait_s: 
     if path != "optimal" and not use_worker:
         raise ValueError(f"path {path!r}: a baseline is made by the worker")
     setup = soil_setup(soil)  # a bad soil or cost fails here, before anything starts
-    planner = planner_settings.load()
-    planner = planner.with_(cost=cost) if cost is not None else planner
+    planner = planner_settings.load(cost=cost)
     t_wall = time.monotonic()
     estimate = last_soil_estimate(run_dir) if run_dir else None  # before the run records its own digs
     bar = Progress(progress, digs * (1 if path == "optimal" else 2))

@@ -87,7 +87,6 @@ class DigController:
         self.state_log: list[tuple[float, State]] = [(clock_now, self.state)]
         self.dig_count = self._digs_before = int(digs_before)
         self.m_p = 0.0  # kg, estimated payload (γ·w·swept area along the estimated pose during the dig)
-        self.area = 0.0  # m², swept below the map by the current dig (DIG and EXIT)
         self.weighing = Weighing(settings.weigh_cycles)
         self.records: list = []  # DigRecord of every finished dig
         self.dig_log: list[dict] = []  # per dig: soil used, plan, pile_x0, predicted-vs-measured nRMSE
@@ -107,6 +106,11 @@ class DigController:
     def pile(self):
         """The pile map's surface (:class:`wlctl.soil.surface.Pile`)."""
         return self.map.pile
+
+    @property
+    def area(self) -> float:
+        """m², swept below the map by the current dig (DIG and EXIT): m_p/(γ·w), γ the soil it is dug with."""
+        return self.m_p / (self._dig_soil.gamma * self.env.w)
 
     @property
     def plan_start(self) -> tuple[float, float, float]:
@@ -274,16 +278,14 @@ class DigController:
         self.sampler.reset()
         self.map.start_dig(sp.position[0], sp.position[1])
         self._dig_soil = self.soil
-        self.m_p = self.area = 0.0
+        self.m_p = 0.0
         self.journal({"event": "dig_started", "dig": self.dig_count + 1})
 
     def _track(self, now: float, est, record: bool) -> None:
         """The tip on the pile map this cycle (wlctl.control.pilemap): the payload grows by γ·w·(area the tip swept
         since the last cycle); with ``record`` one dig-record row against the map the dig started on."""
         x_b, z_b, phi = est.pose
-        area = self.map.track(x_b, z_b)
-        self.area += area
-        self.m_p += self.soil.gamma * self.env.w * area
+        self.m_p += self.soil.gamma * self.env.w * self.map.track(x_b, z_b)
         if record:
             d, l_t, rho, alpha = self.map.geometry(x_b, z_b, phi)
             self.sampler.add(now, d, l_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)

@@ -129,9 +129,10 @@ _TABLES: dict[str, dict[str, config.Key]] = {
 }
 
 
-def load(path: str | Path | None = None) -> PlannerSettings:
-    """Planner settings from a TOML file (default: the packaged ``configs/planner.toml``); the bucket's
-    effective-blade chord (ρ₀, blade length) is the machine's, ``configs/loader.toml`` ``[bucket]``."""
+def load(path: str | Path | None = None, cost: str | None = None) -> PlannerSettings:
+    """Planner settings from a TOML file (default: the packaged ``configs/planner.toml``), with the NLP's ``cost``
+    (one of COSTS) instead of the file's ``[cost] kind`` if given; the bucket's effective-blade chord (ρ₀, blade
+    length) is the machine's, ``configs/loader.toml`` ``[bucket]``."""
     path = Path(path) if path else config.config_dir() / "planner.toml"
     machine = load_loader()
     doc = config.load_toml(path)
@@ -141,7 +142,7 @@ def load(path: str | Path | None = None) -> PlannerSettings:
     xs, us = [bounds[k] for k in _STATE_KEYS], [bounds[k] for k in _INPUT_KEYS]
     bucket, solver, check = t["bucket"], t["solver"], t["check"]
     with config.checked(path):
-        return PlannerSettings(
+        settings = PlannerSettings(
             N=t["horizon"]["N"], dt=t["horizon"]["dt_s"],
             x_lower=tuple(lo for lo, _ in xs), x_upper=tuple(hi for _, hi in xs),
             u_lower=tuple(lo for lo, _ in us), u_upper=tuple(hi for _, hi in us),
@@ -154,3 +155,4 @@ def load(path: str | Path | None = None) -> PlannerSettings:
             check=CheckTolerances(bound=check["bound_tol"], dynamics=check["dynamics_tol"], exit=check["exit_tol_m"],
                                   payload=check["payload_tol_kg"]),
         )
+    return settings if cost is None else settings.with_(cost=cost)
