@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from wlctl.planning.profile import Profile
 from wlctl import config
 from wlctl.planning import comparison as C
 from wlctl.planning import energy, settings, trajectory
@@ -30,7 +31,7 @@ def st():
 @pytest.fixture(scope="module")
 def scenario():
     soil, env = config.load_soil("paper")
-    return trajectory.Scenario(soil, env.w, env.b, env.alpha)
+    return trajectory.Scenario(soil, env.w, env.b, Profile.linear(env.alpha))
 
 
 def _inputs(t_c, s):
@@ -108,7 +109,7 @@ def test_enclosed_area_matches_the_plan(rows, plan_area, scenario):
     assert plan_area > 0.03  # a real dig (here 0.064 m², 198 kg)
     for r in rows[1:]:
         p = r["path"]
-        area = C.enclosed_area(p["x_b"], p["z_b"], scenario.alpha)
+        area = C.enclosed_area(p["x_b"], p["z_b"], scenario.profile)
         assert area == pytest.approx(plan_area, rel=1e-6, abs=0), r["name"]
         # independent check by the shoelace formula (the paths stay below the surface but for
         # slivers of ~1e-9 m² at the start, which lies 8e-5 m above the surface)
@@ -215,21 +216,21 @@ def test_generators_reject_unmatchable_areas(plan, scenario, st):
     span = exit_[0] - start[0]
     one_step = 0.5 * span**2 * math.tan(scenario.alpha)  # the largest staircase: one drive, one lift
     with pytest.raises(ValueError, match="outside the family"):
-        C.stepwise_path(start, exit_, 1.2 * one_step, scenario.alpha, st.t_f)
+        C.stepwise_path(start, exit_, 1.2 * one_step, scenario.profile, st.t_f)
     with pytest.raises(ValueError, match="outside the family"):  # below the e = 0 teeth of MAX_STEPS (1/MAX_STEPS)
-        C.stepwise_path(start, exit_, 0.8 / C.MAX_STEPS * one_step, scenario.alpha, st.t_f)
+        C.stepwise_path(start, exit_, 0.8 / C.MAX_STEPS * one_step, scenario.profile, st.t_f)
 
 
 def test_an_area_below_the_three_step_family_is_matched_with_more_steps(plan, scenario, st):
     start, exit_ = plan["x"][0, 4:6], plan["x"][-1, 4:6]
     one_step = 0.5 * (exit_[0] - start[0]) ** 2 * math.tan(scenario.alpha)
     area = 0.9 / C.STEPS * one_step  # below the 3-step teeth, above the 4-step ones
-    _, xs, zs = C.stepwise_path(start, exit_, area, scenario.alpha, st.t_f)
-    assert C.enclosed_area(xs, zs, scenario.alpha) == pytest.approx(area, rel=C.AREA_RTOL)
+    _, xs, zs = C.stepwise_path(start, exit_, area, scenario.profile, st.t_f)
+    assert C.enclosed_area(xs, zs, scenario.profile) == pytest.approx(area, rel=C.AREA_RTOL)
     lifts = np.flatnonzero((np.abs(np.diff(xs)) <= 1e-12) & (np.diff(zs) > 1e-9))
     assert len(np.flatnonzero(np.diff(lifts) > 1)) + 1 == C.STEPS + 1  # one more lift (runs of vertical segments)
     with pytest.raises(ValueError, match="no area"):
-        C.linear_path(start, exit_, 0.0, scenario.alpha, st.t_f)
+        C.linear_path(start, exit_, 0.0, scenario.profile, st.t_f)
 
 
 def test_compare_skips_a_family_it_cannot_match(plan, scenario, st, monkeypatch):
@@ -255,7 +256,7 @@ def test_compare_json_and_plot(plan, scenario, st, rows, tmp_path):
     out = tmp_path / "comparison.png"
     C.plot_comparison(doc, out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    C.plot_comparison(rows, tmp_path / "rows.png", alpha=scenario.alpha)
+    C.plot_comparison(rows, tmp_path / "rows.png", profile=scenario.profile)
     assert (tmp_path / "rows.png").stat().st_size > 10_000
     with pytest.raises(ValueError):
         C.compare_json({"t": plan["t"].tolist()}, scenario, st)

@@ -14,6 +14,7 @@ import pytest
 from conftest import MACHINE
 from worker_jobs import MISBEHAVING
 
+from wlctl.planning.profile import Profile
 from wlctl import cli, config
 from wlctl import demo
 from wlctl.rig import VirtualRig, soil_setup
@@ -49,10 +50,10 @@ def test_a_linear_job_returns_the_matched_linear_path_of_the_optimal_plan(worker
     np.testing.assert_allclose(linear.x[0, pose], plan_x[0, pose], atol=1e-12)  # same start
     np.testing.assert_allclose(linear.x[-1, position], plan_x[-1, position], atol=1e-12)  # same exit point
     _, px, pz = comparison.plan_path(optimal.t, plan_x, worker.settings)
-    area = comparison.enclosed_area(px, pz, ENV.alpha)
+    area = comparison.enclosed_area(px, pz, Profile.linear(ENV.alpha))
     x_b, z_b = linear.x[:, PlanState.X_B], linear.x[:, PlanState.Z_B]
-    assert comparison.enclosed_area(x_b, z_b, ENV.alpha) == pytest.approx(area, rel=1e-6)
-    scenario = Scenario(optimal.theta, ENV.w, ENV.b, ENV.alpha)
+    assert comparison.enclosed_area(x_b, z_b, Profile.linear(ENV.alpha)) == pytest.approx(area, rel=1e-6)
+    scenario = Scenario(optimal.theta, ENV.w, ENV.b, Profile.linear(ENV.alpha))
     made = next(c for c in comparison.comparison_paths(optimal.t, plan_x, scenario, worker.settings)
                 if c["name"] == "linear")
     np.testing.assert_allclose(linear.x[:, position], np.column_stack([made["x_b"], made["z_b"]]), atol=1e-12)

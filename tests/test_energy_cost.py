@@ -99,7 +99,7 @@ def admitted(soil: str, solver: str, path: str):
     for i, value in zip(np.flatnonzero(nlp.pack(marker, np.zeros((wide.N, NU)))), plan.x[-1, position]):
         nlp.lbx[i] = nlp.ubx[i] = float(value)
     result = nlp.solve(nlp.pack(states[::PER_INTERVAL], u[::PER_INTERVAL][:-1]),
-                       nlp.parameters(plan.scenario.theta, wide.x0, plan.scenario.alpha, wide.m_min))
+                       nlp.parameters(plan.scenario.theta, wide.x0, plan.scenario.profile, wide.m_min))
     x, inputs = nlp.unpack(result["z"])
     assert result["success"] and violations(x, inputs, plan.scenario, wide) == [], result["status"]
     np.testing.assert_allclose(x[-1, position], plan.x[-1, position], atol=1e-9)

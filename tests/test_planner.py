@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from wlctl.planning.profile import Profile
 from wlctl import cli, config
 from wlctl.soil import beta, geometry
 from wlctl.planning import settings as planner_settings
 from wlctl.planning import dynamics
-from wlctl.planning.dynamics import delta_limit
 from wlctl.planning.planner import Planner
 from wlctl.planning.template import fallback
 from wlctl.planning.trajectory import Scenario, violations
@@ -108,22 +108,25 @@ def test_infeasible_request_returns_a_clear_failure_and_a_feasible_fallback(plan
     assert plan.violations == (f"payload {plan.x[-1, PlanState.M_P]:.1f} kg < m_min 5000 kg",)
 
 
-def test_a_soil_just_outside_the_failure_angle_model_is_planned_for_the_largest_delta_inside(planner):
+def test_where_the_s_margin_binds_the_fee_is_taken_at_the_raised_slope_and_the_soil_is_kept(planner):
     bucket, tilt_min = SETTINGS.bucket, SETTINGS.x_lower[PlanState.TILT]
-    top = delta_limit(0.785, ENV.alpha, bucket, tilt_min)
-    plan = planner.plan(SOIL.replace(delta=top + 0.05, phi=0.785), ENV.alpha)
-    assert plan.success and plan.status.startswith("optimal (for delta = ") and "failure-angle" in plan.status
-    assert plan.scenario.theta.delta == top
     rake_max = geometry.rake_angle(tilt_min, bucket.rho0)
-    assert beta.s_margin_inactive(ENV.alpha, rake_max, top, 0.785)  # the planned soil is inside the model
-    assert not beta.s_margin_inactive(ENV.alpha, rake_max, top + 1e-8, 0.785)  # and on its edge
+    delta = math.pi / 2 + ENV.alpha - beta.SIN_MARGIN - rake_max - 0.785 + 0.05  # binds at the largest rakes
+    soil = SOIL.replace(delta=delta, phi=0.785)
+    plan = planner.plan(soil, ENV.alpha)
+    assert plan.success and plan.status == "optimal" and plan.scenario.theta == soil
     assert_feasible(plan)
+    rho = geometry.rake_angle(plan.x[:, PlanState.TILT], bucket.rho0)
+    # by hand: the S-margin binds where pi/2 - alpha > pi - eps - (rho + delta + phi); there alpha is raised to the edge
+    edge = rho + delta + 0.785 + beta.SIN_MARGIN - math.pi / 2
+    expected = np.maximum(ENV.alpha, edge)
+    used = dynamics.failure_slope(np.full_like(rho, ENV.alpha), rho, soil)
+    assert np.any(edge > ENV.alpha) and np.allclose(used, expected, rtol=0, atol=1e-12)
+    assert np.all(beta.s_margin_inactive(used, rho, delta, 0.785) | np.isclose(used, edge, atol=1e-12))
 
 
-def test_a_soil_outside_the_failure_angle_model_at_any_delta_is_refused(planner):
-    alpha = 0.0  # a flat pile: the model's limit on phi is then 0.52 rad, a physical soil (wlctl.soil.ranges)
-    phi = delta_limit(0.0, alpha, SETTINGS.bucket, SETTINGS.x_lower[PlanState.TILT]) + 0.01  # too large even at delta = 0
-    plan = planner.plan(SOIL.replace(delta=0.3, phi=phi), alpha)
+def test_a_soil_outside_the_failure_angle_model_on_any_slope_is_refused(planner):
+    plan = planner.plan(SOIL.replace(delta=1.0, phi=1.0), ENV.alpha)  # rho0 + delta + phi + eps - pi/2 = 1.48 > 1.2 rad
     assert not plan.success and "failure-angle model" in plan.status and plan.fallback
 
 
@@ -174,7 +177,7 @@ def test_the_planners_blade_is_the_machines(monkeypatch):
 @pytest.mark.parametrize("name", ["paper", "sand", "gravel", "dirt"])
 def test_fallback_template_is_feasible(name):
     soil, env = config.load_soil(name)
-    x, u, found = fallback(Scenario(soil, env.w, env.b, env.alpha), SETTINGS)
+    x, u, found = fallback(Scenario(soil, env.w, env.b, Profile.linear(env.alpha)), SETTINGS)
     assert found == []
     assert x[-1, PlanState.M_P] >= SETTINGS.m_min
 
@@ -246,7 +249,7 @@ def test_excavation_power_out_of_the_soil_is_lifting_the_bucket_weight():
     for tilt, v_b, omega in ((0.4, 0.5, 0.3), (0.0, 0.2, -0.6), (0.65, 0.8, 0.9)):
         state = [0.0, v_b, omega, tilt, 0.0, 0.8]  # x_b = 0: the pile is at z = 0 there, the tip 0.8 m above it
         z_dot = v_b * np.sin(tilt) + b.r * omega * np.sin(tilt + b.Theta)
-        p_r = float(dynamics.power(state, SOIL, ENV.alpha, ENV.w, ENV.b, b))
+        p_r = float(dynamics.power(state, SOIL, Profile.linear(ENV.alpha), ENV.w, ENV.b, b))
         # the smoothed depth there is ε²/(4·0.8 m) ≈ 3e-7 m: its soil forces add milliwatts
         assert p_r == pytest.approx(b.F_B * z_dot, rel=0, abs=0.05), (tilt, v_b, omega)
 
@@ -256,9 +259,9 @@ def test_excavation_power_level_in_the_soil_is_the_tangential_force_times_the_sp
     bucket weight, vertical, does no work on a horizontal motion)."""
     b = SETTINGS.bucket
     state = [20.0, 0.4, 0.0, 0.0, 0.5, 0.2]
-    f_t, _ = dynamics.tip_forces(state, SOIL, ENV.alpha, ENV.w, ENV.b, b)
+    f_t, _ = dynamics.tip_forces(state, SOIL, Profile.linear(ENV.alpha), ENV.w, ENV.b, b)
     assert float(f_t) > 100.0
-    assert float(dynamics.power(state, SOIL, ENV.alpha, ENV.w, ENV.b, b)) == pytest.approx(float(f_t) * 0.4, rel=1e-12)
+    assert float(dynamics.power(state, SOIL, Profile.linear(ENV.alpha), ENV.w, ENV.b, b)) == pytest.approx(float(f_t) * 0.4, rel=1e-12)
 
 
 def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
@@ -268,12 +271,12 @@ def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
     from wlctl.planning.nlp import ShootingNLP
 
     nlp = ShootingNLP(SETTINGS, ENV.w, ENV.b, "ipopt")
-    scenario = Scenario(SOIL, ENV.w, ENV.b, ENV.alpha)
+    scenario = Scenario(SOIL, ENV.w, ENV.b, Profile.linear(ENV.alpha))
     x, _, _ = fallback(scenario, SETTINGS)
     n, dt = SETTINGS.N, SETTINGS.dt
     rng = np.random.default_rng(3)
     u1, u2 = rng.uniform(-1, 1, (n, 2)), rng.uniform(-1, 1, (n, 2))
-    p = nlp.parameters(SOIL, SETTINGS.x0, ENV.alpha, SETTINGS.m_min)
+    p = nlp.parameters(SOIL, SETTINGS.x0, Profile.linear(ENV.alpha), SETTINGS.m_min)
 
     def cost(u):
         return float(nlp.cost(nlp.pack(x, u), p))
@@ -284,7 +287,7 @@ def test_the_cost_is_the_power_sum_plus_lambda_times_the_input_rate_sum():
     lam = SETTINGS.lam
     assert lam * abs(rate_sum(u1) - rate_sum(u2)) > 1e-3  # the rate term is not lost in the power sum's rounding
     assert cost(u1) - cost(u2) == pytest.approx(lam * (rate_sum(u1) - rate_sum(u2)), rel=1e-9)
-    power_sum = sum((float(dynamics.power(list(x[i]), SOIL, ENV.alpha, ENV.w, ENV.b, SETTINGS.bucket))
+    power_sum = sum((float(dynamics.power(list(x[i]), SOIL, Profile.linear(ENV.alpha), ENV.w, ENV.b, SETTINGS.bucket))
                      / SETTINGS.P_ref) ** 2 for i in range(1, n + 1))
     assert cost(u1) == pytest.approx(power_sum + lam * rate_sum(u1), rel=1e-9)
 
@@ -297,13 +300,13 @@ def test_the_energy_cost_is_the_trapezoid_energy_over_E_ref_plus_lambda_times_th
 
     settings = SETTINGS.with_(cost="energy")
     nlp = ShootingNLP(settings, ENV.w, ENV.b, "ipopt")
-    scenario = Scenario(SOIL, ENV.w, ENV.b, ENV.alpha)
+    scenario = Scenario(SOIL, ENV.w, ENV.b, Profile.linear(ENV.alpha))
     x, _, _ = fallback(scenario, settings)
     n, dt = settings.N, settings.dt
     x[-5:, PlanState.V_B] = -0.3  # the tip backing down out of the pile at the end: negative power, counted as it is
     u = np.random.default_rng(4).uniform(-1, 1, (n, 2))
-    p = nlp.parameters(SOIL, settings.x0, ENV.alpha, settings.m_min)
-    p_r = [float(dynamics.power(list(x[i]), SOIL, ENV.alpha, ENV.w, ENV.b, settings.bucket)) for i in range(n + 1)]
+    p = nlp.parameters(SOIL, settings.x0, Profile.linear(ENV.alpha), settings.m_min)
+    p_r = [float(dynamics.power(list(x[i]), SOIL, Profile.linear(ENV.alpha), ENV.w, ENV.b, settings.bucket)) for i in range(n + 1)]
     e = sum(0.5 * dt * (p_r[k] + p_r[k + 1]) for k in range(n))  # J
     assert min(p_r) < -100.0 and e > 0  # signed: a positive part (clipping) would change the cost by > 10 J
     rate_sum = sum(((u[k, 0] - u[k - 1, 0]) / dt) ** 2 + ((u[k, 1] - u[k - 1, 1]) / dt) ** 2 for k in range(1, n))

@@ -24,6 +24,7 @@ from wlctl import config
 from wlctl.planning import settings as planner_settings
 from wlctl.planning.nlp import ShootingNLP
 from wlctl.planning.planner import FATROP_WARM, IPOPT_WARM, Planner
+from wlctl.planning.profile import Profile
 from wlctl.planning.trajectory import Scenario, simulate
 from wlctl.planning.variables import NU
 
@@ -54,7 +55,7 @@ def main() -> None:
     args = parser.parse_args()
     settings = planner_settings.load(cost=args.cost)
     soil, env = config.load_soil(args.soil)
-    scenario = Scenario(soil, env.w, env.b, env.alpha)
+    scenario = Scenario(soil, env.w, env.b, Profile.linear(env.alpha))
     next_soil = soil.replace(k_c=1.1 * soil.k_c, n=soil.n + 0.02, C=soil.C + 30.0)
     u0 = np.zeros((settings.N, NU))
     x_guess = simulate(settings.x0, u0, scenario, settings)
@@ -68,8 +69,8 @@ def main() -> None:
         nlp = ShootingNLP(settings, env.w, env.b, solver, options)
         build = time.perf_counter() - t0
         z0 = nlp.pack(x_guess, u0)
-        p_cold = nlp.parameters(scenario.theta, settings.x0, env.alpha, settings.m_min)
-        p_warm = nlp.parameters(next_soil, settings.x0, env.alpha, settings.m_min)
+        p_cold = nlp.parameters(scenario.theta, settings.x0, scenario.profile, settings.m_min)
+        p_warm = nlp.parameters(next_soil, settings.x0, scenario.profile, settings.m_min)
         cold_t, cold = median_time(lambda: nlp.solve(z0, p_cold), args.repeats)
         warm_t, warm = median_time(lambda: nlp.solve(cold["z"], p_warm, cold["lam_x"], cold["lam_g"]), args.repeats)
         ok = "yes" if cold["success"] and warm["success"] else "no"

@@ -303,6 +303,7 @@ PLAN_DOCUMENT = "a plan (wlctl plan --json)"
 def _load_plan(path: str):
     """A plan document (``t``, ``x`` and the ``settings`` it was made with, its cost one of COSTS if recorded) and the
     Scenario recorded in it."""
+    from .planning.profile import Profile
     from .planning.settings import STATE_NAMES
     from .planning.trajectory import Scenario
 
@@ -318,24 +319,33 @@ def _load_plan(path: str):
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x)) and np.all(np.diff(t) > 0)):
         raise UsageError(f"{path}: t and x must be finite and t increasing")
     soil = _soil_of(_field(doc, "settings.soil", path, PLAN_DOCUMENT), path, "settings.soil", PLAN_DOCUMENT)
-    w, b, alpha = (ranges.check(k, _field(doc, f"settings.{k}", path, PLAN_DOCUMENT), f"{path}: settings.{k}")
-                   for k in ("w", "b", "alpha"))
+    w, b = (ranges.check(k, _field(doc, f"settings.{k}", path, PLAN_DOCUMENT), f"{path}: settings.{k}")
+            for k in ("w", "b"))
+    alpha, mapped = _field(doc, "settings.alpha", path, PLAN_DOCUMENT), doc["settings"].get("profile")
+    if alpha is None and mapped is not None:  # a plan on the pile map's profile
+        try:
+            profile = Profile(np.asarray(mapped["heights_m"], dtype=float))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UsageError(f"{path}: settings.profile: {exc}; not {PLAN_DOCUMENT}") from None
+    else:
+        profile = Profile.linear(ranges.check("alpha", alpha, f"{path}: settings.alpha"))
     cost = doc["settings"].get("cost")  # None: a plan from before the cost was recorded
     if cost is not None and cost not in COSTS:
         raise UsageError(f"{path}: settings.cost must be one of {', '.join(COSTS)}, got {cost!r}")
-    return doc, Scenario(soil, w, b, alpha)
+    return doc, Scenario(soil, w, b, profile)
 
 
 def cmd_compare(args) -> int:
     from .planning import comparison
     from .planning import settings as planner_settings
+    from .planning.profile import Profile
     from .planning.trajectory import Scenario
 
     plan_doc, recorded = _load_plan(args.plan)
     settings = planner_settings.load(args.config)
     if args.soil:
         soil, env = _soil_and_env(args.soil)
-        scenario = Scenario(soil, env.w, env.b, env.alpha)
+        scenario = Scenario(soil, env.w, env.b, Profile.linear(env.alpha))
     else:
         scenario = recorded
     doc = comparison.compare_json(plan_doc, scenario, settings)

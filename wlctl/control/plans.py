@@ -66,9 +66,10 @@ class TipPlan:
 def template_plan(soil, env, settings=None) -> TipPlan:
     """The planner's feasible fallback template for ``soil`` on the pile of ``env`` (no NLP; ~0.3 s, start-up only)."""
     from ..planning import template
+    from ..planning.profile import Profile
     from ..planning.trajectory import Scenario
 
     settings = settings or planner_settings_mod.load()
-    x, _, _ = template.fallback(Scenario(soil, env.w, env.b, env.alpha), settings)
+    x, _, _ = template.fallback(Scenario(soil, env.w, env.b, Profile.linear(env.alpha)), settings)
     t = settings.dt * np.arange(len(x))
     return TipPlan.from_states(t, x, settings.bucket, "template")

@@ -6,11 +6,12 @@ Definitions (SI units; frames and signs of docs/model.md)
 ------------------------------------------------------------
 * A *path* is the bucket-tip trajectory sampled in time: arrays ``t`` (s), ``x_b`` (m), ``z_b`` (m).
 * Start S = (x_b, z_b) of ``settings.x0``; exit E = the plan's final (x_b, z_b), on the pile
-  surface z = p(x) = x·tanα (:func:`wlctl.soil.geometry.pile_height`).
+  surface z = p(x) of the plan's profile (:class:`~wlctl.planning.profile.Profile`: the linear pile
+  x·tanα, or the pile map's surface, piecewise linear between the nodes of its grid).
 * Enclosed area A = ∫ (p(x) − z)⁺ dx (m²) between the path and the surface, taken along the path
   (a line integral, so a tip moving backwards, ẋ < 0, subtracts area just as it sheds payload,
   ṁ_p ∝ ẋ_b).  :func:`enclosed_area` evaluates it *exactly* for the polyline through the samples
-  (segments are split where they cross x = 0 and the surface, so (·)⁺ is integrated exactly).
+  (segments are split where they cross a profile node and the surface, so (·)⁺ is integrated exactly).
   The designed payload is γ·w·A (kg).  The plan's A is that of :func:`plan_path`, the cubic
   Hermite curve through its samples with its exact tip velocities (dynamics.tip_velocity),
   10 sub-samples per interval: γ·w·A then matches the plan's m_p(t_f) to 4e-5 relative for the
@@ -72,7 +73,9 @@ Choices
     a single lift), d_S the start depth.  A plan whose A is below that range is matched with more
     steps (shorter drives; up to ``MAX_STEPS``); one outside the range of every step count cannot be
     matched (ValueError; :func:`compare` then lists the family under ``skipped``).
-    Needs α > 0 (on flat ground a horizontal drive does not deepen the cut).
+    On a profile, the drives end where the depth reaches D and each lift goes to the depth D
+    less the rise of the surface over the next drive (on the linear pile: the formulas above).
+    Needs a surface that rises from S to E (on flat ground a horizontal drive does not deepen the cut).
 
 Rows (:func:`compare`): ``name``, ``kind`` (plan, bezier, linear, stepwise), ``energy_J``,
 ``payload_kg``, ``energy_per_kg`` (J/kg), ``area_m2``, ``max_depth_m`` (largest (p − z)⁺ over the
@@ -108,6 +111,7 @@ from ..soil import geometry
 from ..soil.forces import RHO_MIN
 from . import dynamics
 from .energy import energy
+from .profile import GRID, Profile
 from .settings import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS, PlannerSettings
 from .trajectory import Scenario
 from .variables import NX, PlanState, vector
@@ -197,7 +201,7 @@ def path_states(t, x_path, z_path, scenario: Scenario, settings: PlannerSettings
             phi = phi + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         tilt[k + 1] = phi
     v_b, omega = _invert(tilt, x_dot, z_dot, bucket)
-    depth = dynamics.smooth_depth(x, z, scenario.alpha, bucket.depth_eps)
+    depth = dynamics.smooth_depth(x, z, scenario.profile, bucket.depth_eps)
     rate = geometry.swept_mass_rate(x_dot, depth, scenario.theta.gamma, scenario.w)
     swept = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
     m_p = float(settings.x0[PlanState.M_P]) + swept
@@ -209,23 +213,30 @@ def path_states(t, x_path, z_path, scenario: Scenario, settings: PlannerSettings
 # geometry of paths
 
 
-def enclosed_area(x_path, z_path, alpha) -> float:
+def _split_at_nodes(x, z):
+    """The polyline (x, z) with a vertex added wherever a segment crosses a node of the profile grid (a kink of p)."""
+    lo, hi = np.minimum(x[:-1], x[1:]), np.maximum(x[:-1], x[1:])
+    first, last = np.searchsorted(GRID, lo, side="right"), np.searchsorted(GRID, hi, side="left")
+    xs, zs, start = [], [], 0
+    for k in np.flatnonzero(last > first):  # nodes strictly inside segment k
+        nodes = GRID[first[k]:last[k]] if x[k + 1] > x[k] else GRID[first[k]:last[k]][::-1]
+        xs += [x[start:k + 1], nodes]
+        zs += [z[start:k + 1], z[k] + (nodes - x[k]) / (x[k + 1] - x[k]) * (z[k + 1] - z[k])]
+        start = k + 1
+    return np.concatenate([*xs, x[start:]]), np.concatenate([*zs, z[start:]])
+
+
+def enclosed_area(x_path, z_path, profile: Profile) -> float:
     """A = ∫ (p(x) − z)⁺ dx in m² along the polyline through the samples, exact for that polyline."""
-    x, z = np.asarray(x_path, dtype=float), np.asarray(z_path, dtype=float)
-    # split segments that cross x = 0 (the kink of p), then those that cross the surface
-    cross = np.flatnonzero(x[:-1] * x[1:] < 0)
-    if len(cross):
-        s = x[cross] / (x[cross] - x[cross + 1])
-        x = np.insert(x, cross + 1, 0.0)
-        z = np.insert(z, cross + 1, z[cross] + s * (z[cross + 1] - z[cross]))
-    h = geometry.pile_height(x, alpha) - z
+    x, z = _split_at_nodes(np.asarray(x_path, dtype=float), np.asarray(z_path, dtype=float))
+    h = profile.height(x) - z
     cross = np.flatnonzero(h[:-1] * h[1:] < 0)
     if len(cross):
         s = h[cross] / (h[cross] - h[cross + 1])
         xc = x[cross] + s * (x[cross + 1] - x[cross])
         zc = z[cross] + s * (z[cross + 1] - z[cross])
         x, z = np.insert(x, cross + 1, xc), np.insert(z, cross + 1, zc)
-    d = geometry.depth(x, z, alpha)
+    d = np.maximum(profile.height(x) - z, 0.0)
     return float(np.sum(0.5 * (d[1:] + d[:-1]) * np.diff(x)))
 
 
@@ -257,14 +268,14 @@ def _bezier_resample(p, samples):
     return xs, zs
 
 
-def _match(build, area, alpha, lo, hi, name):
+def _match(build, area, profile, lo, hi, name):
     """Shape parameter in [lo, hi] whose sampled path (``build``) encloses ``area``; (param, x, z)."""
     if not (np.isfinite(area) and area > 0):
         raise ValueError(f"{name}: the plan encloses no area (A = {area:.3g} m^2); nothing to match")
 
     def gap(p):
         xs, zs = build(p)
-        return enclosed_area(xs, zs, alpha) - area, xs, zs
+        return enclosed_area(xs, zs, profile) - area, xs, zs
 
     g_lo, g_hi = gap(lo)[0], gap(hi)[0]
     if not g_lo <= 0 <= g_hi:
@@ -294,7 +305,7 @@ def _check_ends(start, exit_, t_f, samples):
 # comparison families
 
 
-def bezier_paths(start, exit_, area, alpha, t_f, samples: int = SAMPLES, variants=None) -> dict:
+def bezier_paths(start, exit_, area, profile: Profile, t_f, samples: int = SAMPLES, variants=None) -> dict:
     """{name: (t, x_b, z_b)} of the cubic Bézier variants (:data:`BEZIER_VARIANTS`) matched to ``area``."""
     s, e = _check_ends(start, exit_, t_f, samples)
     span = e[0] - s[0]
@@ -305,19 +316,19 @@ def bezier_paths(start, exit_, area, alpha, t_f, samples: int = SAMPLES, variant
             p = np.array([s, s + lam * span * np.array([a1, -b1]), e + lam * span * np.array([-a2, -b2]), e])
             return _bezier_resample(p, samples)
 
-        _, xs, zs = _match(build, area, alpha, 0.0, _upper(build, area, alpha), name)
+        _, xs, zs = _match(build, area, profile, 0.0, _upper(build, area, profile), name)
         out[name] = (np.linspace(0.0, t_f, samples), xs, zs)
     return out
 
 
-def _upper(build, area, alpha, hi=1.0, limit=64.0):
+def _upper(build, area, profile, hi=1.0, limit=64.0):
     """A bracket end above which ``build`` encloses at least ``area`` (doubling up to ``limit``)."""
-    while hi < limit and enclosed_area(*build(hi), alpha) < area:
+    while hi < limit and enclosed_area(*build(hi), profile) < area:
         hi *= 2.0
     return hi
 
 
-def linear_path(start, exit_, area, alpha, t_f, samples: int = SAMPLES, x_deep=None):
+def linear_path(start, exit_, area, profile: Profile, t_f, samples: int = SAMPLES, x_deep=None):
     """(t, x_b, z_b) of the two-segment path S → D → E, the depth of D matched to ``area``.
 
     D lies at ``x_deep`` (default: mid-span), clipped to the middle 90 % of [x_S, x_E].
@@ -325,55 +336,63 @@ def linear_path(start, exit_, area, alpha, t_f, samples: int = SAMPLES, x_deep=N
     s, e = _check_ends(start, exit_, t_f, samples)
     span = e[0] - s[0]
     x_d = 0.5 * (s[0] + e[0]) if x_deep is None else float(np.clip(x_deep, s[0] + 0.05 * span, e[0] - 0.05 * span))
-    p_d = float(geometry.pile_height(x_d, alpha))
+    p_d = float(profile.height(x_d))
 
     def build(depth):
         return _arc_resample(np.array([s[0], x_d, e[0]]), np.array([s[1], p_d - depth, e[1]]), samples)
 
-    _, xs, zs = _match(build, area, alpha, 0.0, _upper(build, area, alpha, hi=max(p_d, 1e-3)), "linear")
+    _, xs, zs = _match(build, area, profile, 0.0, _upper(build, area, profile, hi=max(p_d - s[1], 1e-3)), "linear")
     return np.linspace(0.0, t_f, samples), xs, zs
 
 
-def stepwise_vertices(start, exit_, trigger_depth, alpha, steps: int = STEPS):
+def _reaches(profile: Profile, x_from: float, z: float, depth: float) -> float:
+    """The first x ≥ ``x_from`` (m) where a horizontal drive at height ``z`` is ``depth`` (m) below the surface
+    (exact on the piecewise-linear profile); ValueError if it never is on the grid."""
+    xs = np.concatenate([[x_from], GRID[GRID > x_from]])
+    gap = profile.height(xs) - z - depth
+    above = np.flatnonzero(gap >= 0)
+    if above.size == 0:
+        raise ValueError(f"stepwise: the surface never lies {depth:.3g} m above z = {z:.3g} m beyond x = {x_from:.3g} m")
+    k = int(above[0])
+    return float(xs[0] if k == 0 else xs[k - 1] + gap[k - 1] / (gap[k - 1] - gap[k]) * (xs[k] - xs[k - 1]))
+
+
+def stepwise_vertices(start, exit_, trigger_depth, profile: Profile, steps: int = STEPS):
     """Corners (x, z) of the staircase with ``steps`` drives that lift at ``trigger_depth`` (module docstring)."""
     s, e = np.asarray(start, dtype=float), np.asarray(exit_, dtype=float)
-    tan_a = math.tan(alpha)
-    d_s = float(geometry.pile_height(s[0], alpha)) - s[1]
-    first = (trigger_depth - d_s) / tan_a
+    first = _reaches(profile, s[0], s[1], trigger_depth) - s[0]
     other = (e[0] - s[0] - first) / (steps - 1)
     ends = s[0] + first + other * np.arange(steps)  # x at the end of each drive
     ends[-1] = e[0]
-    lift_to = trigger_depth - other * tan_a  # depth e after the intermediate lifts
     xs, zs = [s[0]], [s[1]]
     z = s[1]
     for i, x_end in enumerate(ends):
         xs.append(x_end)
         zs.append(z)
-        z = e[1] if i == steps - 1 else float(geometry.pile_height(x_end, alpha)) - lift_to
+        z = e[1] if i == steps - 1 else float(profile.height(ends[i + 1])) - trigger_depth
         xs.append(x_end)
         zs.append(z)
     return np.array(xs), np.array(zs)
 
 
-def stepwise_path(start, exit_, area, alpha, t_f, samples: int = SAMPLES, steps: int = STEPS,
+def stepwise_path(start, exit_, area, profile: Profile, t_f, samples: int = SAMPLES, steps: int = STEPS,
                   max_steps: int = MAX_STEPS):
     """(t, x_b, z_b) of the operator staircase (horizontal drive, vertical lift, ``steps`` times) matched to ``area``;
     an area below the ``steps`` family's range is matched with more, shorter drives (up to ``max_steps``)."""
     s, e = _check_ends(start, exit_, t_f, samples)
-    if not alpha > 0:
-        raise ValueError("stepwise: needs a sloped pile (alpha > 0)")
+    if not profile.height(e[0]) > profile.height(s[0]):
+        raise ValueError("stepwise: needs a surface that rises from the start to the exit")
     if not 2 <= steps <= max_steps:
         raise ValueError("stepwise: needs 2 <= steps <= max_steps")
-    d_s = float(geometry.pile_height(s[0], alpha)) - s[1]
-    full = (e[0] - s[0]) * math.tan(alpha) + d_s  # one drive to x_E, then one lift
+    full = float(profile.height(e[0])) - s[1]  # one drive to x_E, then one lift
 
     def build(depth, n):
-        return _arc_resample(*stepwise_vertices(s, e, depth, alpha, n), samples)
+        return _arc_resample(*stepwise_vertices(s, e, depth, profile, n), samples)
 
     n = steps
-    while n < max_steps and enclosed_area(*build(full / n, n), alpha) > area:
+    while n < max_steps and enclosed_area(*build(full / n, n), profile) > area:
         n += 1
-    _, xs, zs = _match(lambda depth: build(depth, n), area, alpha, full / n, full, "stepwise")
+    _, xs, zs = _match(lambda depth: build(depth, n), area, profile, full / n, full, "stepwise")
     return np.linspace(0.0, t_f, samples), xs, zs
 
 
@@ -422,17 +441,17 @@ def comparison_paths(t, states, scenario: Scenario, settings: PlannerSettings, s
     is left out and {"name", "reason"} appended to ``skipped``.
     """
     t, x = _check_plan(t, states, settings)
-    alpha, t_f = scenario.alpha, float(t[-1] - t[0])
+    profile, t_f = scenario.profile, float(t[-1] - t[0])
     _, px, pz = plan_path(t, x, settings)
-    area = enclosed_area(px, pz, alpha)
+    area = enclosed_area(px, pz, profile)
     position = [PlanState.X_B, PlanState.Z_B]
     start, exit_ = x[0, position], x[-1, position]
-    x_deep = float(px[np.argmax(geometry.depth(px, pz, alpha))])
-    families = [(name, "bezier", lambda name=name: bezier_paths(start, exit_, area, alpha, t_f, samples,
+    x_deep = float(px[np.argmax(profile.height(px) - pz)])
+    families = [(name, "bezier", lambda name=name: bezier_paths(start, exit_, area, profile, t_f, samples,
                                                                  {name: BEZIER_VARIANTS[name]})[name])
                 for name in BEZIER_VARIANTS]
-    families += [("linear", "linear", lambda: linear_path(start, exit_, area, alpha, t_f, samples, x_deep)),
-                 ("stepwise", "stepwise", lambda: stepwise_path(start, exit_, area, alpha, t_f, samples, steps))]
+    families += [("linear", "linear", lambda: linear_path(start, exit_, area, profile, t_f, samples, x_deep)),
+                 ("stepwise", "stepwise", lambda: stepwise_path(start, exit_, area, profile, t_f, samples, steps))]
     out = []
     for name, kind, make in families:
         try:
@@ -473,8 +492,8 @@ def planner_constraints_broken(t, states, settings: PlannerSettings) -> list[str
 def _row(name, kind, t, states, path, scenario, settings, breaks):
     report = energy(t, states, scenario, settings.bucket)
     return {"name": name, "kind": kind, "energy_J": report.energy_J, "payload_kg": report.payload_kg,
-            "energy_per_kg": report.energy_per_kg, "area_m2": enclosed_area(path["x_b"], path["z_b"], scenario.alpha),
-            "max_depth_m": float(np.max(geometry.depth(path["x_b"], path["z_b"], scenario.alpha))), "breaks": breaks,
+            "energy_per_kg": report.energy_per_kg, "area_m2": enclosed_area(path["x_b"], path["z_b"], scenario.profile),
+            "max_depth_m": float(np.max(scenario.profile.height(path["x_b"]) - path["z_b"])), "breaks": breaks,
             "path": path}
 
 
@@ -524,13 +543,14 @@ def _check_force_model(name, states, scenario, settings):
     """The planner's force model must hold along the path where it cuts (d > 0): an admissible
     rake ρ = ρ₀ − Φ and an inactive S-margin, so that β = π/2 − α is the min_n_gamma angle."""
     x = np.asarray(states, dtype=float)
-    cutting = geometry.depth(x[:, PlanState.X_B], x[:, PlanState.Z_B], scenario.alpha) > 0
+    cutting = scenario.profile.height(x[:, PlanState.X_B]) > x[:, PlanState.Z_B]
     tilt = x[cutting, PlanState.TILT]
     rho = geometry.rake_angle(tilt, settings.bucket.rho0)
     if np.any((rho < RHO_MIN) | (rho > np.pi - RHO_MIN)):
         raise ValueError(f"{name}: the bucket tilt leaves the admissible rake while cutting "
                          f"(tilt in [{tilt.min():.3g}, {tilt.max():.3g}] rad)")
-    if not np.all(beta_mod.s_margin_inactive(scenario.alpha, rho, scenario.theta.delta, scenario.theta.phi)):
+    slope = scenario.profile.slope(x[cutting, PlanState.X_B])
+    if not np.all(beta_mod.s_margin_inactive(slope, rho, scenario.theta.delta, scenario.theta.phi)):
         raise ValueError(f"{name}: the tilt {tilt.min():.3g} rad makes the rake so large that the "
                          "S-margin binds and beta = pi/2 - alpha is not the min_n_gamma angle")
 
@@ -540,7 +560,8 @@ def compare_json(plan_doc: dict, scenario: Scenario, settings: PlannerSettings) 
 
     {"paths": rows (paths as lists), "skipped": [{"name", "reason"}], "plan_area_m2": A, "cost": the cost the plan
     was made with (its ``settings.cost``: :data:`~wlctl.planning.settings.COSTS`; None if not recorded),
-    "verdict": :func:`verdict` (None if the plan's J/kg is not finite), "soil": θ, "alpha": α}.
+    "verdict": :func:`verdict` (None if the plan's J/kg is not finite), "soil": θ, "alpha": α of a linear
+    pile (None for a profile of the map), "profile": :meth:`~wlctl.planning.profile.Profile.as_json`}.
     """
     try:
         t, x = np.asarray(plan_doc["t"], dtype=float), np.asarray(plan_doc["x"], dtype=float)
@@ -555,14 +576,14 @@ def compare_json(plan_doc: dict, scenario: Scenario, settings: PlannerSettings) 
         if not np.isfinite(row["energy_per_kg"]):
             row["energy_per_kg"] = None
     return {"paths": rows, "skipped": skipped, "plan_area_m2": rows[0]["area_m2"], "cost": cost, "verdict": judged,
-            "soil": scenario.theta.as_dict(), "alpha": float(scenario.alpha)}
+            "soil": scenario.theta.as_dict(), "alpha": scenario.profile.alpha, "profile": scenario.profile.as_json()}
 
 
-def plot_comparison(rows_and_paths, path: str | Path, alpha: float | None = None) -> None:
+def plot_comparison(rows_and_paths, path: str | Path, profile: Profile | None = None) -> None:
     """Two-panel PNG like the paper's validation figure: (a) tip paths with the pile, (b) J/kg bars.
 
-    ``rows_and_paths``: the :func:`compare_json` document (α taken from it), or the row list of
-    :func:`compare` together with ``alpha``.
+    ``rows_and_paths``: the :func:`compare_json` document (the profile taken from it), or the row list of
+    :func:`compare` together with the scenario's ``profile``.
     """
     import matplotlib
 
@@ -571,17 +592,18 @@ def plot_comparison(rows_and_paths, path: str | Path, alpha: float | None = None
 
     if isinstance(rows_and_paths, dict):
         rows = rows_and_paths["paths"]
-        alpha = rows_and_paths["alpha"] if alpha is None else alpha
+        doc = rows_and_paths["profile"]
+        profile = Profile(doc["heights_m"], doc["alpha"]) if profile is None else profile
     else:
         rows = list(rows_and_paths)
-    if alpha is None:
-        raise ValueError("plot_comparison needs the pile slope alpha")
+    if profile is None:
+        raise ValueError("plot_comparison needs the pile profile")
     fig, (ax, bar) = plt.subplots(1, 2, figsize=(12, 5), dpi=120, gridspec_kw={"width_ratios": [1.3, 1]})
     xs_all = np.concatenate([np.asarray(r["path"]["x_b"], dtype=float) for r in rows])
     zs_all = np.concatenate([np.asarray(r["path"]["z_b"], dtype=float) for r in rows])
     xs = np.linspace(min(0.0, xs_all.min()) - 0.05, xs_all.max() + 0.15, 200)
     bottom = min(0.0, zs_all.min()) - 0.05
-    ax.fill_between(xs, geometry.pile_height(xs, alpha), bottom, color="#e8d9b5", label="pile")
+    ax.fill_between(xs, profile.height(xs), bottom, color="#e8d9b5", label="pile")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, r in enumerate(rows):
         style = {"color": "k", "lw": 2.2} if r["kind"] == "plan" else {"color": colors[i % len(colors)], "lw": 1.4}

@@ -32,7 +32,7 @@ class EnergyReport:
 def power_profile(states, scenario: Scenario, bucket: BucketModel) -> np.ndarray:
     """P_r in W at every row of ``states`` [K, NX] (columns :class:`~wlctl.planning.variables.PlanState`)."""
     states = np.asarray(states, dtype=float)
-    return np.asarray(power(list(states.T), scenario.theta, scenario.alpha, scenario.w, scenario.b, bucket), dtype=float)
+    return np.asarray(power(list(states.T), scenario.theta, scenario.profile, scenario.w, scenario.b, bucket), dtype=float)
 
 
 def energy(t, states, scenario: Scenario, bucket: BucketModel) -> EnergyReport:

@@ -5,8 +5,9 @@ X_0, U_0, X_1, U_1, …, X_N with X_k = [x_k (NX = 6, :class:`~wlctl.planning.va
 (NU = 2, :class:`~wlctl.planning.variables.PlanInput`)]: the previous input is carried as a
 state so that the input-rate penalty λ‖(u_k − u_{k−1})/ΔT‖² is a stage cost.  Constraints in
 stage order: gap closing X_{k+1} = [RK4(x_k, u_k), u_k], then X_0 = [x0, 0] at k = 0, and the
-exit z_b(t_f) = p(x_b(t_f)) and payload m_p(t_f) ≥ m_min at k = N−1.  Bounds on x and u are
-simple bounds.  Parameters: θ (8), x0 (6), α, m_min — a new soil, start or pile needs no rebuild.
+exit z_b(t_f) = h(x_b(t_f)) and payload m_p(t_f) ≥ m_min at k = N−1.  Bounds on x and u are
+simple bounds.  Parameters: θ (8), x0 (6), the pile profile's heights (101, :mod:`~wlctl.planning.profile`),
+m_min — a new soil, start or pile needs no rebuild.
 
 Cost (``settings.cost``, docs/planner.md "The two costs"): Σ_{i=0..N} w_i·φ(P_r(x_i)) + λ Σ_{k=1..N−1}
 ‖(u_k − u_{k−1})/ΔT‖², P_r of eq. 18 (W, :func:`~wlctl.planning.dynamics.power`) at the nodes, :func:`node_cost`:
@@ -34,17 +35,20 @@ import numpy as np
 
 from ..soil.params import PARAM_NAMES, SoilParams
 from .dynamics import exit_gap, power, rk4_step
+from .profile import GRID, SLOPE_SPAN, Profile
 from .settings import PlannerSettings
 from .variables import NU, NX, PlanState
 
-NP = len(PARAM_NAMES) + NX + 2  # θ, x0, α, m_min
+NP = len(PARAM_NAMES) + NX + GRID.size + 1  # θ, x0, profile heights, m_min
 
 
 def _parameter_split(p):
-    """(θ, x0, α, m_min) of the parameter vector p [NP], θ a SoilParams of its symbols."""
-    theta = SoilParams.unchecked(ca.vertsplit(p[: len(PARAM_NAMES)]))
-    x0 = p[len(PARAM_NAMES): len(PARAM_NAMES) + NX]
-    return theta, x0, p[NP - 2], p[NP - 1]
+    """(θ, x0, profile, m_min) of the parameter vector p [NP], θ a SoilParams and the profile a Profile of its
+    symbols."""
+    n_theta = len(PARAM_NAMES)
+    theta = SoilParams.unchecked(ca.vertsplit(p[:n_theta]))
+    x0 = p[n_theta: n_theta + NX]
+    return theta, x0, Profile(p[n_theta + NX: NP - 1]), p[NP - 1]
 
 
 def node_cost(settings: PlannerSettings) -> tuple[np.ndarray, Callable]:
@@ -64,18 +68,22 @@ class ShootingNLP:
 
     def __init__(self, settings: PlannerSettings, w: float, b: float, solver: str, options: dict | None = None):
         t0 = time.perf_counter()
+        reach = (settings.x_lower[PlanState.X_B] - SLOPE_SPAN, settings.x_upper[PlanState.X_B] + SLOPE_SPAN)
+        if not GRID[0] <= reach[0] < reach[1] <= GRID[-1]:
+            raise ValueError(f"the x_b bounds (less/plus the slope span) {reach} m must lie within the pile "
+                             f"profile's grid [{GRID[0]}, {GRID[-1]}] m")
         self.settings, self.solver_name = settings, solver
         n, dt, bucket = settings.N, settings.dt, settings.bucket
         xs, us = ca.SX.sym("x", NX + NU), ca.SX.sym("u", NU)
         p = ca.SX.sym("p", NP)
-        theta, x0, alpha, m_min = _parameter_split(p)
+        theta, x0, profile, m_min = _parameter_split(p)
         state = ca.vertsplit(xs[:NX])
         step = ca.Function("step", [xs, us, p],
-                           [ca.vertcat(*rk4_step(state, ca.vertsplit(us), dt, theta, alpha, w, bucket), us)])
+                           [ca.vertcat(*rk4_step(state, ca.vertsplit(us), dt, theta, profile, w, bucket), us)])
         weights, phi = node_cost(settings)
-        stage_power = ca.Function("stage_power", [xs, p], [phi(power(state, theta, alpha, w, b, bucket))])
+        stage_power = ca.Function("stage_power", [xs, p], [phi(power(state, theta, profile, w, b, bucket))])
         rate = ca.Function("rate", [xs, us], [ca.sumsqr((us - xs[NX:]) / dt)])
-        gap = ca.Function("exit_gap", [xs, p], [exit_gap(xs, alpha)])
+        gap = ca.Function("exit_gap", [xs, p], [exit_gap(xs, profile)])
 
         P = ca.MX.sym("P", NP)
         X = [ca.MX.sym(f"X{k}", NX + NU) for k in range(n + 1)]
@@ -145,9 +153,9 @@ class ShootingNLP:
         u = np.array([z[k * width + NX + NU: (k + 1) * width] for k in range(n)])
         return x, u
 
-    def parameters(self, theta: SoilParams, x0, alpha: float, m_min: float) -> np.ndarray:
-        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0 [NX], α (rad), m_min (kg)]."""
-        return np.concatenate([theta.as_array(), np.asarray(x0, float), [alpha, m_min]])
+    def parameters(self, theta: SoilParams, x0, profile: Profile, m_min: float) -> np.ndarray:
+        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0 [NX], profile heights [101] (m), m_min (kg)]."""
+        return np.concatenate([theta.as_array(), np.asarray(x0, float), profile.heights, [m_min]])
 
     def solve(self, z0: np.ndarray, params: np.ndarray, lam_x0=None, lam_g0=None) -> dict:
         args = {"x0": z0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}

@@ -1,7 +1,7 @@
 """The path planner: build the NLP once, re-plan per dig with warm starts, never hand on an invalid plan.
 
 ``Planner.plan`` solves the NLP of :mod:`wlctl.planning.nlp` for a soil, a start state and a
-pile, then checks the returned trajectory itself (:func:`~wlctl.planning.trajectory.violations`:
+pile profile (:class:`~wlctl.planning.profile.Profile`: the linear pile or the controller's map), then checks the returned trajectory itself (:func:`~wlctl.planning.trajectory.violations`:
 bounds, RK4 defect, x(0), exit, payload).  A plan is handed on as ``success`` only if the solver
 converged *and* the check passed.  Otherwise: a warm solve is retried cold; if that fails too, the
 feasible fallback template (:mod:`wlctl.planning.template`) is returned with ``success=False``
@@ -16,9 +16,10 @@ import numpy as np
 
 from ..soil import ranges
 from ..soil.params import PARAM_NAMES, SoilParams
-from .dynamics import delta_limit
+from .dynamics import margin_slope_max
 from .energy import EnergyReport, energy
 from .nlp import ShootingNLP
+from .profile import SLOPE_MAX, Profile
 from .settings import SOLVERS, PlannerSettings
 from .template import fallback
 from .trajectory import Scenario, simulate, violations
@@ -50,7 +51,8 @@ class Plan:
     energy: EnergyReport
 
     def as_json(self) -> dict:
-        settings = {**self.settings.as_json(), "w": self.scenario.w, "b": self.scenario.b, "alpha": self.scenario.alpha,
+        settings = {**self.settings.as_json(), "w": self.scenario.w, "b": self.scenario.b,
+                    "alpha": self.scenario.profile.alpha, "profile": self.scenario.profile.as_json(),
                     "soil": self.scenario.theta.as_dict()}
         return {"success": self.success, "status": self.status, "solver": self.solver, "t": self.t.tolist(),
                 "x": self.x.tolist(), "u": self.u.tolist(), "settings": settings,
@@ -73,9 +75,9 @@ class Planner:
         self.build_time_s = self.cold.build_time + self.warm.build_time
         self._last: dict | None = None  # decision vector and multipliers of the last good plan
 
-    def plan(self, theta: SoilParams, alpha: float, x0=None, m_min: float | None = None,
+    def plan(self, theta: SoilParams, pile: float | Profile, x0=None, m_min: float | None = None,
              warm_start: bool = True) -> Plan:
-        """Plan the next dig for soil ``theta`` on a pile of slope ``alpha`` (rad).
+        """Plan the next dig for soil ``theta`` on ``pile``: a Profile, or a slope α (rad) for the linear pile.
 
         ``ValueError`` for a θ or α outside its physical range (:mod:`wlctl.soil.ranges`) or a non-finite x0 or
         m_min: the solver is never started on them (on NaN or absurd values it can iterate without end)."""
@@ -83,14 +85,14 @@ class Planner:
                                        m_min=float(self.settings.m_min if m_min is None else m_min))
         for name in PARAM_NAMES:
             ranges.check(name, getattr(theta, name), f"theta.{name}")
-        alpha = ranges.check("alpha", alpha, "alpha")
-        theta, note = self._within_beta_rule(theta, float(alpha), settings)
-        scenario = Scenario(theta, self.w, self.b, float(alpha))
-        if note is None:
-            return self._fallback(scenario, settings, "soil outside the planner's failure-angle model "
-                                  "(S-margin binds even at delta = 0: rho0 + phi too large)",
+        profile = pile if isinstance(pile, Profile) else Profile.linear(ranges.check("alpha", pile, "alpha"))
+        scenario = Scenario(theta, self.w, self.b, profile)
+        raised = margin_slope_max(theta.phi, theta.delta, settings.bucket, settings.x_lower[PlanState.TILT])
+        if raised > SLOPE_MAX:
+            return self._fallback(scenario, settings, "soil outside the planner's failure-angle model (rho0 + delta "
+                                  f"+ phi too large: the S-margin needs a slope of {raised:.3f} rad > {SLOPE_MAX})",
                                   solve_time=0.0, iterations=0, warm=False)
-        params = self.cold.parameters(theta, settings.x0, alpha, settings.m_min)
+        params = self.cold.parameters(theta, settings.x0, profile, settings.m_min)
         attempts = []
         if warm_start and self._last is not None:
             last = self._last
@@ -106,26 +108,12 @@ class Planner:
             found = violations(x, u, scenario, settings)
             if result["success"] and not found:
                 self._last = result
-                return self._plan(x, u, scenario, settings, "optimal" + note,
+                return self._plan(x, u, scenario, settings, "optimal",
                                   solve_time=total_time, iterations=total_iter, warm=is_warm)
             reasons.append(f"{'warm' if is_warm else 'cold'} {self.solver}: {result['status']}"
                            + (f", check failed: {found[0]} (+{len(found) - 1} more)" if found else ""))
         return self._fallback(scenario, settings, " | ".join(reasons), solve_time=total_time, iterations=total_iter,
                               warm=bool(self._last and warm_start))
-
-    @staticmethod
-    def _within_beta_rule(theta: SoilParams, alpha: float, settings) -> tuple[SoilParams, str | None]:
-        """(θ, note) with δ lowered to :func:`~wlctl.planning.dynamics.delta_limit` if it is above it (the note
-        says so; else ""): the nearest soil for which the planner's failure angle is exact.  Note None: no
-        δ ≥ 0 is."""
-        top = delta_limit(theta.phi, alpha, settings.bucket, settings.x_lower[PlanState.TILT])
-        if theta.delta <= top:
-            return theta, ""
-        if top < 0.0:
-            return theta, None
-        note = (f" (for delta = {top:.4f} rad: the estimate's {theta.delta:.4f} rad is outside the planner's "
-                "failure-angle model, rho0 + delta + phi too large)")
-        return theta.replace(delta=top), note
 
     def _fallback(self, scenario, settings, why: str, *, solve_time: float, iterations: int, warm: bool) -> Plan:
         """The fallback template's Plan, its status saying ``why`` there is no optimal plan (solver runs as in

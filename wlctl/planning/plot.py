@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..soil import geometry
 from .variables import PlanInput, PlanState
 
 
@@ -17,12 +16,12 @@ def plot_plan(plan, path: str | Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t, x, u, alpha = plan.t, plan.x, plan.u, plan.scenario.alpha
+    t, x, u, profile = plan.t, plan.x, plan.u, plan.scenario.profile
     x_b, z_b, tilt = x[:, PlanState.X_B], x[:, PlanState.Z_B], x[:, PlanState.TILT]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), dpi=120)
     ax = axes[0, 0]
     xs = np.linspace(min(0.0, x_b.min()) - 0.05, x_b.max() + 0.15, 100)
-    ax.fill_between(xs, geometry.pile_height(xs, alpha), min(0.0, z_b.min()) - 0.05, color="#e8d9b5", label="pile")
+    ax.fill_between(xs, profile.height(xs), min(0.0, z_b.min()) - 0.05, color="#e8d9b5", label="pile")
     ax.plot(x_b, z_b, "k.-", lw=1.5, ms=3, label="tip path")
     for k in range(0, len(t), 5):  # orientation markers: the bucket floor direction T at the tilt Φ
         ax.plot([x_b[k], x_b[k] - 0.06 * np.cos(tilt[k])], [z_b[k], z_b[k] - 0.06 * np.sin(tilt[k])], "r-", lw=1.5)

@@ -46,7 +46,7 @@ def fallback(scenario: Scenario, settings: PlannerSettings) -> tuple[np.ndarray,
     for _ in range(_BISECTIONS):
         mid = 0.5 * (lo + hi)
         states = simulate(settings.x0, template_inputs(settings, PUSH_TIMES, mid), scenario, settings)
-        inside = exit_gap(states[-1], scenario.alpha) < 0
+        inside = exit_gap(states[-1], scenario.profile) < 0
         lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
     u_all = template_inputs(settings, PUSH_TIMES, 0.5 * (lo + hi))
     x_all = simulate(settings.x0, u_all, scenario, settings)

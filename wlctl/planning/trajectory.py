@@ -12,18 +12,26 @@ import numpy as np
 
 from ..soil.params import SoilParams
 from .dynamics import exit_gap, rk4_step
+from .profile import Profile
 from .settings import PlannerSettings
 from .variables import NU, NX, PlanState
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """What a plan is computed for: soil θ, bucket width w and blade thickness b (m), pile slope α (rad)."""
+    """What a plan is computed for: soil θ, bucket width w and blade thickness b (m), the pile profile."""
 
     theta: SoilParams
     w: float
     b: float
-    alpha: float
+    profile: Profile
+
+    @property
+    def alpha(self) -> float:
+        """The slope (rad) of a linear pile profile; ValueError for a profile of the pile map."""
+        if self.profile.alpha is None:
+            raise ValueError("this needs a linear pile; the scenario's profile is the pile map's")
+        return self.profile.alpha
 
 
 def simulate(x0, inputs, scenario: Scenario, settings: PlannerSettings) -> np.ndarray:
@@ -36,7 +44,7 @@ def simulate(x0, inputs, scenario: Scenario, settings: PlannerSettings) -> np.nd
     state = np.broadcast_to(np.asarray(x0, dtype=float).reshape(NX, *([1] * len(batch))), (NX, *batch))
     states = [state]
     for u in inputs:
-        states.append(np.array(rk4_step(list(states[-1]), list(u), settings.dt, scenario.theta, scenario.alpha,
+        states.append(np.array(rk4_step(list(states[-1]), list(u), settings.dt, scenario.theta, scenario.profile,
                                         scenario.w, settings.bucket)))
     return np.array(states)
 
@@ -59,7 +67,7 @@ def violations(x, u, scenario: Scenario, settings: PlannerSettings) -> list[str]
     defect = _defect(x, u, scenario, settings)
     if defect > tol.dynamics:
         found.append(f"dynamics defect {defect:.3g} > {tol.dynamics:g}")
-    gap = exit_gap(x[-1], scenario.alpha)
+    gap = exit_gap(x[-1], scenario.profile)
     if abs(gap) > tol.exit:
         found.append(f"exit off the surface by {gap:.3g} m")
     payload = x[-1, PlanState.M_P]
@@ -70,5 +78,5 @@ def violations(x, u, scenario: Scenario, settings: PlannerSettings) -> list[str]
 
 def _defect(x, u, scenario: Scenario, settings: PlannerSettings) -> float:
     """Largest multiple-shooting defect |x_{k+1} − RK4(x_k, u_k)| over intervals and states."""
-    nxt = rk4_step(list(x[:-1].T), list(u.T), settings.dt, scenario.theta, scenario.alpha, scenario.w, settings.bucket)
+    nxt = rk4_step(list(x[:-1].T), list(u.T), settings.dt, scenario.theta, scenario.profile, scenario.w, settings.bucket)
     return float(np.max(np.abs(np.array(nxt).T - x[1:])))

@@ -22,12 +22,14 @@ def _numpy_ops() -> types.SimpleNamespace:
         sin=np.sin,
         cos=np.cos,
         tan=np.tan,
+        atan=np.arctan,
         sqrt=np.sqrt,
         power=np.power,
         fmax=np.maximum,
         fmin=np.minimum,
         where=np.where,
         pi=np.pi,
+        vertcat=np.concatenate,
     )
 
 
@@ -39,12 +41,14 @@ def _casadi_ops() -> types.SimpleNamespace:
         sin=ca.sin,
         cos=ca.cos,
         tan=ca.tan,
+        atan=ca.atan,
         sqrt=ca.sqrt,
         power=lambda x, y: x**y,
         fmax=ca.fmax,
         fmin=ca.fmin,
         where=ca.if_else,
         pi=np.pi,
+        vertcat=lambda parts: ca.vertcat(*parts),
     )
 
 
