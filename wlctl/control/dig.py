@@ -317,10 +317,11 @@ class DigController:
         entry = self.dig_log[-1] if self.dig_log else None
         if entry is None or entry["index"] != self.dig_count:
             return
-        weight, rho = self.weighing.finish(self.area, self.env.w)
+        area = self.area
+        weight, rho = self.weighing.finish(area, self.env.w)
         entry.update(payload_weighed_kg=weight, density_weighed_kg_per_m3=rho)
         if weight is not None:
-            self.journal({"event": "weighed", "dig": self.dig_count, "payload_kg": weight, "area_m2": self.area,
+            self.journal({"event": "weighed", "dig": self.dig_count, "payload_kg": weight, "area_m2": area,
                           "density_kg_per_m3": rho})
 
     def _cut_pile(self, complete: bool) -> None:

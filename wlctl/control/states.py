@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import config
 from ..canbus.messages import JOINTS, PRESSURES
+from ..planning.profile import SLOPE_MAX, SLOPE_SPAN
 from ..soil.record import COLUMNS, MIN_ROWS, DigRecord
 
 
@@ -76,8 +77,8 @@ class LoopSettings:
     approach_tolerance: tuple[float, float, float] = (0.03, 0.03, 0.05)  # m, m, rad: start of the dig reached
     tracking_limit: tuple[float, float, float] = (0.2, 0.2, 0.3)  # m, m, rad: |pose − setpoint| beyond → FAULT MOTION
     approach_standoff: float = 0.3  # m, the approach's last leg: horizontal, from this far short of the dig start
-    slope_span: float = 0.05  # m, secant of the pile map's local slope α at the tip (the simulator's default)
-    slope_max: float = 1.2  # rad, α of a dig record is clipped to [0, slope_max] (FEE: α < π/2; cut walls are steep)
+    slope_span: float = SLOPE_SPAN  # m, secant of the pile map's local slope α at the tip (the planner's profile's)
+    slope_max: float = SLOPE_MAX  # rad, α of a dig record is clipped to [0, slope_max] (FEE: α < π/2; cut walls are steep)
     settle_time: float = 1.5  # s after a move's setpoint arrived: then within approach_tolerance, or go on if within
     #                           tracking_limit, else FAULT MOTION (the machine did not follow)
     move_timeout: float = 15.0  # s, any one move (approach, exit, carry, dump): longer → FAULT MOTION

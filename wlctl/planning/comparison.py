@@ -493,7 +493,8 @@ def _row(name, kind, t, states, path, scenario, settings, breaks):
     report = energy(t, states, scenario, settings.bucket)
     return {"name": name, "kind": kind, "energy_J": report.energy_J, "payload_kg": report.payload_kg,
             "energy_per_kg": report.energy_per_kg, "area_m2": enclosed_area(path["x_b"], path["z_b"], scenario.profile),
-            "max_depth_m": float(np.max(scenario.profile.height(path["x_b"]) - path["z_b"])), "breaks": breaks,
+            "max_depth_m": float(np.max(np.maximum(scenario.profile.height(path["x_b"]) - path["z_b"], 0.0))),
+            "breaks": breaks,
             "path": path}
 
 

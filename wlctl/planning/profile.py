@@ -21,18 +21,17 @@ lookup gives it.  Every function evaluates on numpy values and on CasADi symbols
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..soil import geometry
 from ..soil.backend import ops
 
-#: Profile nodes in the plan frame, m (step DX).
+#: Profile nodes in the plan frame, m (every Δx = 25 mm).
 GRID = np.linspace(-0.5, 2.0, 101)
-DX = float(GRID[1] - GRID[0])
 #: Secant span of the surface slope α (m, two grid steps) and its upper clip (rad): the dig record's definition.
-SLOPE_SPAN = 2 * DX
+SLOPE_SPAN = 0.05  # = 2Δx
 SLOPE_MAX = 1.2
 
 _LOOKUP = None  # the CasADi linear interpolant over GRID, parametric in the heights (built on first use)
@@ -54,14 +53,17 @@ class Profile:
 
     heights: object
     alpha: float | None = None
+    rise: object = field(init=False, repr=False, compare=False)  # σ_j·2Δx (m), the slope table (module docstring)
 
     def __post_init__(self) -> None:
-        if ops(self.heights).symbolic:
-            return
-        heights = np.asarray(self.heights, dtype=float)
-        if heights.shape != GRID.shape or not np.all(np.isfinite(heights)):
-            raise ValueError(f"a pile profile needs {GRID.size} finite heights (m), got shape {heights.shape}")
-        object.__setattr__(self, "heights", heights)
+        m = ops(self.heights)
+        if not m.symbolic:
+            heights = np.asarray(self.heights, dtype=float)
+            if heights.shape != GRID.shape or not np.all(np.isfinite(heights)):
+                raise ValueError(f"a pile profile needs {GRID.size} finite heights (m), got shape {heights.shape}")
+            object.__setattr__(self, "heights", heights)
+        h = self.heights  # built once: in the NLP every slope evaluation then shares these 101 differences
+        object.__setattr__(self, "rise", m.vertcat([h[1:2] - h[0:1], h[2:] - h[:-2], h[-1:] - h[-2:-1]]))
 
     @classmethod
     def linear(cls, alpha: float) -> "Profile":
@@ -82,10 +84,8 @@ class Profile:
 
     def slope(self, x):
         """Surface slope α(x) in rad: the secant over SLOPE_SPAN, clipped to [0, SLOPE_MAX] (module docstring)."""
-        h = self.heights
-        m = ops(x, h)
-        rise = m.vertcat([h[1:2] - h[0:1], h[2:] - h[:-2], h[-1:] - h[-2:-1]])  # σ_j·2Δx, flat beyond the ends
-        return m.fmin(m.fmax(m.atan(_table(x, rise / SLOPE_SPAN)), 0.0), SLOPE_MAX)
+        m = ops(x, self.heights)
+        return m.fmin(m.fmax(m.atan(_table(x, self.rise) / SLOPE_SPAN), 0.0), SLOPE_MAX)
 
     def as_json(self) -> dict:
         return {"alpha": self.alpha, "x_m": GRID.tolist(), "heights_m": np.asarray(self.heights, dtype=float).tolist()}
