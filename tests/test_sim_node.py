@@ -413,6 +413,30 @@ def test_main_sim_runs_in_real_time_on_a_virtual_bus(capsys):
     assert "unknown truth soil" in capsys.readouterr().err
 
 
+def test_main_sim_runs_with_the_start_up_heap_frozen_and_its_signals_handled(monkeypatch, capsys):
+    """The machine's process is a real-time one as the controller's is (wlctl/realtime.py): while it runs, the
+    start-up heap is out of the garbage collector (a full collection of it inside a tick once held the frames back
+    past the controller's input timeout) and SIGTERM stops the node; both are undone afterwards."""
+    import gc
+    import signal
+
+    from wlctl.sim import node as node_module
+
+    seen = {}
+
+    def run_realtime(self, duration_s=None):
+        seen["frozen"] = gc.get_freeze_count()
+        signal.raise_signal(signal.SIGTERM)  # the handler only asks the node to stop
+        seen["stop_requested"] = self._stop_requested.is_set()
+        return 0
+
+    monkeypatch.setattr(node_module.LoaderNode, "run_realtime", run_realtime)
+    before = signal.getsignal(signal.SIGTERM)
+    assert node_module.main_sim("virtual", f"sim-{uuid.uuid4()}", soil="gravel", seed=2, duration=0.1) == 0
+    assert seen["frozen"] > 1000 and seen["stop_requested"] is True
+    assert gc.get_freeze_count() == 0 and signal.getsignal(signal.SIGTERM) is before
+
+
 def test_the_command_timeout_can_be_set_for_a_run():
     """``wlctl sim --command-timeout``: the machine stops after that long without a valid command, not before."""
     from wlctl.sim.node import build

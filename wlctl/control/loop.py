@@ -44,7 +44,7 @@ from ..timing import CycleSchedule, MonotonicClock, VirtualClock
 from .dig import ZERO3, DigController, FinishedDig, own_conditions
 from .io import MachineIO, log_offset
 from .plans import TipPlan, template_plan
-from .realtime import realtime_process
+from ..realtime import realtime_process
 from .states import CommandRamp, Fault, LoopSettings, State
 
 log = logging.getLogger(__name__)
@@ -186,7 +186,7 @@ class ControlLoop:
     def run(self, clock=None, duration: float | None = None) -> dict:
         """The real-time process: ``cycle()`` on the absolute schedule of ``clock`` (default a
         :class:`~wlctl.timing.MonotonicClock`) for ``duration`` s (None: until SIGINT/SIGTERM or
-        :meth:`request_stop`), in :func:`~wlctl.control.realtime.realtime_process` (signals, switch interval
+        :meth:`request_stop`), in :func:`~wlctl.realtime.realtime_process` (signals, switch interval
         ``settings.switch_interval``, GC freeze); then a clean stop: the commands ramp to zero within the
         configured ramp (inputs still drained), a last zero ``ControlCommand`` (Mode Off) is sent, the worker
         is stopped and the recorder closed.  Returns :meth:`status` with ``stop_reason``.

@@ -49,7 +49,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -64,6 +63,7 @@ from ..canbus.messages import COMMAND, command_of
 from .. import config
 from ..config import ConfigError
 from ..machine.model import load_loader
+from ..realtime import realtime_process
 from ..timing import MonotonicClock, VirtualClock
 from .actuators import ZERO, RateCommand
 from .plant import SimSettings, SimulatedLoader, load_settings
@@ -345,15 +345,10 @@ def main_sim(interface: str, channel: str, soil: str | None = None, seed: int | 
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         print(f"wlctl sim: cannot open CAN bus {interface}/{channel}: {exc}", file=sys.stderr)
         return 1
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: node.request_stop())
     try:
-        node.run_realtime(duration)
+        with realtime_process(None, lambda *_: node.request_stop()):
+            node.run_realtime(duration)
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         node.bus.shutdown()
     print(json.dumps(node.status(), indent=1, default=float))
     return 0
