@@ -136,7 +136,9 @@ def _build(d: Path) -> None:
              "theta-gamma-huge": {**ident, "theta": {**ident["theta"], "gamma": 1.6e9}},
              "theta-text": {**ident, "theta": {**ident["theta"], "gamma": "1850"}},
              "env-width-mm": {**ident, "environment": {"w": 1690.0, "b": 0.03}},
-             "bad-rule": {**ident, "rule": "max_fun"}}
+             "bad-rule": {**ident, "rule": "max_fun"},
+             "info-short": {**ident, "information": [[1.0, 0.0], [0.0, 1.0]]},
+             "info-negative": {**ident, "information": [[-1.0 if i == j else 0.0 for j in range(8)] for i in range(8)]}}
     for name, doc in jsons.items():
         (d / f"{name}.json").write_text(json.dumps(doc))
     (d / "list.json").write_text("[1, 2]")
@@ -295,6 +297,13 @@ INCOMPLETE_JSON = [
     ("identify {in}/dig.csv --prior {in}/theta-text.json --json o.json", 2, ("theta.gamma must be a number", "'1850'")),
     ("predict {in}/dig.csv --params {in}/bad-rule.json --out o.csv", 2, ("bad-rule.json", "rule 'max_fun'")),
     ("identify {in}/dig.csv --prior {in}/dig.csv --json o.json", 2, ("dig.csv", "not valid JSON")),
+    ("identify {in}/dig.csv --prior {in}/ident.json --memory 0.5 --json o.json", 2, ("ident.json", "no 'information'")),
+    ("identify {in}/dig.csv --prior {in}/info-short.json --memory 0.5 --json o.json", 2,
+     ("info-short.json: information", "8x8 matrix")),
+    ("identify {in}/dig.csv --prior {in}/info-negative.json --memory 0.5 --json o.json", 2,
+     ("info-negative.json: information", "positive semi-definite")),
+    ("identify {in}/dig.csv --memory 0.5 --json o.json", 2, ("--memory needs --prior",)),
+    ("identify {in}/dig.csv --prior {in}/ident.json --memory 0.5 --no-refine --json o.json", 2, ("--memory needs stage 4",)),
     ("compare --plan {in}/plan-empty-settings.json --json o.json", 2, ("plan-empty-settings.json", "'settings.soil'")),
     ("compare --plan {in}/plan-no-settings.json --json o.json", 2, ("plan-no-settings.json", "'settings.soil'")),
     ("compare --plan {in}/plan-no-alpha.json --json o.json", 2, ("plan-no-alpha.json", "'settings.alpha'")),
@@ -344,6 +353,8 @@ NUMBERS = [
     ("identify {in}/dig.csv --seed -1 --json o.json", 2, ("argument --seed", ">= 0, got '-1'")),
     ("identify {in}/dig.csv --seed 1.5 --json o.json", 2, ("argument --seed", "whole number, got '1.5'")),
     ("identify {in}/dig.csv --starts 0 --json o.json", 2, ("argument --starts", "[1, 1000]")),
+    ("identify {in}/dig.csv --memory 1.5 --json o.json", 2, ("argument --memory", "[0, 1]")),
+    ("identify {in}/dig.csv --memory nan --json o.json", 2, ("argument --memory", "[0, 1]")),
     ("identify {in}/dig.csv --starts 1000000000 --json o.json", 2, ("argument --starts", "[1, 1000]")),
     ("sobol --samples 0 --json o.json", 2, ("argument --samples", "[2, 65536]")),
     ("sobol --samples 100 --json o.json", 2, ("power of two", "100")),

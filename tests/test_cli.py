@@ -61,6 +61,25 @@ def test_predict_reproduces_the_model(tmp_path, next_dig):
     np.testing.assert_allclose(pred[:, 2], next_dig.F_N, rtol=1e-12, atol=1e-9)
 
 
+def test_identify_with_the_previous_result_as_its_prior(tmp_path, dig_csv, next_dig, capsys):
+    """``--prior A.json --memory 1``: the second dig's fit is the MAP fit (stage 5) with A's estimate and
+    information; its JSON records the memory and an information matrix that holds A's (every diagonal entry at
+    least A's, as two digs know more than one), and flags in the JSON and the table."""
+    first, second = tmp_path / "a.json", tmp_path / "b.json"
+    assert cli.main(["identify", str(dig_csv), "--rom", "gamma", "--json", str(first)]) == 0
+    b_csv = tmp_path / "b.csv"
+    record_io.write(synthetic.add_noise(next_dig, 0.03, 4), b_csv)
+    assert cli.main(["identify", str(b_csv), "--rom", "gamma", "--prior", str(first), "--memory", "1",
+                     "--json", str(second)]) == 0
+    a, b = json.loads(first.read_text()), json.loads(second.read_text())
+    assert a["memory"] == 0.0 and b["memory"] == 1.0 and [s["stage"] for s in b["stages"]] == [1, 2, 3, 4, 5]
+    info_a, info_b = np.array(a["information"]), np.array(b["information"])
+    assert info_a.shape == info_b.shape == (8, 8) and np.all(np.diag(info_b) >= np.diag(info_a))
+    assert b["flags"]["k_c"] == ["not_identifiable"] and "n" not in b["flags"]
+    out = capsys.readouterr().out
+    assert "MAP fit (stage 5)" in out and "not_identifiable" in out
+
+
 def test_identify_then_predict_round_trip(tmp_path, dig_csv):
     ident = tmp_path / "ident.json"
     assert cli.main(["identify", str(dig_csv), "--json", str(ident)]) == 0

@@ -180,20 +180,23 @@ def test_a_truth_soil_file_of_no_shipped_name_starts_from_the_papers_soil_on_its
 
 
 def test_the_table_says_what_it_shows_and_marks_values_on_their_identification_bound():
+    """The marks are the identification's flags (wlctl.soil.identify): * on a bound, ? not identifiable."""
     from wlctl.soil.params import BOUNDS
 
     row = {"index": 1, "plan": "worker:1", "theta": {"k_phi": 2e5, "n": BOUNDS["n"][1], "delta": BOUNDS["delta"][0],
                                                     "C": 700.0},
+           "flags": {"n": ["at_upper_bound"], "delta": ["at_lower_bound"], "k_phi": ["not_identifiable"]},
            "nrmse_F_T": 0.2, "nrmse_F_N": 0.3, "payload_kg": 190.0, "energy_per_kg": 36.0, "identify_s": 1.0,
            "plan_s": 0.1}
     lines = demo.format_table({"digs": [row], "loop": {}, "soil": "sand", "nominal": "sand",
                               "cost": "power2"}).splitlines()
     header, cells = lines[0].split(), lines[1].split()
     assert header[:6] == ["dig", "plan", "k_phi", "n", "delta", "C"]
-    assert cells[2:6] == ["2e+05", "1.500*", "0.000*", "700.0"]  # n and delta on a bound, k_phi and C inside
+    assert cells[2:6] == ["2e+05?", "1.500*", "0.000*", "700.0"]  # n and delta on a bound, k_phi not identifiable
     legend = lines[2]
     assert "k_phi [N/m^(n+2)], n [-], delta [rad], C [Pa]: the soil the worker identified from the dig" in legend
-    assert "* = on its identification bound (k_phi [0, 5e+06], n [0.1, 1.5], delta [0, 0.785], C [0, 2500])" in legend
+    assert "* = on its identification bound (k_phi [0, 5e+06], n [0.1, 1.5], delta [0, 0.785], C [0, 2500]); " \
+           "? = not identifiable from the dig" in legend
     assert "plan: the plan the dig was dug on (template: the start template; worker:J: the plan made after dig J)" \
         in legend
     assert lines[3].startswith("truth soil sand, first estimate configs/soils/sand.toml; the worker plans with the power2 cost;")

@@ -166,3 +166,156 @@ def test_a_fit_that_explains_nothing_of_the_forces_is_not_a_success(reference_di
 def test_a_good_fit_reports_no_fit_problem(reference_dig):
     result = identify(reference_dig, PAPER_ENV.w, PAPER_ENV.b, GUESS)
     assert result.success and result.fit_problems == ()
+
+
+# ---- stage 5: the MAP fit with the previous estimate as the prior
+
+def _noisy(path, seed, soil=PAPER_SOIL, env=PAPER_ENV, level=0.03):
+    return synthetic.add_noise(synthetic.dig_record(path, soil, env, MACHINE), level, seed)
+
+
+def test_two_digs_fitted_in_turn_with_full_memory_agree_with_their_joint_fit():
+    """λ = 1: dig B fitted with dig A's estimate as the prior against a second method, the joint weighted
+    least-squares fit of both digs written here with scipy on the public model (``predict``), each dig's residual
+    over its own peak and σ, as the MAP cost assumes.  Gaussian noise and the right model: the Laplace
+    approximation behind the prior is close, so the two agree well inside the posterior's σ."""
+    from scipy.optimize import least_squares
+
+    from wlctl.soil.params import BOUNDS, SoilParams
+
+    options = IdentifyOptions(fixed=("gamma",), memory=1.0)
+    dig_a, dig_b = _noisy(synthetic.REFERENCE_PATH, 11), _noisy(synthetic.NEXT_PATH, 12)
+    first = identify(dig_a, PAPER_ENV.w, PAPER_ENV.b, GUESS, options)
+    alone = identify(dig_b, PAPER_ENV.w, PAPER_ENV.b, first.theta, options)  # no prior: stages 1-4
+    second = identify(dig_b, PAPER_ENV.w, PAPER_ENV.b, first.theta, options, prior=first.as_prior())
+    assert [s.stage for s in alone.stages] == [1, 2, 3, 4] and [s.stage for s in second.stages] == [1, 2, 3, 4, 5]
+    assert second.memory == 1.0 and alone.memory == 0.0
+
+    free = [n for n in PARAM_NAMES if n != "gamma"]
+    lo = np.array([BOUNDS[n][0] for n in free])
+    span = np.array([BOUNDS[n][1] for n in free]) - lo
+
+    def theta_of(u):
+        return SoilParams(**{**first.theta.as_dict(), **dict(zip(free, lo + u * span))})
+
+    digs = [(dig_a, first), (dig_b, alone)]  # each with its data-only fit: its σ, sqrt(‖r‖² / (2m − k))
+
+    def residual(u):
+        parts = []
+        for record, fit in digs:
+            f_t, f_n = predict(record, theta_of(u), PAPER_ENV.w, PAPER_ENV.b)
+            n_res = 2 * len(record) - len(free)
+            sigma = np.sqrt((fit.stages[3].rmse_F_T ** 2 / np.max(np.abs(record.F_T)) ** 2
+                             + fit.stages[3].rmse_F_N ** 2 / np.max(np.abs(record.F_N)) ** 2) * len(record) / n_res)
+            parts += [(f_t - record.F_T) / np.max(np.abs(record.F_T)) / sigma,
+                      (f_n - record.F_N) / np.max(np.abs(record.F_N)) / sigma]
+        return np.concatenate(parts)
+
+    u0 = (np.array([getattr(first.theta, n) for n in free]) - lo) / span
+    joint = least_squares(residual, u0, bounds=(0.0, 1.0), method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    joint_theta = theta_of(joint.x)
+    for name in ("n", "delta", "C", "phi"):
+        sigma = second.stderr[name]
+        assert sigma is not None and abs(getattr(second.theta, name) - getattr(joint_theta, name)) <= 0.25 * sigma, name
+    k_eq_joint = joint_theta.k_c / PAPER_ENV.b + joint_theta.k_phi
+    assert abs(second.k_eq - k_eq_joint) <= 0.25 * second.k_eq_stderr
+    # Two digs' information: every standard error smaller than from either dig alone.
+    for name in ("n", "delta", "C", "phi"):
+        assert second.stderr[name] < min(first.stderr[name], alone.stderr[name]), name
+
+
+def test_the_prior_pulls_in_proportion_to_its_information():
+    """No information: stage 5 ends where stage 4 did.  Overwhelming information: θ stays at the prior's, to a
+    fraction of the data-only σ.  λ scales the prior's information in the posterior exactly (I = JᵀJ/σ² + λ·I_p,
+    checked against the data-only result's information plus λ·I_p)."""
+    from wlctl.soil.identify import Prior
+
+    options = IdentifyOptions(fixed=("gamma",), memory=0.5)
+    dig = _noisy(synthetic.REFERENCE_PATH, 3)
+    alone = identify(dig, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(fixed=("gamma",)))
+    empty = identify(dig, PAPER_ENV.w, PAPER_ENV.b, GUESS, options, prior=Prior(GUESS, np.zeros((8, 8))))
+    for name in ("n", "delta", "C", "C_a", "phi"):  # k_c, k_phi only through k_eq
+        assert getattr(empty.theta, name) == pytest.approx(getattr(alone.theta, name), rel=1e-5), name
+    assert empty.k_eq == pytest.approx(alone.k_eq, rel=1e-6)
+    assert np.allclose(empty.information, alone.information, rtol=1e-3, atol=1e-9 * np.max(np.abs(alone.information)))
+
+    prior_theta = dataclasses.replace(PAPER_SOIL, n=1.1, delta=0.5)
+    strong = np.diag([1e20 if n != "gamma" else 0.0 for n in PARAM_NAMES])
+    pinned = identify(dig, PAPER_ENV.w, PAPER_ENV.b, GUESS, options, prior=Prior(prior_theta, strong))
+    for name in ("n", "delta", "C", "phi"):
+        assert abs(getattr(pinned.theta, name) - getattr(prior_theta, name)) <= 0.01 * alone.stderr[name], name
+
+    informed = identify(dig, PAPER_ENV.w, PAPER_ENV.b, GUESS, options, prior=alone.as_prior())
+    data_only = identify(dig, PAPER_ENV.w, PAPER_ENV.b, informed.theta, IdentifyOptions(fixed=("gamma",), refine=True))
+    for name in ("n", "delta", "C", "C_a", "phi"):  # the same data twice: the same θ
+        assert getattr(informed.theta, name) == pytest.approx(getattr(alone.theta, name), rel=1e-3), name
+    expected = data_only.information + 0.5 * alone.information
+    assert np.allclose(informed.information, expected, rtol=2e-2, atol=1e-12 * np.max(np.abs(expected)))
+
+
+def test_a_parameter_on_its_bound_and_one_the_dig_cannot_tell_are_flagged():
+    """A truth with C = 4000 Pa beyond the 2500 Pa bound: C comes back on its upper bound, flagged, in the JSON
+    too; k_c and k_phi (only k_eq is identifiable from one b) are flagged not identifiable; n, δ are not flagged."""
+    truth = dataclasses.replace(PAPER_SOIL, C=4000.0)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, truth, PAPER_ENV, MACHINE)
+    result = identify(record, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(fixed=("gamma",)))
+    assert result.theta.C == pytest.approx(2500.0)
+    assert "at_upper_bound" in result.flags["C"]
+    assert result.flags["k_c"] == ("not_identifiable",) and result.flags["k_phi"] == ("not_identifiable",)
+    assert "n" not in result.flags and "delta" not in result.flags and "gamma" not in result.flags
+    assert result.as_json()["flags"]["C"] == list(result.flags["C"])
+
+
+def test_memory_is_checked():
+    with pytest.raises(ValueError, match="memory must be in"):
+        IdentifyOptions(memory=1.5)
+    with pytest.raises(ValueError, match="needs refine"):
+        IdentifyOptions(memory=0.5, refine=False)
+    from wlctl.soil.identify import Prior
+
+    with pytest.raises(ValueError, match="8x8"):
+        Prior(PAPER_SOIL, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="semi-definite"):
+        Prior(PAPER_SOIL, -np.eye(8))
+
+
+def _ar1(rng, n, rho, sigma):
+    """n samples of a stationary AR(1) process with lag-1 correlation rho and standard deviation sigma."""
+    e = rng.normal(0.0, sigma * np.sqrt(1.0 - rho**2), n)
+    x = np.empty(n)
+    x[0] = rng.normal(0.0, sigma)
+    for i in range(1, n):
+        x[i] = rho * x[i - 1] + e[i]
+    return x
+
+
+def test_correlation_inflation_of_white_and_of_ar1_residuals():
+    """κ = (1 + ρ)/(1 − ρ): about 1 for white noise (ρ within 3/sqrt(m) of 0), about 19 for AR(1) with ρ = 0.9."""
+    from wlctl.soil.identify import correlation_inflation
+
+    rng = np.random.default_rng(5)
+    white = rng.normal(size=4000)
+    assert 1.0 <= correlation_inflation(white, 2) <= (1 + 3 / np.sqrt(2000)) / (1 - 3 / np.sqrt(2000))
+    red = np.concatenate([_ar1(rng, 4000, 0.9, 1.0), _ar1(rng, 4000, 0.9, 1.0)])
+    assert correlation_inflation(red, 2) == pytest.approx(19.0, rel=0.2)
+
+
+def test_the_standard_errors_cover_the_spread_of_estimates_under_correlated_noise():
+    """Serially correlated noise (AR(1), ρ = 0.95, 3 % of the peak), 16 realisations of one dig: the reported σ of n
+    and δ match the spread of the estimates, within [0.4, 2.5] (the spread of 16 draws is itself ±18 %, and the AR(1)
+    factor is an approximation: measured 0.83 for n, 0.62 for δ).  A σ that took the samples for independent is
+    about sqrt(39) ≈ 6 times too small: 0.15 and 0.12."""
+    rng = np.random.default_rng(21)
+    clean = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE)
+    peak_t, peak_n = np.max(np.abs(clean.F_T)), np.max(np.abs(clean.F_N))
+    estimates, sigmas = {"n": [], "delta": []}, {"n": [], "delta": []}
+    for _ in range(16):
+        noisy = clean.with_forces(clean.F_T + _ar1(rng, len(clean), 0.95, 0.03 * peak_t),
+                                  clean.F_N + _ar1(rng, len(clean), 0.95, 0.03 * peak_n))
+        result = identify(noisy, PAPER_ENV.w, PAPER_ENV.b, PAPER_SOIL, IdentifyOptions(fixed=("gamma",)))
+        for name in estimates:
+            estimates[name].append(getattr(result.theta, name))
+            sigmas[name].append(result.stderr[name])
+    for name in estimates:
+        ratio = np.median(sigmas[name]) / np.std(estimates[name], ddof=1)
+        assert 0.4 <= ratio <= 2.5, (name, ratio)

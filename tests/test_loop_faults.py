@@ -474,6 +474,31 @@ def test_no_new_plan_from_the_worker_keeps_the_previous_plan_for_the_next_dig(ca
         r.close()
 
 
+def test_the_next_job_carries_the_information_of_the_estimate_it_starts_from():
+    """The MAP fit's memory (wlctl.soil.identify, stage 5): the first dig's job has no information (the first
+    estimate has none); the second dig's job carries the information the first job's identification returned, with
+    the soil it identified as the prior."""
+    information = np.diag(np.arange(1.0, 9.0)).tolist()
+    worker = FakeWorker(True, _result(theta=THETA, identification={"information": information}, t=PLAN.t, x=PLAN.x,
+                                      plan_success=True, plan_status="Solve_Succeeded"))
+    worker.informations = []
+    submit = worker.submit
+
+    def recording_submit(job_id, record, prior, *, alpha=None, **kwargs):
+        worker.informations.append(kwargs.get("information"))
+        return submit(job_id, record, prior, alpha=alpha, **kwargs)
+
+    worker.submit = recording_submit
+    r = FaultRig(digs=2)
+    r.loop.worker = worker
+    try:
+        assert r.run_until(lambda: r.loop.dig_count == 2 and r.loop.state == State.IDLE, 8000), r.loop.status()
+        assert worker.informations == [None, information]
+        assert [prior for _, _, prior, _ in worker.submitted] == [SOIL, THETA]
+    finally:
+        r.close()
+
+
 class LateWorker(FakeWorker):
     """Accepts the first job and hands its result back only when ``release()`` is called; refuses every job while
     that one is out (busy), as PlanningWorker does."""

@@ -3,6 +3,7 @@
 No assertions on speed (shared, noisy machine): results are awaited by polling every 10 ms for up to 60 s.
 """
 
+import dataclasses
 import os
 import signal
 import time
@@ -66,7 +67,7 @@ def assert_good(result: Result, job_id) -> None:
 
 @pytest.fixture(scope="module")
 def worker():
-    w = PlanningWorker(config_for(timeout_s=30.0, job=MISBEHAVING))
+    w = PlanningWorker(config_for(timeout_s=30.0, stop_timeout_s=WAIT_S, job=MISBEHAVING))
     w.start()
     assert w.wait_ready(WAIT_S), w.last_error
     yield w
@@ -211,7 +212,9 @@ def test_crashing_and_hung_jobs_restart_the_worker():
 
 
 def test_stop_is_clean_idempotent_and_delivers_a_finishing_job():
-    w = PlanningWorker(config_for(job=MISBEHAVING))
+    """stop() lets the running job finish: its wait is WAIT_S here, not the config's 5 s, which a job (identify +
+    plan) on a loaded machine outlasted: the worker was terminated (exit -15) and the test depended on load."""
+    w = PlanningWorker(config_for(job=MISBEHAVING, stop_timeout_s=WAIT_S))
     w.start()
     assert w.wait_ready(WAIT_S), w.last_error
     pid = w.pid
@@ -368,3 +371,24 @@ def test_the_job_names_the_stage_that_failed_and_keeps_what_came_before():
     out = run(job_context(FakePlanner()), job_request("stepwise"), to_baseline=no_path)
     assert out["error"] == "baseline stepwise: ValueError: path does not fit" and out["plan"] is None
     assert out["theta"] is not None
+
+
+def test_the_job_fits_with_the_prior_s_information_when_it_is_sent():
+    """A job with the prior's information (and the config's memory λ > 0) is the MAP fit with that prior, as
+    ``identify`` with the Prior gives it here; without one, the data-only fit (stages 1–4)."""
+    from wlctl.soil.identify import Prior
+
+    options = dataclasses.replace(config_for().identify_options(), memory=0.5)
+    context = JobContext(planner=FakePlanner(), options=options, w=ENV.w, b=ENV.b)
+    first = identify(RECORD, ENV.w, ENV.b, SOIL, options)
+    request = job_message(8, RECORD, first.theta, first.information, alpha=0.5, x0=None, m_min=1000.0,
+                          path="optimal", options=None)
+    out = run(context, request)
+    local = identify(RECORD, ENV.w, ENV.b, first.theta, options, prior=Prior(first.theta, first.information))
+    assert out["error"] is None and out["theta"] == local.theta.as_dict()
+    assert [s["stage"] for s in out["identification"]["stages"]] == [1, 2, 3, 4, 5]
+    assert out["identification"]["memory"] == 0.5
+    np.testing.assert_allclose(out["identification"]["information"], local.information, rtol=1e-12)
+    alone = run(context, job_request())
+    assert [s["stage"] for s in alone["identification"]["stages"]] == [1, 2, 3, 4]
+    assert alone["identification"]["memory"] == 0.0

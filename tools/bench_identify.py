@@ -5,7 +5,14 @@ Cases: full model and ROM φ*+γ*; single start and 12 starts; three stages (the
 and with stage 4.  The dig is the synthetic reference dig in the paper's soil with 3 % noise;
 the first guess is a deliberately wrong soil.  Paper (14th-gen i9): 39 s full, 29 s ROM φ*+γ*.
 
+With ``--run-dir DIR`` (a ``wlctl demo --run-dir`` or ``wlctl run --run-dir`` directory) it times instead the
+worker's identification of each recorded dig as the controller runs it (γ fixed, one start, stage 4), each from
+the estimate identified before it: data only (memory 0), and the MAP fit with the previous dig's estimate and
+information as the prior (``--memory``, default 0.5; stage 5 on top).  Per dig: samples, the time of each stage
+and its residual evaluations, where the time goes.
+
     python tools/bench_identify.py [--repeats 7] [--json out.json]
+    python tools/bench_identify.py --run-dir DIR [--memory 0.5] [--json out.json]
 """
 
 from __future__ import annotations
@@ -17,7 +24,10 @@ import platform
 import statistics
 import time
 
+from wlctl import config
+from wlctl.control import rundir
 from wlctl.machine.model import load_loader
+from wlctl.soil import record as record_io
 from wlctl.soil import synthetic
 from wlctl.soil.identify import IdentifyOptions, identify
 from wlctl.soil.params import Environment, SoilParams
@@ -32,7 +42,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json")
+    parser.add_argument("--run-dir", help="time the controller's identification of this run directory's digs instead")
+    parser.add_argument("--memory", type=float, default=0.5, help="lambda of the MAP fit in --run-dir mode")
     args = parser.parse_args()
+    if args.run_dir:
+        rows = closed_loop(args.run_dir, args.memory)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(rows, fh, indent=2)
+        return
     record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, TRUTH, ENV, load_loader(), n=500), 0.03, seed=1)
     identify(record, ENV.w, ENV.b, GUESS)  # warm-up: builds the CasADi functions once per process
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
@@ -56,6 +74,28 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)
+
+
+def closed_loop(directory: str, memory: float) -> list[dict]:
+    """The ``--run-dir`` mode (module docstring): one row per dig and method."""
+    env = config.default_environment()
+    entries = [e for e in rundir.read_digs(directory).entries if e.get("csv")]
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; {len(entries)} digs of {directory}")
+    print(f"{'dig':>3} {'samples':>7} {'memory':>6} {'total [s]':>9}  stages: wall s (residual evaluations)")
+    rows, chains = [], {0.0: None, memory: None}
+    nominal = SoilParams.from_dict(entries[0]["soil"])
+    for lam in chains:
+        estimate, prior = nominal, None
+        for entry in entries:
+            record = record_io.read(os.path.join(directory, entry["csv"]))
+            options = IdentifyOptions(fixed=("gamma",), memory=lam)
+            result = identify(record, env.w, env.b, estimate, options, prior if lam > 0 else None)
+            stages = " ".join(f"{s.stage}: {s.wall_s:.3f} ({s.nfev})" for s in result.stages)
+            print(f"{entry['index']:>3} {len(record):>7} {lam:>6g} {result.wall_s:9.3f}  {stages}")
+            rows.append({"dig": entry["index"], "samples": len(record), "memory": lam, "wall_s": result.wall_s,
+                         "stages": [s.as_json() for s in result.stages]})
+            estimate, prior = result.theta, result.as_prior()
+    return rows
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from .planning.settings import COSTS
 from .soil import ranges
 from .soil import record as record_io
 from .soil.beta import DEFAULT_RULE, RULES
-from .soil.identify import IdentifyOptions, identify, predict
+from .soil.identify import IdentifyOptions, Prior, identify, predict
 from .soil.params import FIXABLE, PARAM_NAMES, UNITS, Environment, SoilParams
 
 EXIT_INPUT = 2
@@ -201,11 +201,22 @@ def _load_params(path: str) -> tuple[SoilParams, str, Environment | None]:
 def cmd_identify(args) -> int:
     rec = record_io.read(args.dig)
     nominal, env = _soil_and_env(args.soil)
+    prior = None
     if args.prior:
         nominal, _, _ = _load_params(args.prior)
+    if args.memory > 0:
+        if not args.prior:
+            raise UsageError("--memory needs --prior: the previous identification whose estimate is the prior")
+        if args.no_refine:
+            raise UsageError("--memory needs stage 4: the MAP fit (stage 5) extends it; drop --no-refine")
+        try:
+            prior = Prior(nominal, _field(_read_json(args.prior, IDENTIFY_RESULT), "information", args.prior,
+                                          IDENTIFY_RESULT))
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"{args.prior}: information: {exc}") from None
     options = IdentifyOptions(rule=args.beta_rule, fixed=_rom(args.rom), starts=args.starts, seed=args.seed,
-                              refine=not args.no_refine)
-    result = identify(rec, env.w, env.b, nominal, options)
+                              refine=not args.no_refine, memory=args.memory)
+    result = identify(rec, env.w, env.b, nominal, options, prior)
     outputs.write_text(args.json, _json_text(result.as_json()))
     print(format_identification(result))
     if result.success:
@@ -217,14 +228,16 @@ def cmd_identify(args) -> int:
 
 
 def format_identification(result) -> str:
-    lines = [f"{'param':>6} {'value':>12} {'stderr':>12}  unit"]
+    lines = [f"{'param':>6} {'value':>12} {'stderr':>12}  {'unit':<10} flags"]
     for name in PARAM_NAMES:
         value = getattr(result.theta, name)
         if name in result.fixed:
             se = "fixed"
         else:
             se = "n/a" if result.stderr[name] is None else f"{result.stderr[name]:.4g}"
-        lines.append(f"{name:>6} {value:12.6g} {se:>12}  {UNITS[name]}")
+        lines.append(f"{name:>6} {value:12.6g} {se:>12}  {UNITS[name]:<10} {' '.join(result.flags.get(name, ()))}".rstrip())
+    if result.memory > 0:
+        lines.append(f"MAP fit (stage 5) with the prior's estimate and information, memory {result.memory:g}")
     lines.append("stage  wall[s]  rmse F_T[N]  rmse F_N[N]  ok")
     for s in result.stages:
         lines.append(f"{s.stage:>5} {s.wall_s:8.3f} {s.rmse_F_T:12.4g} {s.rmse_F_N:12.4g}  {s.success}")
@@ -524,6 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true", help="skip stage 4 (joint refinement)")
     p.add_argument("--soil", default="paper", help="nominal soil and environment: name or TOML (default paper)")
     p.add_argument("--prior", help="previous identification JSON: its theta is the nominal (fixed values, first guess)")
+    p.add_argument("--memory", type=number(0, 1), default=0.0,
+                   help="lambda of the MAP fit with --prior's estimate and information as the prior, in [0, 1] "
+                        "(default 0: the data-only fit; wlctl.soil.identify, stage 5)")
     p.add_argument("--json", required=True, help="output JSON")
     p.set_defaults(func=cmd_identify, outputs={"json": "file"})
 

@@ -43,7 +43,6 @@ from .control.rundir import last_soil_estimate
 from .control.states import State
 from .planning import settings as planner_settings
 from .rig import SoilSetup, VirtualRig, soil_setup
-from .soil.identify import at_bound
 from .soil.params import BOUNDS, UNITS
 
 log = logging.getLogger(__name__)
@@ -57,7 +56,7 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
-JSON_DIG_KEYS = ("index", "theta", "nrmse_F_T", "nrmse_F_N", "payload_kg", "payload_weighed_kg", "energy_J",
+JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "nrmse_F_T", "nrmse_F_N", "payload_kg", "payload_weighed_kg", "energy_J",
                  "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
@@ -179,7 +178,9 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             res = next((r for r in rig.loop.results if r.job_id == k), None)
             entry = next((e for e in rig.loop.dig.dig_log if e["index"] == k), {})
             theta = res.theta if res is not None else None
+            ident = (res.identification if res is not None else None) or {}
             row = {"index": k, "theta": theta.as_dict() if theta is not None else None,
+                   "stderr": ident.get("stderr"), "flags": ident.get("flags"),
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
                    **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, **metered(rig, k)},
                    "payload_weighed_kg": entry.get("payload_weighed_kg"),
@@ -261,12 +262,15 @@ def _ratio(baseline, optimal):
     return baseline / optimal if baseline is not None and optimal else None
 
 
-def _param_cell(name: str, value) -> str:
-    """An identified parameter's table cell, marked ``*`` if it sits on its identification bound."""
+def _param_cell(name: str, value, flags) -> str:
+    """An identified parameter's table cell, marked ``*`` if it sits on its identification bound, else ``?`` if the
+    dig could not tell it (not identifiable, or its σ spans its bounds: its identification flags,
+    :func:`wlctl.soil.identify.identify`)."""
     width, fmt = KEY_PARAMS[name]
     if value is None:
         return f"{'-':>{width}}"
-    return f"{format(value, fmt):>{width - 1}}{'*' if at_bound(value, BOUNDS[name]) else ' '}"
+    mark = "*" if any(f.startswith("at_") for f in flags) else "?" if flags else " "
+    return f"{format(value, fmt):>{width - 1}}{mark}"
 
 
 def format_table(out: dict) -> str:
@@ -284,7 +288,8 @@ def format_table(out: dict) -> str:
             b = base.get(r["index"], {})
             extra = (f" {str(b.get('plan') or '-'):>9} {_num(b.get('energy_per_kg'), '9.2f')} "
                      f"{_num(_ratio(b.get('energy_per_kg'), r['energy_per_kg']), '6.3f')}")
-        params = " ".join(_param_cell(name, th.get(name)) for name in KEY_PARAMS)
+        flags = r.get("flags") or {}
+        params = " ".join(_param_cell(name, th.get(name), flags.get(name, ())) for name in KEY_PARAMS)
         lines.append(f"{r['index']:>3} {str(r.get('plan') or '-'):>9} {params} "
                      f"{_num(r['nrmse_F_T'], '9.3f')} {_num(r['nrmse_F_N'], '6.3f')} {_num(r['payload_kg'], '10.1f')} "
                      f"{_num(r['energy_per_kg'], '7.2f')}{extra} {_num(r['identify_s'], '7.3f')} "
@@ -294,7 +299,8 @@ def format_table(out: dict) -> str:
     bounds = ", ".join(f"{name} [{BOUNDS[name][0]:g}, {BOUNDS[name][1]:g}]" for name in KEY_PARAMS)
     units = ", ".join(f"{name} [{UNITS[name]}]" for name in KEY_PARAMS)
     lines.append(f"{units}: the soil the worker identified from the dig; * = on its "
-                 f"identification bound ({bounds}). plan: the plan the dig was dug on (template: the start template; "
+                 f"identification bound ({bounds}); ? = not identifiable from the dig, or its standard error spans its "
+                 f"bounds (k_phi: only k_eq = k_c/b + k_phi is identifiable). plan: the plan the dig was dug on (template: the start template; "
                  f"worker:J: the plan made after dig J). nRMSE: the forces the estimate before the dig predicted vs "
                  f"measured. payload, J/kg: the simulator's metering. ident s, plan s: the worker's times (wall).")
     first = ("the run directory's last estimate" if out.get("start_estimate") == "run-dir"

@@ -82,6 +82,7 @@ class DigController:
         self.sampler = DigSampler(settings.max_dig_samples)
         self.map = PileMap(env.alpha, bucket, settings.slope_span, settings.slope_max, pile)
         self.plan = plan
+        self.information = None  # the information matrix of ``soil`` (8×8 SI, wlctl.soil.identify); None: unknown
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.state = State.IDLE
         self.state_log: list[tuple[float, State]] = [(clock_now, self.state)]
@@ -354,6 +355,7 @@ class DigController:
             return
         if result.theta is not None:
             self.soil = result.theta
+            self.information = (result.identification or {}).get("information")
         if result.ok and result.t is not None:
             try:
                 self.plan = TipPlan.from_states(result.t, result.x, self.map.bucket, f"worker:{result.job_id}")

@@ -357,7 +357,8 @@ class ControlLoop:
         if self.worker is None:
             self._counters["no_worker"] += 1
             why = "no_worker"
-        elif self.worker.submit(dig.index, dig.record, self.dig.soil, alpha=self.env.alpha):
+        elif self.worker.submit(dig.index, dig.record, self.dig.soil, information=self.dig.information,
+                                alpha=self.env.alpha):
             self._job_dig, self._job_t = dig.index, dig.t_end
             return
         else:
@@ -381,7 +382,9 @@ class ControlLoop:
         record, result = self._unrecorded.pop(index)
         if worker_result is not None:
             identification = "identified" if worker_result.theta is not None else "failed"
+            ident = worker_result.identification or {}
             result = {**result, "theta": worker_result.theta, "identify_s": worker_result.identify_s,
+                      "stderr": ident.get("stderr"), "flags": ident.get("flags"), "memory": ident.get("memory"),
                       "plan_s": worker_result.plan_s, "plan_status": worker_result.plan_status,
                       "worker_error": worker_result.error}
         else:

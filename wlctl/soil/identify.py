@@ -8,6 +8,15 @@ scaled to [0, 1] over their bounds, CasADi-generated Jacobians from the shared m
 3. θ₃ = [k_c, k_φ, n] on F^T with all others fixed                            (eq. 13)
 4. (wlctl, default on) all free parameters on both channels at once, each residual divided by
    the peak |measured force| of its channel, started from stage 3.
+5. (wlctl, with a :class:`Prior` and ``memory`` λ > 0) the MAP fit: stage 4's residual plus the
+   prior's, minimising  ½‖r(θ)‖²/σ² + ½ λ (θ − θ_p)ᵀ I_p (θ − θ_p),  where θ_p and I_p are the
+   previous estimate and its information matrix (inverse covariance) and σ² the residual variance of
+   this dig's stage 4 (m − k degrees of freedom, times the correlation inflation κ, below).  Started from stage 4's θ and from θ_p; the lower
+   cost wins.  The posterior information is I = JᵀJ/σ² + λ I_p, so each dig's information is
+   discounted by λ per later dig: λ = 0 forgets (the paper's per-dig fit), λ → 1 remembers every dig
+   (the memory holds about 1/(1 − λ) digs).  It is a Gaussian (Laplace) approximation of a
+   recursive Bayesian estimate: with λ = 1 and equal noise, two digs fitted one after the other
+   agree with the joint fit of both (tested).
 
 A reduced-order model (ROM) fixes any subset of {φ, δ, γ, C, C_a} at nominal values (a soil
 config or the previous dig's estimate); fixed parameters drop out of every stage, and a stage
@@ -19,9 +28,15 @@ runs with the same seed are bit-identical.
 A fit that explains (almost) nothing of the measured forces (:func:`fit_problems`: a channel zero throughout, or
 an RMSE of at least :data:`MEANINGLESS_FIT` of the measured RMS) is reported with ``success`` False and says why.
 
-Uncertainty: the covariance σ²·(JᵀJ)⁺ of the stage-4 residual at the solution (σ² from the
-residual, degrees of freedom m − rank), with the pseudo-inverse taken over the numerically
-non-zero singular values.  A parameter with weight in the null space is reported as not
+Uncertainty: the covariance I⁺, the pseudo-inverse of the information I = JᵀJ/σ² (+ λ I_p with a
+prior) of the last stage's residual at the solution (σ² from the residual, degrees of freedom
+m − rank, times the correlation inflation κ of :func:`correlation_inflation`), taken over the
+numerically non-zero singular values.  κ matters: on a real dig most of the residual is model
+error, smooth in time, and 100 Hz samples of it are not independent; without κ the σ assumed they
+were and came out several times too small.  The result keeps I
+(:attr:`IdentificationResult.information`, SI) for the next dig's prior (:meth:`~IdentificationResult.as_prior`).
+Each free parameter is flagged (:attr:`IdentificationResult.flags`) when it sits on a bound, is not
+identifiable, or its σ spans its bounds.  A parameter with weight in the null space is reported as not
 identifiable (standard error ``None``); k_c and k_φ always are, from one blade thickness b,
 since they enter only as k_eq = k_c/b + k_φ, whose standard error is reported instead.
 """
@@ -65,6 +80,7 @@ class IdentifyOptions:
     starts: int = 1
     seed: int = 0
     refine: bool = True
+    memory: float = 0.0  # λ of stage 5 (module docstring), in [0, 1]; 0 = no prior is used
     bounds: dict[str, tuple[float, float]] = field(default_factory=lambda: dict(BOUNDS))
 
     def __post_init__(self) -> None:
@@ -76,10 +92,49 @@ class IdentifyOptions:
             raise ValueError(f"fixed parameters repeated: {self.fixed}")
         if self.starts < 1:
             raise ValueError(f"starts must be >= 1, got {self.starts}")
+        if not 0.0 <= self.memory <= 1.0:
+            raise ValueError(f"memory must be in [0, 1], got {self.memory}")
+        if self.memory > 0 and not self.refine:
+            raise ValueError("memory > 0 needs refine: the MAP fit (stage 5) extends stage 4")
         for name in PARAM_NAMES:
             lo, hi = self.bounds[name]
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
                 raise ValueError(f"bounds of {name} must be finite with lo < hi, got {(lo, hi)}")
+
+
+@dataclass(frozen=True, eq=False)
+class Prior:
+    """A previous estimate as the Gaussian prior of stage 5: θ_p and its information matrix I_p (the inverse
+    covariance; SI units, rows and columns in :data:`PARAM_NAMES` order, zero where the data said nothing)."""
+
+    theta: SoilParams
+    information: np.ndarray  # [8, 8]
+
+    def __post_init__(self) -> None:
+        info = np.array(self.information, dtype=float)
+        k = len(PARAM_NAMES)
+        if info.shape != (k, k) or not np.all(np.isfinite(info)):
+            raise ValueError(f"a prior's information must be a finite {k}x{k} matrix, got shape {info.shape}")
+        scale = float(np.max(np.abs(info), initial=0.0))
+        if not np.allclose(info, info.T, rtol=0, atol=1e-9 * scale):
+            raise ValueError("a prior's information must be symmetric")
+        if scale > 0 and float(np.min(np.linalg.eigvalsh(info))) < -1e-9 * scale:
+            raise ValueError("a prior's information must be positive semi-definite")
+        object.__setattr__(self, "information", 0.5 * (info + info.T))
+
+    def root(self) -> np.ndarray:
+        """U with UᵀU = I_p (from its eigen-decomposition, negative round-off clipped)."""
+        e, v = np.linalg.eigh(self.information)
+        return np.sqrt(np.clip(e, 0.0, None))[:, None] * v.T
+
+    def as_json(self) -> dict:
+        return {"theta": self.theta.as_dict(), "information": self.information.tolist()}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "Prior":
+        """The prior of an ``as_json`` document, or of an :meth:`IdentificationResult.as_json` one (its θ and
+        information); ValueError/KeyError/TypeError when it is not one."""
+        return cls(SoilParams.from_dict(doc["theta"]), np.array(doc["information"], dtype=float))
 
 
 @dataclass(frozen=True)
@@ -117,15 +172,25 @@ class IdentificationResult:
     n_samples: int
     wall_s: float
     fit_problems: tuple[str, ...] = ()  # why the fit is meaningless (:func:`fit_problems`); empty: it is not
+    information: np.ndarray | None = None  # [8, 8] SI, the posterior I (module docstring); zero for fixed ones
+    memory: float = 0.0  # λ of the prior used (0: none was)
+    flags: dict[str, tuple[str, ...]] = field(default_factory=dict)  # free name → "at_lower_bound",
+    #   "at_upper_bound", "not_identifiable" (absent: none)
 
     @property
     def success(self) -> bool:
         """Every stage converged and the fit means something (no :attr:`fit_problems`)."""
         return all(stage.success for stage in self.stages) and not self.fit_problems
 
+    def as_prior(self) -> Prior:
+        """This estimate as the next dig's prior."""
+        return Prior(self.theta, self.information)
+
     def as_json(self) -> dict:
         return {
             "theta": self.theta.as_dict(), "fixed": list(self.fixed), "rule": self.rule,
+            "information": None if self.information is None else self.information.tolist(), "memory": self.memory,
+            "flags": {name: list(flags) for name, flags in self.flags.items()},
             "environment": {"w": self.w, "b": self.b},
             "stages": [s.as_json() for s in self.stages], "rmse": self.rmse, "nrmse": self.nrmse,
             "stderr": self.stderr, "k_eq": self.k_eq, "k_eq_stderr": self.k_eq_stderr,
@@ -144,6 +209,7 @@ class _Problem:
         self.peak_n = max(float(np.max(np.abs(record.F_N))), 1e-9)
         self.lo = np.array([options.bounds[n][0] for n in PARAM_NAMES])
         self.hi = np.array([options.bounds[n][1] for n in PARAM_NAMES])
+        self.prior_rows: tuple[np.ndarray, np.ndarray] | None = None  # stage 5: (P, θ_p), residual P·(θ − θ_p)
 
     def _channels(self, stage: int, delta_star: float):
         """[(model output, observed force, scale)] whose scaled differences make up the residual of ``stage``:
@@ -156,22 +222,32 @@ class _Problem:
             return [(Output.F_WEDGE, rec.F_N / np.cos(delta_star), self.peak_n)]
         if stage == 3:
             return [(Output.F_T, rec.F_T, self.peak_t)]
-        return [(Output.F_T, rec.F_T, self.peak_t), (Output.F_N, rec.F_N, self.peak_n)]
+        return [(Output.F_T, rec.F_T, self.peak_t), (Output.F_N, rec.F_N, self.peak_n)]  # stages 4 and 5
 
     def residual(self, stage: int, theta: np.ndarray, delta_star: float) -> np.ndarray:
-        """Residual of ``stage``, dimensionless (forces over the channel peak)."""
+        """Residual of ``stage``, dimensionless (forces over the channel peak); stage 5's ends with the prior's rows."""
         values = self.model.values(theta)
-        return np.concatenate([(values[row] - obs) / scale for row, obs, scale in self._channels(stage, delta_star)])
+        parts = [(values[row] - obs) / scale for row, obs, scale in self._channels(stage, delta_star)]
+        if stage == 5:
+            rows, theta_p = self.prior_rows
+            parts.append(rows @ (theta - theta_p))
+        return np.concatenate(parts)
 
     def residual_jacobian(self, stage: int, theta: np.ndarray, delta_star: float) -> np.ndarray:
-        return np.concatenate([self.model.jacobian(theta, row) / scale for row, _, scale in self._channels(stage, delta_star)])
+        parts = [self.model.jacobian(theta, row) / scale for row, _, scale in self._channels(stage, delta_star)]
+        if stage == 5:
+            parts.append(self.prior_rows[0])
+        return np.concatenate(parts)
 
     def rmse(self, theta: np.ndarray) -> tuple[float, float]:
         values = self.model.values(theta)
         return (float(np.sqrt(np.mean((values[Output.F_T] - self.record.F_T) ** 2))),
                 float(np.sqrt(np.mean((values[Output.F_N] - self.record.F_N) ** 2))))
 
-    def fit(self, stage: int, theta: np.ndarray, free: list[int], starts: int, rng: np.random.Generator):
+    def fit(self, stage: int, theta: np.ndarray, free: list[int], starts: int, rng: np.random.Generator,
+            also: Sequence[np.ndarray] = ()):
+        """The best of least-squares fits of ``stage`` over the ``free`` indices from ``theta``, from ``starts`` − 1
+        random guesses and from the free entries of each full vector in ``also``."""
         lo, span = self.lo[free], self.hi[free] - self.lo[free]
         delta_star = float(theta[PARAM_NAMES.index("delta")])
 
@@ -188,6 +264,7 @@ class _Problem:
 
         guesses = [np.clip((theta[free] - lo) / span, 0.0, 1.0)]
         guesses += [rng.uniform(0.0, 1.0, len(free)) for _ in range(starts - 1)]
+        guesses += [np.clip((start[free] - lo) / span, 0.0, 1.0) for start in also]
         best = None
         for u0 in guesses:
             sol = least_squares(fun, u0, jac=jac, bounds=(0.0, 1.0), **_LSQ)
@@ -197,8 +274,9 @@ class _Problem:
 
 
 def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
-             options: IdentifyOptions = IdentifyOptions()) -> IdentificationResult:
-    """Identify θ from one dig's measured forces; ``nominal`` supplies fixed values and the first guess."""
+             options: IdentifyOptions = IdentifyOptions(), prior: Prior | None = None) -> IdentificationResult:
+    """Identify θ from one dig's measured forces; ``nominal`` supplies fixed values and the first guess.  With a
+    ``prior`` and ``options.memory`` > 0, stage 5 (the MAP fit, module docstring) follows stage 4."""
     t_start = time.perf_counter()
     problem = _Problem(record, w, b, options)
     rng = np.random.default_rng(options.seed)
@@ -209,18 +287,27 @@ def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
     plan = [(k, [n for n in STAGE_PARAMS[k] if n not in fixed]) for k in (1, 2, 3)]
     if options.refine:
         plan.append((4, [n for n in PARAM_NAMES if n not in fixed]))
+    free_names = [n for n in PARAM_NAMES if n not in fixed]
+    memory = options.memory if prior is not None and free_names else 0.0
+    if memory > 0:
+        plan.append((5, free_names))
     stages = []
     for stage, names in plan:
         if not names:
             continue
         t0 = time.perf_counter()
         free = [PARAM_NAMES.index(n) for n in names]
-        theta, sol = problem.fit(stage, theta, free, 1 if stage == 4 else options.starts, rng)
+        also = ()
+        if stage == 5:
+            sigma = _residual_sigma(problem, theta, free)
+            problem.prior_rows = (sigma * np.sqrt(memory) * prior.root(), prior.theta.as_array())
+            also = (np.clip(prior.theta.as_array(), problem.lo, problem.hi),)
+        theta, sol = problem.fit(stage, theta, free, options.starts if stage < 4 else 1, rng, also)
         rmse_t, rmse_n = problem.rmse(theta)
         stages.append(StageResult(stage, tuple(names), time.perf_counter() - t0, float(sol.cost), rmse_t, rmse_n,
                                   bool(sol.success), str(sol.message), int(sol.nfev)))
-    free_names = [n for n in PARAM_NAMES if n not in fixed]
-    stderr, k_eq_stderr = _uncertainty(problem, theta, free_names, b)
+    stderr, k_eq_stderr, information = _uncertainty(problem, theta, free_names, b, memory * prior.information
+                                                    if memory > 0 else None)
     soil = SoilParams.from_array(theta)
     rmse_t, rmse_n = problem.rmse(theta)
     return IdentificationResult(
@@ -231,6 +318,7 @@ def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
         notes=tuple(_notes(problem, soil, free_names, stderr, k_eq_stderr, b, options)),
         n_samples=len(record), wall_s=time.perf_counter() - t_start,
         fit_problems=tuple(fit_problems(record, {"F_T": rmse_t, "F_N": rmse_n})),
+        information=information, memory=memory, flags=_flags(soil, free_names, stderr, options),
     )
 
 
@@ -250,21 +338,48 @@ def fit_problems(record: DigRecord, rmse: dict[str, float]) -> list[str]:
     return problems
 
 
-def _uncertainty(problem: _Problem, theta: np.ndarray, free_names: Sequence[str], b: float):
-    """Standard errors (SI) of the free parameters, None where not identifiable; and that of k_eq."""
+def _residual_sigma(problem: _Problem, theta: np.ndarray, free: list[int]) -> float:
+    """σ of stage 4's residual at ``theta``: sqrt(κ ‖r‖² / (m − k)), k the free parameters (at least 1 dof), κ the
+    correlation inflation (:func:`correlation_inflation`)."""
+    r = problem.residual(4, theta, float(theta[PARAM_NAMES.index("delta")]))
+    return float(np.sqrt(correlation_inflation(r, 2) * float(r @ r) / max(r.size - len(free), 1)))
+
+
+def correlation_inflation(r: np.ndarray, channels: int) -> float:
+    """κ = (1 + ρ)/(1 − ρ): the factor by which serially correlated residuals inflate the variance of a least-squares
+    estimate over white ones (AR(1) approximation; ρ the lag-1 autocorrelation of ``r``, the mean over its
+    ``channels`` equal parts, clipped to [0, 0.999]: 1 for white noise, about 2/(1 − ρ) when model error makes
+    neighbouring samples alike).  The effective number of independent samples is m/κ."""
+    rho = []
+    for part in np.split(np.asarray(r, dtype=float), channels):
+        energy = float(part @ part)
+        rho.append(float(part[1:] @ part[:-1]) / energy if energy > 0 else 0.0)
+    mean = min(max(float(np.mean(rho)), 0.0), 0.999)
+    return (1.0 + mean) / (1.0 - mean)
+
+
+def _uncertainty(problem: _Problem, theta: np.ndarray, free_names: Sequence[str], b: float,
+                 prior_information: np.ndarray | None = None):
+    """Standard errors (SI) of the free parameters, None where not identifiable; that of k_eq; and the information
+    I = JᵀJ/σ² (+ the prior's λ·I_p) as an [8, 8] SI matrix (zero rows and columns for fixed parameters)."""
     free = [PARAM_NAMES.index(n) for n in free_names]
     delta_star = float(theta[PARAM_NAMES.index("delta")])
     r = problem.residual(4, theta, delta_star)
-    jac = problem.residual_jacobian(4, theta, delta_star)
+    jac = problem.residual_jacobian(4, theta, delta_star)[:, free]
     span = problem.hi[free] - problem.lo[free]
-    j = jac[:, free] * span
-    _, s, vt = np.linalg.svd(j, full_matrices=False)
+    s = np.linalg.svd(jac * span, compute_uv=False)
+    rank = int(np.count_nonzero(s > RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
+    sigma2 = correlation_inflation(r, 2) * float(r @ r) / max(r.size - rank, 1)
+    whitened = jac / np.sqrt(sigma2) if sigma2 > 0 else jac
+    if prior_information is not None:
+        e, v = np.linalg.eigh(prior_information[np.ix_(free, free)])
+        whitened = np.vstack([whitened, np.sqrt(np.clip(e, 0.0, None))[:, None] * v.T])
+    information = np.zeros((len(PARAM_NAMES), len(PARAM_NAMES)))
+    information[np.ix_(free, free)] = whitened.T @ whitened
+    _, s, vt = np.linalg.svd(whitened * span, full_matrices=False)
     keep = s > RANK_TOL * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
-    rank = int(np.count_nonzero(keep))
-    dof = max(r.size - rank, 1)
-    sigma2 = float(r @ r) / dof
     v_keep, v_null = vt[keep].T, vt[~keep].T
-    cov_u = sigma2 * (v_keep / s[keep] ** 2) @ v_keep.T
+    cov_u = (v_keep / s[keep] ** 2) @ v_keep.T
     cov = cov_u * np.outer(span, span)
     null_weight = np.linalg.norm(v_null, axis=1) if v_null.size else np.zeros(len(free))
     stderr = {name: (None if null_weight[i] > _NULL_WEIGHT else float(np.sqrt(max(cov[i, i], 0.0))))
@@ -275,7 +390,27 @@ def _uncertainty(problem: _Problem, theta: np.ndarray, free_names: Sequence[str]
         null_part = float(np.linalg.norm(v_null.T @ (grad * span))) if v_null.size else 0.0
         if null_part <= _NULL_WEIGHT * float(np.linalg.norm(grad * span)):
             k_eq_stderr = float(np.sqrt(max(grad @ cov @ grad, 0.0)))
-    return stderr, k_eq_stderr
+    return stderr, k_eq_stderr, information
+
+
+def _flags(soil: SoilParams, free_names: Sequence[str], stderr: dict, options: IdentifyOptions) -> dict:
+    """Free parameter → its flags: ``at_lower_bound``/``at_upper_bound`` (:func:`at_bound`), ``not_identifiable``
+    (no standard error: no independent influence on the forces), ``sigma_spans_bounds`` (2σ at least the width of
+    its bounds: the dig does not tell it within them); parameters without a flag are absent."""
+    flags = {}
+    for name in free_names:
+        lo, hi = options.bounds[name]
+        value = getattr(soil, name)
+        found = []
+        if at_bound(value, (lo, hi)):
+            found.append("at_lower_bound" if abs(value - lo) <= abs(value - hi) else "at_upper_bound")
+        if stderr[name] is None:
+            found.append("not_identifiable")
+        elif 2.0 * stderr[name] >= hi - lo:
+            found.append("sigma_spans_bounds")
+        if found:
+            flags[name] = tuple(found)
+    return flags
 
 
 def _notes(problem, soil, free_names, stderr, k_eq_stderr, b, options) -> list[str]:

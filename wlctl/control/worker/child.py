@@ -88,7 +88,8 @@ def _context(cfg: dict):
     from .job import JobContext
 
     options = WorkerConfig(w=cfg["w"], b=cfg["b"], alpha=cfg["alpha"], rule=cfg["rule"], fixed=tuple(cfg["fixed"]),
-                           starts=cfg["starts"], seed=cfg["seed"], refine=cfg["refine"]).identify_options()
+                           starts=cfg["starts"], seed=cfg["seed"], refine=cfg["refine"],
+                           memory=cfg["memory"]).identify_options()
     planner = Planner(settings_from_plain(cfg["planner"]), cfg["w"], cfg["b"], cfg["solver"])
     return JobContext(planner=planner, options=options, w=cfg["w"], b=cfg["b"])
 

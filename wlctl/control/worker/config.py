@@ -42,6 +42,7 @@ class WorkerConfig:
     starts: int = 1
     seed: int = 0
     refine: bool = True
+    memory: float = 0.0  # λ of the MAP fit with the previous estimate as the prior (wlctl.soil.identify); 0: none
     timeout_s: float = 10.0  # a job still running this long after submit is late
     kill_after_s: float | None = 60.0  # a job still running this long is hung: kill and restart the worker
     start_method: str = "spawn"
@@ -84,14 +85,15 @@ class WorkerConfig:
 
     @classmethod
     def for_environment(cls, env, **kwargs) -> "WorkerConfig":
-        """Config for an :class:`~wlctl.soil.params.Environment` (w, b, alpha)."""
-        return cls(w=env.w, b=env.b, alpha=env.alpha, **kwargs)
+        """Config for an :class:`~wlctl.soil.params.Environment` (w, b, alpha), with the identification's settings of
+        ``configs/controller.toml`` (:func:`load_identification`) unless ``kwargs`` give them."""
+        return cls(w=env.w, b=env.b, alpha=env.alpha, **{**load_identification(), **kwargs})
 
     def identify_options(self) -> "IdentifyOptions":
         from ...soil.identify import IdentifyOptions
 
         return IdentifyOptions(rule=self.rule, fixed=tuple(self.fixed), starts=int(self.starts), seed=int(self.seed),
-                               refine=bool(self.refine))
+                               refine=bool(self.refine), memory=float(self.memory))
 
     def planner_settings(self) -> "PlannerSettings":
         from ...planning import settings as planner_settings
@@ -107,10 +109,27 @@ class WorkerConfig:
         return {
             "w": float(self.w), "b": float(self.b), "alpha": float(self.alpha), "solver": self.solver,
             "planner": asdict(settings), "rule": self.rule, "fixed": list(self.fixed),
-            "starts": int(self.starts), "seed": int(self.seed), "refine": bool(self.refine),
+            "starts": int(self.starts), "seed": int(self.seed), "refine": bool(self.refine), "memory": float(self.memory),
             "nice": int(self.nice), "cpus": list(self.cpus) if self.cpus is not None else None,
             "blas_threads": self.blas_threads, "job": self.job,
         }
+
+
+#: The ``[identification]`` keys of configs/controller.toml and the WorkerConfig field each sets.
+IDENTIFICATION_KEYS = {"memory": "memory"}
+
+
+def load_identification(path=None) -> dict:
+    """``{WorkerConfig field: value}`` from the optional ``[identification]`` table of ``configs/controller.toml``
+    (``memory``: λ of the MAP fit, in [0, 1]); {} without one.  :class:`~wlctl.config.ConfigError` names the key."""
+    from ... import config
+    from ...soil import ranges
+
+    path = path or config.config_dir() / "controller.toml"
+    memory = ranges.Range(0.0, 1.0, "", "0 forgets every dig (the paper's fit), 1 remembers all (wlctl.soil.identify)")
+    schema = {"memory": config.Key("number", memory, required=False)}
+    values = config.read_table(config.load_toml(path), path, "identification", schema, required=False)
+    return {IDENTIFICATION_KEYS[key]: value for key, value in values.items()}
 
 
 def settings_from_plain(plain: dict) -> "PlannerSettings":

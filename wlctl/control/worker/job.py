@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ...planning.comparison import comparison_paths, path_states
-from ...soil.identify import IdentifyOptions, identify
+from ...soil.identify import IdentifyOptions, Prior, identify
 from ...soil.params import SoilParams
 from ...soil.record import DigRecord
 
@@ -67,7 +67,8 @@ def run(context: JobContext, request: Mapping[str, Any], *,
         to_baseline: Callable[[Any, str], tuple[np.ndarray, np.ndarray]] = baseline_states) -> dict:
     """Identify, plan and convert one job (module docstring); never raises.
 
-    ``request``: the ``job`` message (record, prior, alpha, x0, m_min, path).  Returns theta, identification,
+    ``request``: the ``job`` message (record, prior, information, alpha, x0, m_min, path); with the prior's
+    information and the options' ``memory`` > 0 the identification is the MAP fit (stage 5).  Returns theta, identification,
     plan, identify_s, plan_s (s), error and traceback: a failure is ``error`` "identify: …", "plan: …" or
     "baseline NAME: …" with its traceback, and what the stages before it found is kept.  ``to_baseline``
     turns a successful plan into the comparison path of that name (t, x).
@@ -77,7 +78,9 @@ def run(context: JobContext, request: Mapping[str, Any], *,
     stage = "identify"
     try:
         record, prior = DigRecord(**request["record"]), SoilParams.from_dict(request["prior"])
-        ident = _timed(out, "identify_s", identify, record, context.w, context.b, prior, context.options)
+        information = request.get("information")
+        memory = Prior(prior, np.array(information, dtype=float)) if information is not None else None
+        ident = _timed(out, "identify_s", identify, record, context.w, context.b, prior, context.options, memory)
         out["theta"], out["identification"] = ident.theta.as_dict(), ident.as_json()
         stage = "plan"
         plan = _timed(out, "plan_s", context.planner.plan, ident.theta, request["alpha"],

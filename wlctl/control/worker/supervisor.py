@@ -152,7 +152,8 @@ class PlanningWorker:
         self._launch()
         return self
 
-    def submit(self, job_id: int | str, record: "DigRecord", prior: "SoilParams", *, alpha: float | None = None,
+    def submit(self, job_id: int | str, record: "DigRecord", prior: "SoilParams", *, information=None,
+               alpha: float | None = None,
                x0=None, m_min: float | None = None, timeout_s: float | None = None, path: str | None = None,
                options: Mapping[str, Any] | None = None) -> bool:
         """Queue IDENTIFY + PLAN of ``record`` from ``prior``; never blocks.  False (counted) if busy or stopped.
@@ -161,7 +162,8 @@ class PlanningWorker:
         sent when it is ready, so a dig that ends before the worker is up is not lost; the deadlines
         (``timeout_s``, ``kill_after_s``) count from when the job is sent.
 
-        ``alpha``, ``x0``, ``m_min`` override the config's pile slope and the planner's start state and
+        ``information`` is the prior's information matrix (8×8, SI; None: unknown), for the MAP fit when the
+        config's ``memory`` > 0.  ``alpha``, ``x0``, ``m_min`` override the config's pile slope and the planner's start state and
         minimum payload for this job; ``timeout_s`` overrides the lateness deadline; ``path`` the config's
         path (:mod:`.config`); ``options`` (plain data) go to the job function as they are.
         """
@@ -176,7 +178,7 @@ class PlanningWorker:
             self._counters["not_ready_refused"] += 1
             return False
         message = job_message(
-            job_id, record, prior, alpha=float(self.config.alpha if alpha is None else alpha),
+            job_id, record, prior, information, alpha=float(self.config.alpha if alpha is None else alpha),
             x0=None if x0 is None else [float(v) for v in x0], m_min=None if m_min is None else float(m_min),
             path=self.config.path if path is None else path, options=None if options is None else dict(options))
         self._job = _Job(job_id, time.monotonic(), float(self.config.timeout_s if timeout_s is None else timeout_s),
