@@ -240,7 +240,10 @@ def test_the_prior_pulls_in_proportion_to_its_information():
     assert np.allclose(empty.information, alone.information, rtol=1e-3, atol=1e-9 * np.max(np.abs(alone.information)))
 
     prior_theta = dataclasses.replace(PAPER_SOIL, n=1.1, delta=0.5)
-    strong = np.diag([1e20 if n != "gamma" else 0.0 for n in PARAM_NAMES])
+    from wlctl.soil.params import BOUNDS
+
+    # σ_prior = 1e-6 of each parameter's bound range (none for γ, fixed)
+    strong = np.diag([1e12 / (BOUNDS[n][1] - BOUNDS[n][0]) ** 2 if n != "gamma" else 0.0 for n in PARAM_NAMES])
     pinned = identify(dig, PAPER_ENV.w, PAPER_ENV.b, GUESS, options, prior=Prior(prior_theta, strong))
     for name in ("n", "delta", "C", "phi"):
         assert abs(getattr(pinned.theta, name) - getattr(prior_theta, name)) <= 0.01 * alone.stderr[name], name
@@ -250,6 +253,8 @@ def test_the_prior_pulls_in_proportion_to_its_information():
     for name in ("n", "delta", "C", "C_a", "phi"):  # the same data twice: the same θ
         assert getattr(informed.theta, name) == pytest.approx(getattr(alone.theta, name), rel=1e-3), name
     expected = data_only.information + 0.5 * alone.information
+    assert informed.flags["k_c"] == informed.flags["k_phi"] == ("not_identifiable",)  # the prior adds no k_c/k_φ split
+    assert informed.stderr["k_c"] is None and informed.k_eq_stderr < alone.k_eq_stderr
     assert np.allclose(informed.information, expected, rtol=2e-2, atol=1e-12 * np.max(np.abs(expected)))
 
 

@@ -474,13 +474,17 @@ def test_no_new_plan_from_the_worker_keeps_the_previous_plan_for_the_next_dig(ca
         r.close()
 
 
-def test_the_next_job_carries_the_information_of_the_estimate_it_starts_from():
+@pytest.mark.parametrize("identified", [True, False])
+def test_the_next_job_carries_the_information_of_the_estimate_it_starts_from(identified):
     """The MAP fit's memory (wlctl.soil.identify, stage 5): the first dig's job has no information (the first
     estimate has none); the second dig's job carries the information the first job's identification returned, with
-    the soil it identified as the prior."""
+    the soil it identified as the prior.  A job without an estimate (identification failed) clears it: the next job
+    is a data-only fit from the kept soil, so a prior the worker refused is not sent again."""
     information = np.diag(np.arange(1.0, 9.0)).tolist()
-    worker = FakeWorker(True, _result(theta=THETA, identification={"information": information}, t=PLAN.t, x=PLAN.x,
-                                      plan_success=True, plan_status="Solve_Succeeded"))
+    result = (_result(theta=THETA, identification={"information": information}, t=PLAN.t, x=PLAN.x,
+                      plan_success=True, plan_status="Solve_Succeeded") if identified
+              else _result(error="identify: ValueError: a prior's information must be symmetric"))
+    worker = FakeWorker(True, result)
     worker.informations = []
     submit = worker.submit
 
@@ -491,10 +495,12 @@ def test_the_next_job_carries_the_information_of_the_estimate_it_starts_from():
     worker.submit = recording_submit
     r = FaultRig(digs=2)
     r.loop.worker = worker
+    if not identified:
+        r.loop.dig.information = information  # as if an earlier estimate had it
     try:
         assert r.run_until(lambda: r.loop.dig_count == 2 and r.loop.state == State.IDLE, 8000), r.loop.status()
-        assert worker.informations == [None, information]
-        assert [prior for _, _, prior, _ in worker.submitted] == [SOIL, THETA]
+        assert worker.informations == ([None, information] if identified else [information, None])
+        assert [prior for _, _, prior, _ in worker.submitted] == ([SOIL, THETA] if identified else [SOIL, SOIL])
     finally:
         r.close()
 

@@ -356,6 +356,8 @@ class DigController:
         if result.theta is not None:
             self.soil = result.theta
             self.information = (result.identification or {}).get("information")
+        else:  # no estimate: the next dig's fit starts from the kept soil without a prior (a bad one is not resent)
+            self.information = None
         if result.ok and result.t is not None:
             try:
                 self.plan = TipPlan.from_states(result.t, result.x, self.map.bucket, f"worker:{result.job_id}")

@@ -11,7 +11,7 @@ scaled to [0, 1] over their bounds, CasADi-generated Jacobians from the shared m
 5. (wlctl, with a :class:`Prior` and ``memory`` λ > 0) the MAP fit: stage 4's residual plus the
    prior's, minimising  ½‖r(θ)‖²/σ² + ½ λ (θ − θ_p)ᵀ I_p (θ − θ_p),  where θ_p and I_p are the
    previous estimate and its information matrix (inverse covariance) and σ² the residual variance of
-   this dig's stage 4 (m − k degrees of freedom, times the correlation inflation κ, below).  Started from stage 4's θ and from θ_p; the lower
+   this dig's stage 4 (m − rank degrees of freedom, times the correlation inflation κ, below).  Started from stage 4's θ and from θ_p; the lower
    cost wins.  The posterior information is I = JᵀJ/σ² + λ I_p, so each dig's information is
    discounted by λ per later dig: λ = 0 forgets (the paper's per-dig fit), λ → 1 remembers every dig
    (the memory holds about 1/(1 − λ) digs).  It is a Gaussian (Laplace) approximation of a
@@ -29,7 +29,7 @@ A fit that explains (almost) nothing of the measured forces (:func:`fit_problems
 an RMSE of at least :data:`MEANINGLESS_FIT` of the measured RMS) is reported with ``success`` False and says why.
 
 Uncertainty: the covariance I⁺, the pseudo-inverse of the information I = JᵀJ/σ² (+ λ I_p with a
-prior) of the last stage's residual at the solution (σ² from the residual, degrees of freedom
+prior) of stage 4's data residual at the solution (σ² from that residual, degrees of freedom
 m − rank, times the correlation inflation κ of :func:`correlation_inflation`), taken over the
 numerically non-zero singular values.  κ matters: on a real dig most of the residual is model
 error, smooth in time, and 100 Hz samples of it are not independent; without κ the σ assumed they
@@ -64,6 +64,9 @@ STAGE_PARAMS: dict[int, tuple[str, ...]] = {
 }
 #: Singular values below this fraction of the largest mark non-identifiable directions.
 RANK_TOL = 1e-9
+#: Eigenvalues of a scaled information matrix below this fraction of the largest are round-off (a null direction such
+#: as k_c/k_φ's, once squared into an information matrix, comes back at about 1e-16 of the largest).
+EIGEN_TOL = 1e-12
 _NULL_WEIGHT = 1e-3
 #: A fit with an RMSE of at least this fraction of the measured force's RMS on a channel explains less than
 #: 1 − 0.9² = 19 % of its mean square: no better than predicting zero force, so not a soil estimate.
@@ -122,10 +125,9 @@ class Prior:
             raise ValueError("a prior's information must be positive semi-definite")
         object.__setattr__(self, "information", 0.5 * (info + info.T))
 
-    def root(self) -> np.ndarray:
-        """U with UᵀU = I_p (from its eigen-decomposition, negative round-off clipped)."""
-        e, v = np.linalg.eigh(self.information)
-        return np.sqrt(np.clip(e, 0.0, None))[:, None] * v.T
+    def root(self, span: np.ndarray) -> np.ndarray:
+        """U with UᵀU = I_p (:func:`information_root`, scaled by the bounds' ``span`` of each parameter)."""
+        return information_root(self.information, span)
 
     def as_json(self) -> dict:
         return {"theta": self.theta.as_dict(), "information": self.information.tolist()}
@@ -175,7 +177,7 @@ class IdentificationResult:
     information: np.ndarray | None = None  # [8, 8] SI, the posterior I (module docstring); zero for fixed ones
     memory: float = 0.0  # λ of the prior used (0: none was)
     flags: dict[str, tuple[str, ...]] = field(default_factory=dict)  # free name → "at_lower_bound",
-    #   "at_upper_bound", "not_identifiable" (absent: none)
+    #   "at_upper_bound", "not_identifiable", "sigma_spans_bounds" (absent: none; :func:`_flags`)
 
     @property
     def success(self) -> bool:
@@ -300,14 +302,14 @@ def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
         also = ()
         if stage == 5:
             sigma = _residual_sigma(problem, theta, free)
-            problem.prior_rows = (sigma * np.sqrt(memory) * prior.root(), prior.theta.as_array())
+            problem.prior_rows = (sigma * np.sqrt(memory) * prior.root(problem.hi - problem.lo), prior.theta.as_array())
             also = (np.clip(prior.theta.as_array(), problem.lo, problem.hi),)
         theta, sol = problem.fit(stage, theta, free, options.starts if stage < 4 else 1, rng, also)
         rmse_t, rmse_n = problem.rmse(theta)
         stages.append(StageResult(stage, tuple(names), time.perf_counter() - t0, float(sol.cost), rmse_t, rmse_n,
                                   bool(sol.success), str(sol.message), int(sol.nfev)))
-    stderr, k_eq_stderr, information = _uncertainty(problem, theta, free_names, b, memory * prior.information
-                                                    if memory > 0 else None)
+    stderr, k_eq_stderr, information = _uncertainty(
+        problem, theta, free_names, b, *((memory * prior.information, sigma) if memory > 0 else ()))
     soil = SoilParams.from_array(theta)
     rmse_t, rmse_n = problem.rmse(theta)
     return IdentificationResult(
@@ -339,10 +341,14 @@ def fit_problems(record: DigRecord, rmse: dict[str, float]) -> list[str]:
 
 
 def _residual_sigma(problem: _Problem, theta: np.ndarray, free: list[int]) -> float:
-    """σ of stage 4's residual at ``theta``: sqrt(κ ‖r‖² / (m − k)), k the free parameters (at least 1 dof), κ the
-    correlation inflation (:func:`correlation_inflation`)."""
-    r = problem.residual(4, theta, float(theta[PARAM_NAMES.index("delta")]))
-    return float(np.sqrt(correlation_inflation(r, 2) * float(r @ r) / max(r.size - len(free), 1)))
+    """σ of stage 4's residual at ``theta``: sqrt(κ ‖r‖² / (m − rank)), rank that of the Jacobian over the ``free``
+    parameters (at least 1 dof), κ the correlation inflation (:func:`correlation_inflation`)."""
+    delta_star = float(theta[PARAM_NAMES.index("delta")])
+    r = problem.residual(4, theta, delta_star)
+    s = np.linalg.svd(problem.residual_jacobian(4, theta, delta_star)[:, free] * (problem.hi[free] - problem.lo[free]),
+                      compute_uv=False)
+    rank = int(np.count_nonzero(s > RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
+    return float(np.sqrt(correlation_inflation(r, 2) * float(r @ r) / max(r.size - rank, 1)))
 
 
 def correlation_inflation(r: np.ndarray, channels: int) -> float:
@@ -358,22 +364,28 @@ def correlation_inflation(r: np.ndarray, channels: int) -> float:
     return (1.0 + mean) / (1.0 - mean)
 
 
+def information_root(information: np.ndarray, span: np.ndarray) -> np.ndarray:
+    """U with UᵀU = ``information`` (SI), from the eigen-decomposition of the scaled matrix diag(span)·I·diag(span),
+    whose entries are alike (in SI they span 13 decades); eigenvalues below :data:`EIGEN_TOL` of the largest are
+    taken as zero, so a null direction of the data stays one."""
+    e, v = np.linalg.eigh(information * np.outer(span, span))
+    top = float(np.max(e, initial=0.0))
+    e = np.where(e > EIGEN_TOL * top, e, 0.0) if top > 0 else np.zeros_like(e)
+    return (np.sqrt(e)[:, None] * v.T) / span
+
+
 def _uncertainty(problem: _Problem, theta: np.ndarray, free_names: Sequence[str], b: float,
-                 prior_information: np.ndarray | None = None):
+                 prior_information: np.ndarray | None = None, sigma: float | None = None):
     """Standard errors (SI) of the free parameters, None where not identifiable; that of k_eq; and the information
-    I = JᵀJ/σ² (+ the prior's λ·I_p) as an [8, 8] SI matrix (zero rows and columns for fixed parameters)."""
+    I = JᵀJ/σ² (+ the prior's λ·I_p) as an [8, 8] SI matrix (zero rows and columns for fixed parameters).  σ is
+    stage 5's weighting σ when given (the MAP cost's Hessian), else that of stage 4's data residual at ``theta``."""
     free = [PARAM_NAMES.index(n) for n in free_names]
-    delta_star = float(theta[PARAM_NAMES.index("delta")])
-    r = problem.residual(4, theta, delta_star)
-    jac = problem.residual_jacobian(4, theta, delta_star)[:, free]
+    jac = problem.residual_jacobian(4, theta, float(theta[PARAM_NAMES.index("delta")]))[:, free]
     span = problem.hi[free] - problem.lo[free]
-    s = np.linalg.svd(jac * span, compute_uv=False)
-    rank = int(np.count_nonzero(s > RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
-    sigma2 = correlation_inflation(r, 2) * float(r @ r) / max(r.size - rank, 1)
+    sigma2 = (sigma if sigma is not None else _residual_sigma(problem, theta, free)) ** 2
     whitened = jac / np.sqrt(sigma2) if sigma2 > 0 else jac
     if prior_information is not None:
-        e, v = np.linalg.eigh(prior_information[np.ix_(free, free)])
-        whitened = np.vstack([whitened, np.sqrt(np.clip(e, 0.0, None))[:, None] * v.T])
+        whitened = np.vstack([whitened, information_root(prior_information[np.ix_(free, free)], span)])
     information = np.zeros((len(PARAM_NAMES), len(PARAM_NAMES)))
     information[np.ix_(free, free)] = whitened.T @ whitened
     _, s, vt = np.linalg.svd(whitened * span, full_matrices=False)
