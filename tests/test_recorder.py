@@ -76,10 +76,10 @@ def test_virtual_bus_frames_received_and_sent_are_in_the_log(tmp_path):
         assert got.arbitration_id == m.arbitration_id and got.is_extended_id
         assert bytes(got.data) == bytes(m.data)
         assert got.timestamp == pytest.approx(m.timestamp, abs=1e-6)
-        assert got.is_rx and got.channel == channel
+        assert got.is_rx and got.channel == "can0"  # the log's one interface name (the bus channel is 36 characters)
     tx = logged[3]
     assert tx.arbitration_id == 0x0CFE0027 and bytes(tx.data) == bytes(range(1, 9))
-    assert not tx.is_rx and tx.channel == "can0"  # no channel on the message: the recorder's default
+    assert not tx.is_rx and tx.channel == "can0"
     assert before - 1e-6 <= tx.timestamp <= time.time() + 1e-6  # stamped by the recorder
 
 
@@ -374,3 +374,27 @@ def test_submit_dig_returns_at_once_and_the_thread_writes_it(tmp_path):
             time.sleep(0.005)
         assert rec.digs_written == 1 and rec.stats["digs_pending"] == 0
     assert Path(tmp_path / "digs" / "dig-0001.csv").is_file()
+
+
+def test_the_log_names_one_valid_linux_interface_for_every_frame(tmp_path):
+    """can-utils' canplayer needs interface names Linux accepts (at most 15 characters, no '/', ':' or space): a bus
+    channel that is one names the log's frames, received and sent alike; one that is not (a virtual bus's
+    ``demo-<uuid>``) gives can0.  By hand from Linux's dev_valid_name (net/core/dev.c) and IFNAMSIZ = 16."""
+    from wlctl.control.canlog import log_interface
+
+    assert log_interface("vcan0") == "vcan0" and log_interface("can-loader-015") == "can-loader-015"  # 14 characters
+    assert log_interface("239.74.163.2") == "239.74.163.2"  # udp_multicast's group: dots are allowed
+    for bad in ("", ".", "..", "a/b", "can:0", "can 0", "x" * 16, f"demo-{uuid.uuid4()}"):
+        assert log_interface(bad) == "can0", bad
+    with Recorder(tmp_path / "a", channel="vcan0", background=False) as rec:
+        rec.on_frame(can.Message(arbitration_id=0x0CFF1080, data=bytes(8), channel="something-else", timestamp=T0))
+        rec.on_frame(can.Message(arbitration_id=0x0CFE0027, data=bytes(8)), tx=True)
+    lines = "".join(p.read_text() for p in can_log_files(tmp_path / "a")).splitlines()
+    assert [line.split()[1] for line in lines] == ["vcan0", "vcan0"]
+
+
+def test_the_sample_logs_name_valid_linux_interfaces():
+    """tests/data's candump sample log plays with canplayer: every line's interface is at most 15 characters."""
+    path = Path(__file__).parent / "data" / "sand-1dig.log"
+    names = {line.split()[1] for line in path.read_text().splitlines()}
+    assert names == {"can0"}

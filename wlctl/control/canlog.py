@@ -6,7 +6,9 @@ Format
 candump ``-L`` text (python-can's :class:`can.io.CanutilsLogWriter` through
 :class:`can.SizedRotatingLogger`), one frame per line,
 ``(1715240135.123456) can0 0CF00400#0011223344556677 R``: wall-clock timestamp in s (µs
-resolution), channel, identifier (8 hex digits: 29-bit), data, ``R`` received / ``T`` sent.
+resolution), interface, identifier (8 hex digits: 29-bit), data, ``R`` received / ``T`` sent.
+The interface is the log's one name for every frame, received or sent, and a valid Linux interface
+name (:func:`log_interface`), so can-utils' ``canplayer`` plays the log (``canplayer vcan0=can0 -I``).
 Read the files with :class:`can.LogReader`, in the order :func:`~wlctl.control.rundir.can_log_files`
 gives.  When ``can.log`` reaches ``max_log_bytes`` it is closed and renamed to the next
 ``can-NNNNNN.log`` (each file finished by rotation is ``max_log_bytes`` plus at most one line); the
@@ -53,11 +55,25 @@ import can
 from .rundir import CAN_CURRENT, CAN_DIR, fsync_path, last_can_log_number
 
 
+#: The interface name a log gets when its bus channel is not a Linux interface name (python-can's virtual bus).
+FALLBACK_INTERFACE = "can0"
+_IFNAMSIZ = 16  # Linux: interface names are at most 15 characters
+
+
+def log_interface(channel: str) -> str:
+    """The interface name written in the CAN log for a bus ``channel``: the channel itself when it is a valid Linux
+    interface name (1–15 characters, none of them ``/``, ``:`` or white space, not ``.`` or ``..``), else
+    :data:`FALLBACK_INTERFACE` (a virtual bus's channel, e.g. ``demo-<uuid>``, 41 characters)."""
+    valid = (0 < len(channel) < _IFNAMSIZ and channel not in (".", "..")
+             and not any(c in "/:" or c.isspace() for c in channel))
+    return channel if valid else FALLBACK_INTERFACE
+
+
 class CanLog:
     """The rotating CAN log in ``directory/can/`` (module docstring).  Not thread-safe: its owner serialises calls.
 
-    ``max_log_bytes``: size at which ``can.log`` is rotated (0: never).  ``channel``: channel name written for
-    frames whose ``msg.channel`` is None.  ``retry_s``: least time (s) between attempts to reopen the log after an
+    ``max_log_bytes``: size at which ``can.log`` is rotated (0: never).  ``channel``: the bus channel; the log names
+    every frame's interface :func:`log_interface` of it, whatever the frame's ``msg.channel``.  ``retry_s``: least time (s) between attempts to reopen the log after an
     error.  ``report(what, exc)``: called for every write error.
 
     Counters: ``frames_written`` (confirmed: in the OS, and on disk after an fsync), ``dropped`` (not confirmed
@@ -69,7 +85,7 @@ class CanLog:
                  report: Callable[[str, BaseException], None]):
         self.directory = Path(directory) / CAN_DIR
         self.max_log_bytes = int(max_log_bytes)
-        self.channel = channel
+        self.channel = log_interface(channel)
         self.retry_s = float(retry_s)
         self._report = report
         self.frames_written = 0
@@ -126,9 +142,10 @@ class CanLog:
             if logger is None:
                 self.dropped += 1
                 continue
-            if tx == msg.is_rx or stamp is not None:
+            if tx == msg.is_rx or stamp is not None or msg.channel is not None:
                 msg = copy.copy(msg)
                 msg.is_rx = not tx
+                msg.channel = None  # the writer then names the log's interface, self.channel
                 if stamp is not None:
                     msg.timestamp = stamp
             try:

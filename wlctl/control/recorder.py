@@ -119,8 +119,8 @@ def _now_iso(t: float) -> str:
 class Recorder(can.Listener):
     """Records one run into ``directory`` (module docstring: frames, files, durability, errors).
 
-    ``max_log_bytes``: size at which ``can/can.log`` is rotated (0: never).  ``channel``: channel
-    name written for frames whose ``msg.channel`` is None.  ``background``: write queued frames
+    ``max_log_bytes``: size at which ``can/can.log`` is rotated (0: never).  ``channel``: the bus
+    channel; the CAN log names every frame's interface after it (:func:`~wlctl.control.canlog.log_interface`).  ``background``: write queued frames
     (and :meth:`submit_dig` digs) from a daemon thread every ``flush_interval_s``.
     ``max_pending_frames``: queue bound.  ``retry_s``: least time between attempts to reopen the
     CAN log after an error.  ``clock``: wall clock (s) for stamping sent frames and JSON lines.
