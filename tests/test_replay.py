@@ -173,6 +173,37 @@ def test_a_log_without_the_controllers_frames_is_cut_on_the_period_grid(tmp_path
     assert summary["log"]["inputs_fed"] == 4824 and summary["digs_found"] >= 1
 
 
+def test_a_candump_recording_without_direction_flags_replays_as_the_controllers_own_log(tmp_path):
+    """``candump -L`` writes no R/T flag: the same traffic with the flags stripped (every frame then reads as
+    received) gives the same cycles, the same dig and the same commands, the controller's frames told by their CAN
+    identifiers (ControlCommand, ControllerStatus)."""
+    stripped = tmp_path / "candump.log"
+    stripped.write_text("".join(line.rsplit(" ", 1)[0] + "\n" for line in SAND_LOG.read_text().splitlines()))
+    assert not any(line.endswith((" R", " T")) for line in stripped.read_text().splitlines())
+    soil, env = config.load_soil("sand")
+    own = replay(SAND_LOG, soil, env, worker=None, commands_path=tmp_path / "own.log")
+    candump = replay(stripped, soil, env, worker=None, commands_path=tmp_path / "candump-cmds.log")
+    assert candump["log"]["cycles_from"] == "recorded" and candump["log"]["cycles"] == own["log"]["cycles"]
+    assert candump["digs_found"] == own["digs_found"] == 1 == candump["recorded_dig_starts"]
+    assert candump["digs"] == own["digs"] and candump["controller"]["faults"] == 0
+    assert (tmp_path / "own.log").read_bytes() == (tmp_path / "candump-cmds.log").read_bytes()
+
+
+def test_a_log_whose_recorded_digs_the_replay_cannot_follow_exits_3_with_the_reason(tmp_path, capsys):
+    """The recorded controller dug (its ControllerStatus says so) but the replay followed no dig: here the machine's
+    JointAngles frames are gone, so the replayed loop faults on missing inputs.  Exit 3, and the reason on stderr."""
+    from wlctl.canbus import frame_id
+
+    angles = f"{frame_id('JointAngles'):08X}#"
+    broken = tmp_path / "no-angles.log"
+    broken.write_text("".join(line + "\n" for line in SAND_LOG.read_text().splitlines() if angles not in line))
+    assert cli.main(["replay", str(broken), "--no-worker", "--soil", "sand", "--json", str(tmp_path / "s.json")]) == 3
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["recorded_dig_starts"] == 1 and summary["digs_found"] == 0
+    err = capsys.readouterr().err
+    assert "the recorded controller started 1 dig(s), the replay followed none" in err and "fault" in err
+
+
 def test_unreadable_and_missing_logs_exit_with_a_clear_message(tmp_path, capsys):
     assert cli.main(["replay", str(tmp_path / "nope.log")]) == 2
     assert "no such log file" in capsys.readouterr().err

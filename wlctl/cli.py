@@ -461,7 +461,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    """Replay a log (wlctl.control.replay); exit 0 with a summary, 2 on unusable input, 3 if no frame could be fed.
+    """Replay a log (wlctl.control.replay); exit 0 with a summary, 2 on unusable input, 3 if no frame could be fed or
+    the recorded controller started digs and the replay followed none (it ends in IDLE or FAULT without a dig).
     The commands log only with ``--commands``; the summary to ``--json``, else on stdout."""
     from .control import logread, replay
 
@@ -497,6 +498,13 @@ def cmd_replay(args) -> int:
     if not log["inputs_fed"]:
         print(f"wlctl replay: no input frame could be fed from {', '.join(log['files'])}: {log['frames']} frame(s) "
               f"read, none a machine frame the controller reads", file=sys.stderr)
+        return EXIT_FAILED
+    ctl = summary["controller"]
+    if summary["recorded_dig_starts"] > 0 and summary["digs_found"] == 0 and ctl["final_state"] in ("IDLE", "FAULT"):
+        # (a log that ends inside the dig cycle the replay follows is cut short, not unfollowed)
+        print(f"wlctl replay: the recorded controller started {summary['recorded_dig_starts']} dig(s), the replay "
+              f"followed none: it ended in {ctl['final_state']} after {ctl['faults']} fault(s), the last "
+              f"{ctl['last_fault']}", file=sys.stderr)
         return EXIT_FAILED
     return 0
 

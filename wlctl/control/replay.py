@@ -8,10 +8,11 @@ live controller's socket filter drops them), except as cycle marks (below).
 
 **Cycles.**  The controller runs one :meth:`ControlLoop.cycle` per group of input frames:
 
-* a log recorded by ``wlctl run`` (or ``wlctl demo --run-dir``) holds the controller's own sent
-  ``ControlCommand`` frames (``T``), one per cycle, written after the frames that cycle drained:
+* a log recorded by ``wlctl run`` (or ``wlctl demo --run-dir``, or ``candump -L`` on the bus of a live run)
+  holds the controller's ``ControlCommand`` frames, one per cycle, after the frames that cycle drained:
   each group is the input frames between two of them, exactly what the live controller read in
-  that cycle;
+  that cycle.  The controller's frames are told by their CAN identifiers, not by the log's R/T flag,
+  which ``candump -L`` does not write (:func:`cycle_groups`);
 * any other log (a machine recorded by candump) is cut on a grid of the loop period from its first
   input frame: each group is the input frames with a timestamp in [t_k, t_k + period) (to 1 ns).
 
@@ -94,29 +95,34 @@ class Cycle:
 
 
 def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle], str]:
-    """The controller cycles of the log (module docstring) and how they were cut: "recorded" or "grid"."""
+    """The controller cycles of the log (module docstring) and how they were cut: "recorded" or "grid".
+
+    Who sent a frame is told by its CAN identifier, not by the log's direction flag: ControlCommand and
+    ControllerStatus are the controller's, the input messages the machine's (drivers/wlctl.dbc).  A ``candump -L``
+    recording writes no flags (every frame reads as received), and a controller's own log marks its frames sent;
+    both give the same cycles."""
     inputs = {frame_id(name) for name in INPUT_MESSAGES}
     command, status = frame_id(COMMAND), frame_id(STATUS)
-    if any(not m.is_rx and m.arbitration_id == command for m in frames):
+    if any(m.arbitration_id == command for m in frames):
         decoder, commands = Decoder(), Decoder()
         cycles, current = [], Cycle()
         for m in frames:
-            if m.arbitration_id in inputs and m.is_rx:
+            if m.arbitration_id in inputs:
                 current.frames.append(m)
-            elif m.arbitration_id == command and not m.is_rx:
+            elif m.arbitration_id == command:
                 current.sent = m.timestamp
                 decoded = commands.decode(m)
                 current.mode = command_of(decoded[1])[1] if decoded is not None else None
                 cycles.append(current)
                 current = Cycle()
-            elif m.arbitration_id == status and not m.is_rx and cycles:
+            elif m.arbitration_id == status and cycles:
                 decoded = decoder.decode(m)
                 if decoded is not None:
                     cycles[-1].recorded_states.append(status_state(decoded[1]))
         if current.frames:
             cycles.append(current)
         return cycles, "recorded"
-    fed = [m for m in frames if m.arbitration_id in inputs and m.is_rx]
+    fed = [m for m in frames if m.arbitration_id in inputs]
     if not fed:
         return [], "grid"
     t0 = fed[0].timestamp
