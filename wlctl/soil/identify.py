@@ -125,19 +125,6 @@ class Prior:
             raise ValueError("a prior's information must be positive semi-definite")
         object.__setattr__(self, "information", 0.5 * (info + info.T))
 
-    def root(self, span: np.ndarray) -> np.ndarray:
-        """U with UᵀU = I_p (:func:`information_root`, scaled by the bounds' ``span`` of each parameter)."""
-        return information_root(self.information, span)
-
-    def as_json(self) -> dict:
-        return {"theta": self.theta.as_dict(), "information": self.information.tolist()}
-
-    @classmethod
-    def from_json(cls, doc: dict) -> "Prior":
-        """The prior of an ``as_json`` document, or of an :meth:`IdentificationResult.as_json` one (its θ and
-        information); ValueError/KeyError/TypeError when it is not one."""
-        return cls(SoilParams.from_dict(doc["theta"]), np.array(doc["information"], dtype=float))
-
 
 @dataclass(frozen=True)
 class StageResult:
@@ -301,8 +288,9 @@ def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
         free = [PARAM_NAMES.index(n) for n in names]
         also = ()
         if stage == 5:
-            sigma = _residual_sigma(problem, theta, free)
-            problem.prior_rows = (sigma * np.sqrt(memory) * prior.root(problem.hi - problem.lo), prior.theta.as_array())
+            sigma = _residual_sigma(*_stage4_residual(problem, theta, free))
+            problem.prior_rows = (sigma * np.sqrt(memory) * information_root(prior.information, problem.hi - problem.lo),
+                                  prior.theta.as_array())
             also = (np.clip(prior.theta.as_array(), problem.lo, problem.hi),)
         theta, sol = problem.fit(stage, theta, free, options.starts if stage < 4 else 1, rng, also)
         rmse_t, rmse_n = problem.rmse(theta)
@@ -340,13 +328,17 @@ def fit_problems(record: DigRecord, rmse: dict[str, float]) -> list[str]:
     return problems
 
 
-def _residual_sigma(problem: _Problem, theta: np.ndarray, free: list[int]) -> float:
-    """σ of stage 4's residual at ``theta``: sqrt(κ ‖r‖² / (m − rank)), rank that of the Jacobian over the ``free``
-    parameters (at least 1 dof), κ the correlation inflation (:func:`correlation_inflation`)."""
+def _stage4_residual(problem: _Problem, theta: np.ndarray, free: list[int]):
+    """Stage 4's residual at ``theta``, its Jacobian over the ``free`` parameters (SI) and their bound spans."""
     delta_star = float(theta[PARAM_NAMES.index("delta")])
-    r = problem.residual(4, theta, delta_star)
-    s = np.linalg.svd(problem.residual_jacobian(4, theta, delta_star)[:, free] * (problem.hi[free] - problem.lo[free]),
-                      compute_uv=False)
+    span = problem.hi[free] - problem.lo[free]
+    return problem.residual(4, theta, delta_star), problem.residual_jacobian(4, theta, delta_star)[:, free], span
+
+
+def _residual_sigma(r: np.ndarray, jac: np.ndarray, span: np.ndarray) -> float:
+    """σ of a residual ``r`` with Jacobian ``jac`` (SI columns of bound ``span``): sqrt(κ ‖r‖² / (m − rank)), rank
+    that of the scaled Jacobian (at least 1 dof), κ the correlation inflation (:func:`correlation_inflation`)."""
+    s = np.linalg.svd(jac * span, compute_uv=False)
     rank = int(np.count_nonzero(s > RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
     return float(np.sqrt(correlation_inflation(r, 2) * float(r @ r) / max(r.size - rank, 1)))
 
@@ -380,9 +372,8 @@ def _uncertainty(problem: _Problem, theta: np.ndarray, free_names: Sequence[str]
     I = JᵀJ/σ² (+ the prior's λ·I_p) as an [8, 8] SI matrix (zero rows and columns for fixed parameters).  σ is
     stage 5's weighting σ when given (the MAP cost's Hessian), else that of stage 4's data residual at ``theta``."""
     free = [PARAM_NAMES.index(n) for n in free_names]
-    jac = problem.residual_jacobian(4, theta, float(theta[PARAM_NAMES.index("delta")]))[:, free]
-    span = problem.hi[free] - problem.lo[free]
-    sigma2 = (sigma if sigma is not None else _residual_sigma(problem, theta, free)) ** 2
+    r, jac, span = _stage4_residual(problem, theta, free)
+    sigma2 = (sigma if sigma is not None else _residual_sigma(r, jac, span)) ** 2
     whitened = jac / np.sqrt(sigma2) if sigma2 > 0 else jac
     if prior_information is not None:
         whitened = np.vstack([whitened, information_root(prior_information[np.ix_(free, free)], span)])

@@ -115,21 +115,17 @@ class WorkerConfig:
         }
 
 
-#: The ``[identification]`` keys of configs/controller.toml and the WorkerConfig field each sets.
-IDENTIFICATION_KEYS = {"memory": "memory"}
-
-
 def load_identification(path=None) -> dict:
     """``{WorkerConfig field: value}`` from the optional ``[identification]`` table of ``configs/controller.toml``
-    (``memory``: λ of the MAP fit, in [0, 1]); {} without one.  :class:`~wlctl.config.ConfigError` names the key."""
+    (``memory``: λ of the MAP fit, in [0, 1]; its keys are the fields' names); {} without one.
+    :class:`~wlctl.config.ConfigError` names the key."""
     from ... import config
     from ...soil import ranges
 
     path = path or config.config_dir() / "controller.toml"
     memory = ranges.Range(0.0, 1.0, "", "0 forgets every dig (the paper's fit), 1 remembers all (wlctl.soil.identify)")
     schema = {"memory": config.Key("number", memory, required=False)}
-    values = config.read_table(config.load_toml(path), path, "identification", schema, required=False)
-    return {IDENTIFICATION_KEYS[key]: value for key, value in values.items()}
+    return config.read_table(config.load_toml(path), path, "identification", schema, required=False)
 
 
 def settings_from_plain(plain: dict) -> "PlannerSettings":

@@ -79,9 +79,9 @@ def run(context: JobContext, request: Mapping[str, Any], *,
     try:
         record, prior = DigRecord(**request["record"]), SoilParams.from_dict(request["prior"])
         information = request.get("information")
-        memory = (Prior(prior, np.array(information, dtype=float))
-                  if information is not None and context.options.memory > 0 else None)
-        ident = _timed(out, "identify_s", identify, record, context.w, context.b, prior, context.options, memory)
+        gaussian = (Prior(prior, np.array(information, dtype=float))
+                    if information is not None and context.options.memory > 0 else None)
+        ident = _timed(out, "identify_s", identify, record, context.w, context.b, prior, context.options, gaussian)
         out["theta"], out["identification"] = ident.theta.as_dict(), ident.as_json()
         stage = "plan"
         plan = _timed(out, "plan_s", context.planner.plan, ident.theta, request["alpha"],
