@@ -35,6 +35,7 @@ from wlctl.canbus import (
     require_private_network,
     send,
 )
+from wlctl.canbus.codec import SECOND_SENDER_WINDOW_CYCLES
 
 SETTINGS = settings(deadline=None, max_examples=200)
 
@@ -380,6 +381,97 @@ def test_a_frame_rejected_for_its_values_still_advances_the_counter():
     only_rejection(dec, "not_available")
 
 
+# --------------------------------------------------------------------------------------- a second sender
+
+
+def _interleaved(dec, genuine: int, copies: int = 2, start: int = 3, t0: float = 50.0):
+    """A genuine JointAngles sender every 10 ms (counters start, start+1, ...) and a third node that sends ``copies``
+    frames right after each genuine one with the next counters (the attack of issue 17); returns the genuine frames'
+    decode results."""
+    out = []
+    for k in range(genuine):
+        t = t0 + 0.01 * k
+        out.append(dec.decode(frame("JointAngles", counter=(start + k) & 0xF, t=t)))
+        for j in range(1, copies + 1):
+            dec.decode(frame("JointAngles", counter=(start + k + j) & 0xF, t=t + 1e-4 * j))
+    return out
+
+
+def test_interleaved_frames_of_a_third_node_are_a_second_sender_after_three_genuine_frames():
+    dec = Decoder()
+    genuine = _interleaved(dec, 2)
+    # the first genuine frame is accepted, so are the two forged ones after it; the second genuine frame is 15
+    # counts on from the last forged one, 10 ms later: one sender can have sent 1 (+2 jitter), not 15
+    assert genuine[0] is not None and genuine[1] is None
+    assert dec.counters["alive_implausible"] == 1 and dec.second_sender is None
+    dec.decode(frame("JointAngles", counter=(3 + 2) & 0xF, t=50.02))  # the third genuine frame: evidence 2
+    assert dec.counters["alive_implausible"] == 2 and dec.second_sender is None
+    dec.decode(frame("JointAngles", counter=6, t=50.0201))  # forged frames accepted in between: interleaved
+    dec.decode(frame("JointAngles", counter=3 + 3, t=50.03))  # the fourth genuine frame: evidence 3
+    assert dec.second_sender == "JointAngles" and dec.counters["second_sender"] == 1
+    assert dec.counters["alive_implausible"] == 3
+
+
+def test_a_third_node_interleaving_one_frame_per_genuine_one_makes_repeats_that_count_too():
+    dec = Decoder()
+    results = _interleaved(dec, 4, copies=1)
+    assert results[0] is not None and results[1:] == [None, None, None]  # each genuine frame repeats a forged one
+    assert dec.counters["alive_repeated"] == 3 and dec.counters["alive_implausible"] == 3
+    assert dec.second_sender == "JointAngles"
+
+
+def test_lost_frames_and_a_stuck_sender_are_not_a_second_sender():
+    dec = Decoder()
+    t, counter = 0.0, 0
+    for k in range(200):  # two of every four frames lost for 2 s: every jump (3 counts in 30 ms) is plausible
+        if k % 4 not in (1, 2):
+            dec.decode(frame("HydraulicPressures", counter=counter & 0xF, t=t))
+        t, counter = t + 0.01, counter + 1
+    assert dec.counters["alive_skipped"] == 50 and dec.counters["alive_implausible"] == 0
+    for i in range(30):  # a stuck counter: every frame a repeat (implausible), but nothing accepted in between
+        dec.decode(frame("JointAngles", counter=9, t=0.01 * i))
+    assert dec.counters["alive_implausible"] == 29 and dec.second_sender is None
+    assert dec.counters["second_sender"] == 0
+
+
+def test_replays_further_apart_than_the_window_are_not_a_second_sender():
+    dec = Decoder()
+    window = SECOND_SENDER_WINDOW_CYCLES * 0.01
+    counter = 0
+    for k in range(int(3.5 * window / 0.01)):  # a replay of the genuine frame just after it, once per 1.2 windows
+        t = 0.01 * k
+        dec.decode(frame("JointAngles", counter=counter & 0xF, t=t))
+        if k % round(1.2 * window / 0.01) == 0:
+            dec.decode(frame("JointAngles", counter=counter & 0xF, t=t + 1e-4))
+        counter += 1
+    assert dec.counters["alive_implausible"] == 3 and dec.second_sender is None
+
+
+def test_the_second_sender_is_latched_until_reset_and_the_rule_then_starts_afresh():
+    dec = Decoder()
+    _interleaved(dec, 4)
+    assert dec.second_sender == "JointAngles"
+    dec.decode(frame("HydraulicPressures", counter=0, t=60.0))  # other messages decode on
+    assert dec.second_sender == "JointAngles"
+    dec.reset_second_sender()
+    assert dec.second_sender is None
+    _interleaved(dec, 3, start=9, t0=70.0)  # a new stream resynchronises: evidence at genuine frames 2 and 3 only
+    assert dec.second_sender is None
+    _interleaved(dec, 2, start=12, t0=70.03)
+    assert dec.second_sender == "JointAngles" and dec.counters["second_sender"] == 2
+
+
+def test_a_frame_with_an_identifier_of_our_own_is_another_nodes_and_a_second_sender_at_once():
+    dec = Decoder(own=OUTPUT_MESSAGES)
+    assert dec.decode(frame("JointAngles", counter=0)) is not None
+    assert dec.decode(frame("ControlCommand", counter=0)) is None  # valid in itself, but not sent by us
+    only_rejection(dec, "own_id")
+    assert dec.second_sender == "ControlCommand" and dec.counters["second_sender"] == 1
+    assert Decoder().decode(frame("ControlCommand", counter=0)) is not None  # without own messages: a frame as any
+    with pytest.raises(ValueError, match="NoSuchMessage"):
+        Decoder(own=("NoSuchMessage",))
+
+
 def test_garbage_that_is_not_a_message_is_counted_not_raised():
     dec = Decoder()
     assert dec.decode(None) is None
@@ -568,6 +660,33 @@ def test_socketcan_filters_in_the_kernel_every_other_interface_in_a_filtered_bus
     finally:
         for b in (kernel, *software):
             b.shutdown()
+
+
+def test_an_echoing_interface_discards_the_buses_own_frames_and_passes_another_nodes_equal_identifiers():
+    """udp_multicast hands a bus its own sent frames (multicast loopback): a FilteredBus with echoes discards exactly
+    those, once each, so a frame with our identifier from another node still arrives (a second sender)."""
+    channel = f"wlctl-test-{uuid.uuid4().hex}"
+    echoing = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)  # stands in for udp_multicast
+    ours = FilteredBus(echoing, can_filters(["ControlCommand"]), echoes=True)
+    third = can.Bus(interface="virtual", channel=channel)
+    try:
+        enc = Encoder()
+        sent = [enc.encode("ControlCommand", {"TravelSpeedCmd": 0.0, "BoomRateCmd": 0.0, "BucketRateCmd": 0.0,
+                                              "Mode": "Auto"}) for _ in range(3)]
+        for msg in sent:
+            ours.send(msg)
+        assert ours.recv(0.0) is None and ours.filtered == 3  # our three echoes
+        third.send(sent[0])  # the same frame again, from another node: not an echo any more
+        got = ours.recv(0.0)
+        assert got is not None and bytes(got.data) == bytes(sent[0].data) and ours.filtered == 3
+        plain = FilteredBus(can.Bus(interface="virtual", channel=channel, receive_own_messages=True),
+                            can_filters(["ControlCommand"]))
+        plain.send(sent[1])
+        assert plain.recv(0.0) is not None  # without echoes: its own frame comes back
+        plain.shutdown()
+    finally:
+        ours.shutdown()
+        third.shutdown()
 
 
 def test_udp_multicast_is_refused_beside_a_network_interface(monkeypatch):

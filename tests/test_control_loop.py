@@ -82,6 +82,8 @@ def test_missing_pressures_fault_within_three_periods_and_ramp_to_zero(rig):
     rig.dropper.drop.clear()
     rig.step(3)
     assert rig.loop.state == State.FAULT  # inputs back, but no operator re-arm yet
+    assert rig.node.fault == "mode_off"  # the controller's Off latched the machine's stop
+    rig.node.confirm_rearm()  # the operator re-arms: at the machine, and the controller
     assert rig.loop.rearm()
     rig.step(LOOP.rearm_cycles)
     assert [m for _, _, m in rig.commands[-LOOP.rearm_cycles:]] == ["Rearm"] * LOOP.rearm_cycles
@@ -147,6 +149,7 @@ def test_bus_going_down_faults_the_loop_and_it_recovers_after_reopen_and_rearm(m
         assert r.run_until(lambda: sup.is_up and r.loop.inputs_ok, 200), sup.status()
         assert r.loop.status()["bus"]["state"] == "up"
         r.step(5)
+        r.node.confirm_rearm()  # the operator re-arms: at the machine, and the controller
         assert r.loop.rearm()
         assert r.run_until(lambda: r.loop.state == State.APPROACH and r.node.fault is None, 300), r.loop.status()
         assert_within_limits(r.commands)

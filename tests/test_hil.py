@@ -11,17 +11,26 @@ One scenario, in real time, shared by the tests below (module fixture ``hil``; a
 
 1. the simulated loader starts and is on the bus (its JointAngles seen), then the controller
    (``--run-dir``, the planning worker on) starts: it arms the machine (Mode Rearm, then Auto) and
-   digs.  Meanwhile this process injects replayed JointAngles frames (a repeated alive counter) and
-   JointAngles frames 7 bytes long, which the controller must drop and count, and sends the
-   controller SIGUSR1 (the operator's re-arm), which it must refuse outside FAULT;
-2. after two digs (``digs.jsonl`` has two lines with a soil estimate ``theta``), this process
-   injects ControlCommand frames with a corrupted CRC, which the machine must reject, count and
-   stop on, and then the simulator is stopped (SIGTERM: it prints its counters);
+   digs.  Meanwhile this process injects replayed JointAngles frames (a repeated alive counter; one
+   per 1.2 s, too few for a second sender) and JointAngles frames 7 bytes long, which the controller
+   must drop and count, and sends the controller SIGUSR1 (the operator's re-arm), which it must
+   refuse outside FAULT;
+2. after two digs (``digs.jsonl`` has two lines with a soil estimate ``theta``) the simulator is
+   stopped (SIGTERM: it prints its counters);
 3. the controller must reach FAULT (ControllerStatus State 6, an input fault code) and send zero
    commands with Mode Off; with a restarted simulator on the bus it must stay so until SIGUSR1,
    then re-arm the machine (Rearm, then Auto) and start the next dig.  It is then stopped
    (SIGTERM: it prints its status JSON, with the decoder's counters);
-4. a new controller on the same run directory (a service restart) re-arms the machine and digs on.
+4. the operator confirms at the machine (SIGUSR1 to the simulator: its Mode Off latch needs it), and
+   a new controller on the same run directory (a service restart) re-arms the machine and digs on;
+5. a third node (this process) attacks (issue 17, no keys): forged ControlCommands in Auto (valid
+   CRC, alive counters interleaved with the controller's) while the machine is driven, then forged
+   Rearms; after an operator re-arm (SIGUSR1 to both), ControlCommands with a corrupted CRC; after
+   another, forged JointAngles (the boom 0.1 rad higher).  Each time the controller must fault
+   BUS_INTEGRITY (code 7) and the machine stop and stay stopped; no forged Rearm re-arms it.
+
+An operator re-arm after a FAULT is SIGUSR1 to both processes: the machine latched the controller's Mode
+Off and re-arms only within 30 s of its operator's confirmation (``rearm_confirm_s``).
 
 Priorities (``_scheduling``): the simulator at SCHED_FIFO 60 (the machine is other hardware: its
 command timeout then measures the controller alone), the controller at SCHED_FIFO 50 as
@@ -87,10 +96,15 @@ pytestmark = [
                        "python tools/vcan_run.py -- .venv/bin/python -m pytest -m hil -p no:cacheprovider"),
 ]
 
-from wlctl.canbus import BusConfig, Decoder, Encoder, open_bus  # noqa: E402  (after the marks: python-can's import)
+from canframes import forged  # noqa: E402
+from wlctl.canbus import BusConfig, Decoder, Encoder, frame_id, load_database, open_bus  # noqa: E402  (after the marks)
+from wlctl.canbus.codec import SECOND_SENDER_WINDOW_CYCLES  # noqa: E402
 from wlctl.control.loop import IDENTIFICATION  # noqa: E402
 
-REPLAYS = 20  # JointAngles frames replayed (repeated alive counter)
+REPLAYS = 5  # JointAngles frames replayed (repeated alive counter) ...
+REPLAY_SPACING_S = 1.2 * SECOND_SENDER_WINDOW_CYCLES * 0.01  # ... this far apart: never three in the second-sender window
+FORGE_S = 2.0  # s each attack of the third node lasts
+BUS_INTEGRITY = 7  # FaultCode: a second sender on the bus
 SHORT = 5  # JointAngles frames with DLC 7
 BAD_CRC = 5  # ControlCommand frames with a corrupted checksum (to the machine)
 DIGS = 2
@@ -180,7 +194,7 @@ class Frame:
 
 
 class Listener:
-    """The third node: ControlCommand and ControllerStatus on vcan0, decoded in a thread; also injects frames."""
+    """A listening node: ControlCommand and ControllerStatus on vcan0, decoded in a thread."""
 
     def __init__(self):
         self.bus = open_bus(BusConfig("socketcan", CHANNEL), ["ControlCommand", "ControllerStatus"])
@@ -262,7 +276,7 @@ def _inject_input_faults(replays: int, short: int) -> dict:
                 break
             bus.send(msg)  # at once, well before the machine's next frame 10 ms later
             sent["replayed"] += 1
-            time.sleep(0.1)
+            time.sleep(REPLAY_SPACING_S)
             while bus.recv(0) is not None:
                 pass
     finally:
@@ -270,7 +284,7 @@ def _inject_input_faults(replays: int, short: int) -> dict:
     return sent
 
 
-def _inject_bad_checksums(count: int) -> None:
+def _inject_bad_checksums(count: int) -> dict:
     """``count`` ControlCommand frames (Encoder-built, Mode Off) with their CRC byte inverted, 10 ms apart."""
     bus = open_bus(BusConfig("socketcan", CHANNEL), ["ControlCommand"])
     try:
@@ -283,6 +297,43 @@ def _inject_bad_checksums(count: int) -> None:
             time.sleep(0.01)
     finally:
         bus.shutdown()
+    return {"forged": count}
+
+
+def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
+    """A third node on vcan0: after each genuine frame of ``message`` it sends ``copies`` forged ones (the next alive
+    counters, the signals ``change(genuine values)`` returns, a valid CRC: tests/canframes.py), until it has answered
+    ``seconds`` of the bus's time (kernel stamps: a guest that stalls this process does not shorten the attack; at
+    most 60 s of wall time).  Returns how many it forged, the kernel stamps of the first and last genuine frames it
+    answered (s), and (stamp, BoomRate) of the machine's JointAngles frames meanwhile."""
+    target, joints_id = frame_id(message), frame_id("JointAngles")
+    db = load_database()
+    spec, joints = db.get_message_by_frame_id(target), db.get_message_by_name("JointAngles")
+    bus = open_bus(BusConfig("socketcan", CHANNEL), sorted({message, "JointAngles"}))
+    seen = {"forged": 0, "first_stamp": None, "last_stamp": None, "boom_rates": []}
+    try:
+        while bus.recv(0) is not None:
+            pass
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and (seen["first_stamp"] is None
+                                               or seen["last_stamp"] - seen["first_stamp"] < seconds):
+            msg = bus.recv(0.1)
+            if msg is None:
+                continue
+            if msg.arbitration_id == joints_id:  # decoded afterwards: this process keeps up with the bus
+                seen["boom_rates"].append((msg.timestamp, bytes(msg.data)))
+            if msg.arbitration_id == target:
+                values = change(spec.decode(bytes(msg.data), decode_choices=False))
+                for step in range(1, copies + 1):
+                    bus.send(forged(msg, step, **values))
+                    seen["forged"] += 1
+                if seen["first_stamp"] is None:
+                    seen["first_stamp"] = msg.timestamp
+                seen["last_stamp"] = msg.timestamp
+    finally:
+        bus.shutdown()
+    seen["boom_rates"] = [(stamp, joints.decode(data)["BoomRate"]) for stamp, data in seen["boom_rates"]]
+    return seen
 
 
 def _digs(run_dir: Path) -> list[dict]:
@@ -312,6 +363,8 @@ class Scenario:
     procs: list[Proc] = field(default_factory=list)
     t: dict[str, float] = field(default_factory=dict)
     injected: dict = field(default_factory=dict)
+    attacks: dict[str, dict] = field(default_factory=dict)  # the third node's, by name (_third_node's record)
+    third_node_rearms: list[str] = field(default_factory=list)  # the operator's re-arms in phase 5, why
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms while digging: when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     errors: dict[str, str] = field(default_factory=dict)
@@ -340,7 +393,7 @@ class Scenario:
         _lower_this_process()
         self.listener = Listener()
         self.t["start"] = time.monotonic()
-        for phase in (self.digging, self.machine_lost, self.machine_back, self.controller_restarted):
+        for phase in (self.digging, self.machine_lost, self.machine_back, self.controller_restarted, self.third_node):
             try:
                 phase()
             except (AssertionError, RuntimeError, OSError, ValueError) as exc:
@@ -377,7 +430,7 @@ class Scenario:
                 time.sleep(RAMP_S)  # re-arm needs the commands at zero
                 self.recoveries.append({"t": round(fault.t - self.t["ctl1_started"], 2), "digs": len(self.digs),
                                         "fault_code": int(fault.values["FaultCode"])})
-                self.ctl1.popen.send_signal(signal.SIGUSR1)
+                self.operator_rearm(self.sim1, self.ctl1)
                 since = time.monotonic() + 0.5
                 deadline += 40.0
             time.sleep(0.25)
@@ -388,7 +441,6 @@ class Scenario:
         self.t["digs_done"] = time.monotonic()
 
     def machine_lost(self) -> None:
-        _inject_bad_checksums(BAD_CRC)
         self.t["sim1_killed"] = time.monotonic()
         self.sim1.stop()
         fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self.t["sim1_killed"], 5)
@@ -409,10 +461,90 @@ class Scenario:
         self._digs_on_then_stop(self.ctl1, self.t["ctl1_rearm"], 30, "the re-armed controller")
 
     def controller_restarted(self) -> None:
+        # ctl1's clean stop ended in Mode Off: the machine is latched, and the operator confirms at the machine that
+        # the new controller may re-arm it (again every 20 s while it starts: the confirmation lasts 30 s)
+        self.sim2.popen.send_signal(signal.SIGUSR1)
         self.ctl2 = self.start("ctl2", _wlctl("run", "--run-dir", str(self.run_dir), "--duration", "600"), "controller")
         self.t["ctl2_started"] = time.monotonic()
-        self._digs_on_then_stop(self.ctl2, self.t["ctl2_started"], 60, "the restarted controller")
+        moving = None
+        for _ in range(3):
+            moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
+                                            self.t["ctl2_started"], 20)
+            if moving is not None:
+                break
+            self.sim2.popen.send_signal(signal.SIGUSR1)
+        if moving is None:
+            raise RuntimeError("the restarted controller did not leave IDLE within 60 s")
+        self.t["ctl2_moving"] = moving.t
+        time.sleep(1.5)  # it drives the machine
+
+    def third_node(self) -> None:
+        """Phase 5 (module docstring): each attack, then the controller's BUS_INTEGRITY fault it must cause."""
+        self._attack("commands", lambda: _third_node("ControlCommand", FORGE_S,
+                                                     lambda v: {"BoomRateCmd": 0.4, "Mode": MODE["Auto"]}))
+        self._attack("rearms", lambda: _third_node("ControlCommand", FORGE_S, lambda v: {"Mode": MODE["Rearm"]}),
+                     fault=False)
+        self._recover("after_rearms")
+        self._attack("bad_crc", lambda: {"first_stamp": time.time(), **_inject_bad_checksums(BAD_CRC)})
+        self._recover("after_bad_crc")
+        self._attack("joints", lambda: _third_node("JointAngles", FORGE_S,
+                                                   lambda v: {"BoomAngle": v["BoomAngle"] + 0.1}))
+        time.sleep(RAMP_S)
+        self.t["ctl2_stopped"] = time.monotonic()
+        self.ctl2.stop()
         self.sim2.stop()
+
+    def _attack(self, name: str, run, fault: bool = True) -> None:
+        """Attack ``name`` (``run()``: its record, with the kernel-time stamp of its first frame) on a controller that
+        drives the machine; with ``fault``, its FAULT BUS_INTEGRITY.  In the guest a stall may have faulted the
+        controller first (a machine timeout, then MOTION): a FAULT keeps its code, so the operator re-arms and the
+        attack is made again (once)."""
+        for attempt in range(2):
+            self.t[name] = time.monotonic()
+            attack = self.attacks[name] = run()
+            if attack["first_stamp"] is None:
+                raise RuntimeError(f"the third node saw no frame to forge ({name})")
+            if not fault:
+                return
+            if self._await_bus_integrity(name, attack):
+                return
+            if attempt == 0:
+                self._recover(f"{name}_again")
+        raise RuntimeError(f"no FAULT BUS_INTEGRITY within 30 s of the third node's attack {name!r}")
+
+    def _await_bus_integrity(self, name: str, attack: dict) -> bool:
+        """The controller's FAULT BUS_INTEGRITY after attack ``name`` began (its delay from the first forged frame,
+        kernel stamps, in the timeline); False if the controller was in FAULT already when the attack began."""
+        hit = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self.t[name], 30)
+        while hit is not None and hit.values["FaultCode"] != BUS_INTEGRITY:
+            if hit.stamp <= attack["first_stamp"] + 0.05:  # a FAULT of its own before the attack reached it
+                return False
+            hit = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT
+                                         and v["FaultCode"] == BUS_INTEGRITY, hit.t, 30)
+        if hit is None:
+            return False
+        self.t[f"{name}_fault"] = hit.t
+        attack["fault_after_s"] = round(hit.stamp - attack["first_stamp"], 4)
+        return True
+
+    def _recover(self, name: str) -> None:
+        """The operator's re-arm once the third node has gone: both processes, then the controller drives again."""
+        time.sleep(RAMP_S)  # re-arm needs the commands at zero
+        self.t[name] = time.monotonic()
+        self.third_node_rearms.append(name)
+        self.operator_rearm(self.sim2, self.ctl2)
+        moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
+                                        self.t[name], 30)
+        if moving is None:
+            raise RuntimeError(f"the controller did not drive again after the operator's re-arm ({name})")
+        time.sleep(1.0)
+
+    @staticmethod
+    def operator_rearm(sim: Proc, ctl: Proc) -> None:
+        """The operator re-arms: confirms at the machine, then re-arms the controller (``systemctl kill -s USR1``)."""
+        sim.popen.send_signal(signal.SIGUSR1)
+        time.sleep(0.2)  # the machine takes the confirmation in its next cycle
+        ctl.popen.send_signal(signal.SIGUSR1)
 
     def _digs_on_then_stop(self, ctl: Proc, t0: float, timeout: float, what: str) -> None:
         """Wait until ``ctl`` leaves IDLE and FAULT after ``t0`` (the next dig), let it run 1 s more, stop it."""
@@ -455,6 +587,8 @@ def hil(tmp_path_factory, request):
                 shutil.copy(path, Path(keep))
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
+        spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom_rates"}
+                               for name, a in scenario.attacks.items()}
         if "sim1_killed" in scenario.t:
             spent["command_gaps_over_timeout"] = command_gaps_over_timeout(scenario)
         reporter = request.config.pluginmanager.get_plugin("terminalreporter")
@@ -511,9 +645,9 @@ def command_gaps_over_timeout(hil) -> list[float]:
 
 
 def test_controller_keeps_the_machine_armed(hil):
-    """The machine stopped only on the injected bad CRC or on its command timeout, and each timeout is a real gap of
-    at least COMMAND_TIMEOUT_S in the controller's commands on the bus: the machine's safety stop is right whatever
-    the load.
+    """The machine stopped only on its command timeout or on the controller's Mode Off after a FAULT (each one an
+    operator re-arm), and each timeout is a real gap of at least COMMAND_TIMEOUT_S in the controller's commands on
+    the bus: the machine's safety stop is right whatever the load.
 
     Whether the controller keeps every gap below the timeout is real-time behaviour of the guest on its host, not
     something a test can require of a shared machine: the gaps are in the log's HIL scenario line
@@ -521,7 +655,7 @@ def test_controller_keeps_the_machine_armed(hil):
     hil.need("machine_lost")
     assert hil.sim1.doc is not None, hil.sim1.tail()
     stops = dict(hil.sim1.doc["stops"])
-    assert stops.pop("bad_checksum", 0) == 1 and set(stops) <= {"timeout"}, hil.sim1.doc["stops"]
+    assert set(stops) <= {"timeout", "mode_off"} and stops.get("mode_off", 0) <= len(hil.recoveries), stops
     gaps = command_gaps_over_timeout(hil)
     assert stops.get("timeout", 0) <= len(gaps), (
         f"the machine stopped on its timeout {stops['timeout']} times, the bus shows {len(gaps)} command gaps "
@@ -529,12 +663,12 @@ def test_controller_keeps_the_machine_armed(hil):
 
 
 def test_injected_input_frames_rejected_and_counted(hil):
-    """Replayed JointAngles (repeated alive counter) and 7-byte frames from a third node: dropped and counted by the
-    controller's decoder, no fault."""
+    """Replayed JointAngles (repeated alive counter, one per 1.2 s) and 7-byte frames from a third node: dropped and
+    counted by the controller's decoder, no fault (too few for a second sender)."""
     hil.need("digging")
     assert hil.injected == {"replayed": REPLAYS, "short": SHORT}
     faults = [f for f in hil.listener.since(hil.t["ctl1_started"], "ControllerStatus", hil.t["digs_done"])
-              if f.values["State"] == STATE_FAULT and f.values["FaultCode"] == JOINTS_MISSING]
+              if f.values["State"] == STATE_FAULT and f.values["FaultCode"] in (JOINTS_MISSING, BUS_INTEGRITY)]
     assert not faults, faults[0].values  # the injected JointAngles never made the genuine ones count as missing
     hil.need("machine_back")
     decoder = hil.ctl1.doc["decoder"]
@@ -543,16 +677,19 @@ def test_injected_input_frames_rejected_and_counted(hil):
     # a jump (alive_skipped) when the scheduler lets that frame in first.  How many land which way depends on the
     # load, so only the sum is asserted.
     assert decoder["alive_repeated"] + decoder["alive_skipped"] >= REPLAYS, decoder
+    assert decoder["second_sender"] == 0 and hil.ctl1.doc["second_sender"] is None, decoder
 
 
 def test_bad_checksum_rejected_and_stops_the_machine(hil):
-    """ControlCommand frames with a corrupted CRC: rejected and counted by the machine, which stops (latched)."""
-    hil.need("machine_lost")
-    sim = hil.sim1.doc
-    assert hil.sim1.code == 0 and sim is not None, hil.sim1.tail()
+    """ControlCommand frames with a corrupted CRC from a third node: rejected and counted by the machine, which stops
+    (latched); the controller receives frames with its own identifier and faults BUS_INTEGRITY."""
+    hil.need("third_node")
+    sim = hil.sim2.doc
+    assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
     assert sim["decoder"]["bad_checksum"] == BAD_CRC, sim["decoder"]
     assert sim["stops"].get("bad_checksum") == 1, sim["stops"]
-    assert hil.listener.decoder.counters["bad_checksum"] == BAD_CRC  # the third node saw them as bad too
+    assert hil.listener.decoder.counters["bad_checksum"] == BAD_CRC  # the listening node saw them as bad too
+    assert "bad_crc_fault" in hil.t
 
 
 def test_machine_lost_controller_faults_with_zero_commands(hil):
@@ -601,15 +738,18 @@ def test_restarted_controller_rearms_and_digs_on(hil):
     """A new ``wlctl run`` on the same run directory (a service restart) re-arms the machine (Rearm, then Auto) and
     starts the next dig."""
     hil.need("controller_restarted")
-    commands = hil.listener.since(hil.t["ctl2_started"], "ControlCommand", hil.t["ctl2_stopped"])
+    window = (hil.t["ctl2_started"], hil.t["commands"])  # until the third node's first attack
+    commands = hil.listener.since(window[0], "ControlCommand", window[1])
     modes = [f.values["Mode"] for f in commands]
     assert MODE["Rearm"] in modes and MODE["Auto"] in modes
     assert modes.index(MODE["Rearm"]) < modes.index(MODE["Auto"])
     assert any(not _zero(f.values) for f in commands if f.values["Mode"] == MODE["Auto"])
+    hil.need("third_node")
     sim = hil.sim2.doc
     assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
-    # latched at start, cleared by the operator's re-arm; latched again (timeout) when ctl1 stopped, cleared by ctl2
-    assert sim["counters"]["rearm"] == 2 and sim["counters"]["auto_refused"] == 0, sim["counters"]
+    # latched at start, cleared by ctl1's re-arm; latched again (Mode Off) when ctl1 stopped, cleared by ctl2 after
+    # the operator's confirmation; then the operator re-arms of the third node's phase
+    assert sim["counters"]["rearm"] == 2 + len(hil.third_node_rearms), (sim["counters"], hil.third_node_rearms)
     assert hil.ctl2.code == 0 and hil.ctl2.doc is not None and hil.ctl2.doc["stop_reason"] == "SIGTERM", hil.ctl2.tail()
 
 
@@ -617,7 +757,7 @@ def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
     """The run directory the HIL controllers recorded (CAN logs, digs.jsonl), fed to ``wlctl replay`` as it is: the
     first two digs are found again and identified to the soil estimates the live controller's worker produced
     (solver tolerance)."""
-    hil.need("controller_restarted")  # every process stopped: the logs are closed
+    hil.need("third_node")  # every process stopped: the logs are closed
     out = tmp_path / "replay.json"
     done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", str(hil.run_dir), "--json", str(out),
                            "--commands", str(tmp_path / "commands.log")], capture_output=True, text=True, timeout=300)
@@ -632,3 +772,52 @@ def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
         for name, value in live["theta"].items():
             assert replayed["theta"][name] == pytest.approx(value, rel=1e-6, abs=1e-9), (name, replayed, live)
 
+
+
+# --------------------------------------------------------------------------- a third node on the bus (issue 17)
+
+
+def _boom_still_after(attack: dict, settle_s: float = 1.0) -> list[float]:
+    """|BoomRate| of the machine's JointAngles from ``settle_s`` after the attack's first forged frame to its last."""
+    t0, t1 = attack["first_stamp"] + settle_s, attack["last_stamp"]
+    return [abs(rate) for stamp, rate in attack["boom_rates"] if t0 <= stamp <= t1]
+
+
+def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
+    """Forged ControlCommands in Auto (boom 0.4 rad/s, valid CRC, alive counters interleaved with the controller's)
+    while the controller drives the machine: the controller receives its own identifier from another node and faults
+    BUS_INTEGRITY; the machine stops on the interleaved counters and its boom stays still while the forgery goes on."""
+    hil.need("third_node")
+    attack = hil.attacks["commands"]
+    assert attack["forged"] > 50 and "commands_fault" in hil.t, attack
+    still = _boom_still_after(attack)
+    assert len(still) > 50 and max(still) < 0.01, max(still, default=None)
+    sim, ctl = hil.sim2.doc, hil.ctl2.doc
+    assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
+    assert sim["decoder"]["alive_implausible"] >= 1, sim["decoder"]
+    assert ctl["decoder"]["own_id"] >= attack["forged"] + hil.attacks["rearms"]["forged"] + BAD_CRC, ctl["decoder"]
+
+
+def test_a_forged_rearm_does_not_rearm_the_machine(hil):
+    """Forged Rearm frames after the machine stopped: refused without the operator's confirmation (counted); the boom
+    stays still."""
+    hil.need("third_node")
+    attack = hil.attacks["rearms"]
+    assert attack["forged"] > 50, attack
+    sim = hil.sim2.doc
+    assert sim["counters"]["rearm_unconfirmed"] >= 1, sim["counters"]  # forged Rearms that decoded: refused
+    assert sim["counters"]["rearm"] == 2 + len(hil.third_node_rearms), sim["counters"]  # only the operator's
+    still = _boom_still_after(attack, 0.0)
+    assert still and max(still) < 0.01, max(still)
+
+
+def test_forged_joint_angles_fault_the_controller(hil):
+    """Forged JointAngles (the boom 0.1 rad higher, counters interleaved with the machine's): the controller finds the
+    second sender and faults BUS_INTEGRITY; the machine is latched by its Mode Off."""
+    hil.need("third_node")
+    attack = hil.attacks["joints"]
+    assert attack["forged"] > 50 and "joints_fault" in hil.t, attack
+    ctl = hil.ctl2.doc
+    assert ctl["second_sender"] == "JointAngles" and ctl["decoder"]["alive_implausible"] >= 3, ctl["decoder"]
+    assert ctl["counters"]["faults"] >= 3 and ctl["last_fault"] == "BUS_INTEGRITY", ctl["counters"]
+    assert hil.sim2.doc["fault"] is not None  # stopped, latched

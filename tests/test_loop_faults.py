@@ -21,6 +21,7 @@ import can
 import numpy as np
 import pytest
 from ruckig import RuckigError
+from canframes import forged
 from rigs import LOOP, PERIOD, PLAN, SOIL, DroppingBus, Rig, assert_within_limits
 
 from wlctl.canbus import Decoder, frame_id, load_database
@@ -30,6 +31,7 @@ from wlctl.sim.actuators import ZERO
 
 ZERO3 = (0.0, 0.0, 0.0)
 STATUS_ID = frame_id("ControllerStatus")
+COMMAND_ID = frame_id("ControlCommand")
 PRESSURES_ID = frame_id("HydraulicPressures")
 PRESSURES = load_database().get_message_by_name("HydraulicPressures")
 RAMP_CYCLES = math.ceil(LOOP.ramp_time / PERIOD) + 2  # enough cycles for the ramp to reach zero, with margin
@@ -129,10 +131,13 @@ def assert_safe_stop(r: FaultRig, fault: Fault):
 
 
 def assert_rearms_and_digs(r: FaultRig):
-    """The operator re-arm works: Rearm for rearm_cycles, then Auto, IDLE → APPROACH → DIG, with no new fault."""
-    faults = r.loop.counters["faults"]
+    """The operator re-arm works: confirmed at the machine, then Rearm for rearm_cycles, Auto, IDLE → APPROACH → DIG,
+    with no new fault."""
+    faults, rearms = r.loop.counters["faults"], r.loop.counters["rearms"]
+    assert r.node.fault is not None  # the machine is stopped (its timeout, or the controller's Off)
+    r.node.confirm_rearm()
     assert r.loop.rearm()
-    assert r.loop.state == State.IDLE and r.loop.fault == Fault.NONE and r.loop.counters["rearms"] == 1
+    assert r.loop.state == State.IDLE and r.loop.fault == Fault.NONE and r.loop.counters["rearms"] == rearms + 1
     r.step(LOOP.rearm_cycles)
     assert [m for _, _, m in r.commands[-LOOP.rearm_cycles:]] == ["Rearm"] * LOOP.rearm_cycles
     r.run_to(State.DIG, 1000)
@@ -290,6 +295,101 @@ def test_rejected_pressure_frames_are_counted_dropped_and_fault_after_three_peri
     assert loop.inputs_ok and loop.state == State.FAULT  # valid frames again, but FAULT until re-armed
     assert r.estimator_inputs[-1].pressures is not None
     assert_rearms_and_digs(r)
+
+
+# ---------------------------------------------------------------------------------- a third node on the bus
+
+
+class ThirdNode:
+    """A third node on the rig's channel: while ``active``, after each of the machine's JointAngles frames it sends
+    two forged ones with the next alive counters and the boom 0.1 rad higher (the attack of issue 17).  It listens to
+    the machine's sends (the node's bus is wrapped), as a node on a real bus listens to the frames it forges."""
+
+    JOINTS_ID = frame_id("JointAngles")
+
+    def __init__(self, r: FaultRig):
+        self.bus = can.Bus(interface="virtual", channel=r.channel, preserve_timestamps=True)
+        self.active = True
+        self.sent = 0
+        self._machine_send = r.dropper.send
+        r.dropper.send = self._send
+
+    def _send(self, msg, timeout=None):
+        out = self._machine_send(msg, timeout)
+        if self.active and msg.arbitration_id == self.JOINTS_ID:
+            boom = load_database().get_message_by_name("JointAngles").decode(bytes(msg.data))["BoomAngle"]
+            for step in (1, 2):
+                self.bus.send(forged(msg, step, BoomAngle=boom + 0.1))
+                self.sent += 1
+        return out
+
+    def close(self):
+        self.bus.shutdown()
+
+
+def test_forged_joint_angles_fault_bus_integrity_within_three_periods_and_the_machine_stops(frig):
+    """Forged JointAngles interleaved with the machine's: FAULT BUS_INTEGRITY within 3 periods of the first forged
+    frame, a safe stop, the machine latched by the controller's Off; a re-arm while the third node is still sending
+    faults again within 3 periods; once it has gone the operator's re-arm brings the machine back."""
+    r, loop = frig, frig.loop
+    r.run_to(State.APPROACH, 300, moving=True)
+    third = ThirdNode(r)
+    try:
+        t_first = r.clock.now()  # the first forged frames go out in the node's part of the next step
+        r.run_until(lambda: loop.state == State.FAULT, 10)
+        assert loop.fault == Fault.BUS_INTEGRITY and loop.fault_time - t_first <= 3 * PERIOD + EPS
+        assert loop.status()["second_sender"] == "JointAngles"
+        counters = loop.decoder.counters
+        assert counters["second_sender"] == 1 and counters["alive_implausible"] == 3 and counters["alive_skipped"] == 3
+        assert_safe_stop(r, Fault.BUS_INTEGRITY)
+        assert r.node.fault == "mode_off"  # the controller's Off: no forged or genuine stream moves it without a Rearm
+        r.node.confirm_rearm()
+        assert loop.rearm()  # the operator re-arms while the third node is still on the bus
+        t_rearm = r.clock.now()
+        assert r.run_until(lambda: loop.state == State.FAULT, 10)
+        assert loop.fault == Fault.BUS_INTEGRITY and loop.fault_time - t_rearm <= 3 * PERIOD + EPS
+        assert loop.counters["faults"] == 2
+        third.active = False
+        r.step(RAMP_CYCLES)
+        assert loop.inputs_ok
+        assert_rearms_and_digs(r)
+        assert third.sent > 0 and loop.status()["second_sender"] is None
+    finally:
+        third.close()
+
+
+def test_forged_commands_from_a_third_node_fault_bus_integrity_at_once_and_the_machine_stops(frig):
+    """A third node sends two Auto commands (boom 0.4 rad/s, valid CRC, the next alive counters) after each of the
+    controller's: the controller receives a frame with its own identifier (``own_id``), which only another node can
+    have sent, and faults BUS_INTEGRITY in its next cycle; the machine stops on the alive-counter jump of the
+    controller's next frame (``bus_integrity``) and the forged stream never moves it again."""
+    r, loop = frig, frig.loop
+    r.run_to(State.APPROACH, 300, moving=True)
+    third = can.Bus(interface="virtual", channel=r.channel, preserve_timestamps=True)  # hears every frame
+    try:
+        while third.recv(0.0) is not None:
+            pass
+        t_first = None
+        applied = []
+        for _ in range(RAMP_CYCLES + 50):
+            r.step()
+            applied.append(r.node.applied)
+            while (msg := third.recv(0.0)) is not None:
+                if msg.arbitration_id == COMMAND_ID:
+                    for step in (1, 2):
+                        third.send(forged(msg, step, BoomRateCmd=0.4, Mode=2))  # Mode 2: Auto
+                    t_first = r.clock.now() if t_first is None else t_first
+    finally:
+        third.shutdown()
+    assert loop.state == State.FAULT and loop.fault == Fault.BUS_INTEGRITY
+    assert loop.fault_time - t_first <= EPS  # the cycle that read the first forged frames
+    assert loop.status()["second_sender"] == "ControlCommand" and loop.decoder.counters["own_id"] >= 2
+    (t_stop, why), = r.node.stop_times
+    assert why == "bus_integrity" and t_stop - t_first <= PERIOD + EPS
+    forged_boom = [a.boom_rate for a in applied if a.boom_rate > 0.39]
+    assert len(forged_boom) <= 1  # at most the one cycle before the controller's next frame told the two apart
+    assert r.node.fault == "bus_integrity" and r.node.applied == ZERO
+    assert loop.command == ZERO3 and loop.mode == "Off"
 
 
 # ---------------------------------------------------------------------------------- transmit failures

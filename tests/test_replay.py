@@ -214,3 +214,24 @@ def test_unreadable_and_missing_logs_exit_with_a_clear_message(tmp_path, capsys)
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["log"]["skipped"] == {"unreadable": 1} and summary["digs_found"] == 0
     assert "junk.blf" in summary["log"]["skipped_detail"][0]
+
+
+def test_a_third_nodes_frame_with_the_controllers_identifier_is_an_input_of_the_replay_not_a_cycle_mark(tmp_path):
+    """In a controller's own log a received ControlCommand came from another node (the live controller faulted
+    BUS_INTEGRITY on it): the replay feeds it to the replayed loop in its cycle, which faults the same way, and it does
+    not cut a cycle."""
+    from wlctl.canbus import frame_id
+
+    command = f"{frame_id('ControlCommand'):08X}#"
+    lines = SAND_LOG.read_text().splitlines()
+    sent = [i for i, line in enumerate(lines) if command in line and line.endswith(" T")]
+    k = sent[len(sent) // 2]  # mid-log: in the dig
+    forged = lines[:k + 1] + [lines[k][:-2] + " R"] + lines[k + 1:]  # a copy of it, received: another node's
+    log = tmp_path / "third-node.log"
+    log.write_text("".join(line + "\n" for line in forged))
+    soil, env = config.load_soil("sand")
+    own = replay(SAND_LOG, soil, env, worker=None)
+    attacked = replay(log, soil, env, worker=None)
+    assert attacked["log"]["cycles"] == own["log"]["cycles"] and own["controller"]["faults"] == 0
+    assert attacked["rejected_frames"]["own_id"] == 1 and attacked["rejected_frames"]["second_sender"] == 1
+    assert attacked["controller"]["last_fault"] == "BUS_INTEGRITY"

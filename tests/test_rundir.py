@@ -33,13 +33,15 @@ def _dig(rig, k: int, max_cycles: int = 5000) -> None:
 
 def _restart(rig, run_dir, pile_from_journal: bool) -> tuple[ControlLoop, Recorder, rundir.Resume]:
     """The first loop stops (its recorder closed); the machine runs on alone for 1 s and latches on its command
-    timeout; a new loop on the same bus resumes from the run directory (or, for the control case, from the
-    untouched linear pile)."""
+    timeout; the operator confirms at the machine, and a new loop on the same bus resumes from the run directory
+    (or, for the control case, from the untouched linear pile)."""
     rig.loop.flush_records()
     rig.loop.recorder.close()
     for _ in range(100):
         rig.node.tick()
         rig.clock.advance(0.01)
+    assert rig.node.fault == "timeout"
+    rig.node.confirm_rearm()
     recorder = Recorder(run_dir, background=False)
     resumed = rundir.resume(run_dir, recorder, ENV.alpha)
     loop = ControlLoop(rig.ctl_bus, resumed.soil or SOIL, ENV, clock=rig.clock, recorder=recorder, digs=0,

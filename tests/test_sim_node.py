@@ -8,11 +8,13 @@ import dataclasses
 import math
 import uuid
 
+import can
 import numpy as np
 import pytest
+from canframes import forged
 
 from wlctl.canbus import INPUT_MESSAGES, Decoder, Encoder, send
-from wlctl.canbus.messages import machine_inputs
+from wlctl.canbus.messages import MODES, machine_inputs
 from wlctl.config import ConfigError
 from wlctl.machine import statics
 from wlctl.machine.estimator import InputEstimator
@@ -28,6 +30,7 @@ from wlctl.sim.sensors import NO_FRICTION, Sensors
 MODEL = load_loader()
 SETTINGS = load_settings()
 PERIOD = 0.01
+MODE_VALUE = {name: value for value, name in MODES.items()}
 
 
 class Harness:
@@ -110,13 +113,58 @@ def test_auto_needs_a_rearm_and_then_reproduces_the_commanded_motion(harness):
     assert h.node.stops == dict.fromkeys(h.node.stops, 0)
 
 
-@pytest.mark.parametrize("mode", ["Off", "Manual", "Rearm"])
-def test_off_manual_and_rearm_apply_no_motion(harness, mode):
+def test_rearm_applies_no_motion(harness):
     harness.arm()
     for _ in range(50):
-        applied, _ = harness.cycle(travel=0.5, boom=0.2, bucket=0.3, mode=mode)
+        applied, _ = harness.cycle(travel=0.5, boom=0.2, bucket=0.3, mode="Rearm")
         assert applied == ZERO
     assert harness.plant.truth.joint_rates == (0.0, 0.0, 0.0) and harness.node.fault is None
+
+
+@pytest.mark.parametrize("mode,reason", [("Off", "mode_off"), ("Manual", "mode_manual")])
+def test_off_or_manual_latch_a_stop_that_only_a_rearm_the_operator_confirmed_clears(harness, mode, reason):
+    """The controller lets go of the machine (Off, Manual): stopped and latched; an Auto stream after it is refused,
+    and so is a Rearm frame without the operator's confirmation at the machine; one confirmation, one re-arm."""
+    h = harness
+    h.arm()
+    for _ in range(50):
+        applied, _ = h.cycle(boom=0.2)
+    assert applied == RateCommand(0.0, 0.2, 0.0)
+    applied, _ = h.cycle(travel=0.5, boom=0.2, bucket=0.3, mode=mode)
+    assert applied == ZERO and h.node.fault == reason and h.node.stops[reason] == 1
+    for _ in range(20):  # a command stream resuming in Auto: no motion
+        applied, _ = h.cycle(boom=0.2)
+        assert applied == ZERO
+    assert h.node.counters["auto_refused"] == 20
+    h.arm()  # Rearm frames alone (from a CAN node, any node): refused, counted
+    applied, _ = h.cycle(boom=0.2)
+    assert applied == ZERO and h.node.fault == reason
+    assert h.node.counters["rearm_unconfirmed"] == 3 and h.node.counters["rearm"] == 1
+    h.node.confirm_rearm()  # the operator at the machine
+    h.arm(1)
+    applied, _ = h.cycle(boom=0.2)
+    assert applied == RateCommand(0.0, 0.2, 0.0) and h.node.fault is None and h.node.counters["rearm"] == 2
+    assert h.node.counters["operator_confirmations"] == 1
+    h.cycle(mode=mode)  # stopped again: the confirmation was used up
+    h.arm()
+    assert h.node.fault == reason and h.node.counters["rearm_unconfirmed"] == 6
+
+
+def test_the_operators_confirmation_expires(harness):
+    h = harness
+    h.arm()
+    h.cycle(mode="Off")
+    h.node.confirm_rearm()
+    window = h.node.settings.rearm_confirm_window
+    h.cycle(mode="Off")  # the confirmation is taken in this cycle
+    h.clock.advance(window)  # no frame for the window: the machine stays stopped, the confirmation runs out
+    h.arm(1)
+    assert h.node.fault == "mode_off" and h.node.counters["rearm_unconfirmed"] == 1
+    h.node.confirm_rearm()
+    h.cycle(mode="Off")
+    h.clock.advance(window - 2 * PERIOD)  # within the window
+    h.arm(1)
+    assert h.node.fault is None and h.node.counters["rearm"] == 2
 
 
 # --------------------------------------------------------------------------- stale or invalid command
@@ -167,6 +215,9 @@ def test_stale_or_invalid_command_stops_the_machine_within_50_ms(harness, case, 
     for _ in range(5):
         applied, _ = h.cycle(boom=0.2)
     assert applied == ZERO and h.node.counters["auto_refused"] >= 5
+    h.arm(1)  # a Rearm frame alone does not re-arm: the operator must confirm at the machine
+    assert h.node.fault == reason and h.node.counters["rearm_unconfirmed"] == 1
+    h.node.confirm_rearm()
     h.arm(1)
     applied, _ = h.cycle(boom=0.2)
     assert applied == RateCommand(0.0, 0.2, 0.0) and h.node.fault is None
@@ -220,7 +271,7 @@ def test_after_a_backlog_of_auto_commands_the_machine_acts_on_the_newest_and_sto
     assert c["stale_commands"] == 300 - fresh
     assert c["superseded_commands"] == (fresh if then == "Off" else max(fresh - 1, 0))
     if then == "Off":
-        assert applied == ZERO and h.node.mode == "Off" and h.node.fault is None
+        assert applied == ZERO and h.node.mode == "Off" and h.node.fault == "mode_off"  # the Off latches the stop
     elif then == "stale":
         assert applied == ZERO and h.node.stop_times == [(pytest.approx(h.clock.now() - PERIOD), "timeout")]
     else:
@@ -460,3 +511,44 @@ def test_the_command_timeout_can_be_set_for_a_run():
         h.close()
     with pytest.raises(ConfigError, match="command timeout"):
         build("virtual", f"sim-{uuid.uuid4()}", command_timeout=0.001)  # below the 10 ms period
+
+
+# --------------------------------------------------------------------------- a third node on the bus
+
+
+def test_forged_commands_interleaved_with_the_controllers_stop_the_machine_and_it_stays_stopped(harness):
+    """A third node sends two Auto commands (boom 0.4 rad/s, valid CRC, the next alive counters) after each of the
+    controller's frames: the controller's next frame is a jump one sender cannot make, and the machine stops
+    (``bus_integrity``) in the second cycle of the attack; the forged stream, forged Rearms included, never moves it
+    again; only the operator's confirmation and a Rearm re-arm it once the forger is gone."""
+    h = harness
+    h.arm()
+    for _ in range(50):
+        h.cycle(boom=0.1)
+    third = can.Bus(interface="virtual", channel=h.channel, preserve_timestamps=True)  # the third node
+    t0 = h.clock.now()
+    applied = []
+    for k in range(100):
+        genuine = h.command(boom=0.0)
+        genuine.timestamp = h.clock.now()
+        send(h.ctl_bus, genuine)
+        mode = "Rearm" if k >= 50 else "Auto"  # the second half: forged Rearms
+        for step in (1, 2):
+            third.send(forged(genuine, step, BoomRateCmd=0.4, Mode=MODE_VALUE[mode]))
+        applied.append(h.node.tick())
+        h.clock.advance(PERIOD)
+    third.shutdown()
+    assert applied[0] == RateCommand(0.0, 0.4, 0.0)  # the first cycle's newest (forged) command: nothing to tell yet
+    assert all(a == ZERO for a in applied[1:])
+    assert h.node.fault == "bus_integrity" and h.node.stops["bus_integrity"] == 1
+    assert h.node.stop_times == [(pytest.approx(t0 + PERIOD), "bus_integrity")]
+    assert h.node.counters["rearm"] == 1 and h.node.counters["rearm_unconfirmed"] > 0  # forged Rearms refused
+    assert abs(h.plant.truth.joint_rates[1]) < 1e-3  # the boom has ramped down and stays still
+    for _ in range(20):  # the forger has gone; the controller's stream alone: still stopped until the operator
+        applied_now, _ = h.cycle(boom=0.1)
+        assert applied_now == ZERO
+    h.node.confirm_rearm()
+    h.arm(1)
+    applied_now, _ = h.cycle(boom=0.1)
+    assert applied_now == RateCommand(0.0, 0.1, 0.0) and h.node.fault is None
+

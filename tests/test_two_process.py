@@ -93,17 +93,20 @@ def test_three_digs_without_a_fault(two):
 
 
 def test_the_machine_was_armed_once_and_stopped_only_after_the_controller(two):
-    """Never stopped while the controller drove it; its one stop, if any, the command timeout after the controller's
-    last command (Mode Off: it ends on a clean stop), on the machine's clock after the controller's SIGTERM."""
+    """Never stopped while the controller drove it; its one stop the controller's last command (Mode Off: it ends on a
+    clean stop, and the machine latches it), on the machine's clock after the controller's SIGTERM."""
     sim, stopped = two["sim"], two["two_process"]["controller_stopped"]
     assert sim["counters"]["rearm"] == 1 and sim["counters"]["auto_refused"] == 0, sim["counters"]
-    assert sim["mode"] == "Off" and sim["fault"] in (None, "timeout")
-    assert all(reason == "timeout" and t >= stopped for t, reason in sim["stop_times"]), (sim["stop_times"], stopped)
+    assert sim["mode"] == "Off" and sim["fault"] == "mode_off"
+    (t, reason), = sim["stop_times"]
+    assert reason == "mode_off" and t >= stopped, (sim["stop_times"], stopped)
 
 
 def test_each_process_discards_its_own_frames_and_rejects_none(two):
-    """udp_multicast hands every bus its own sent frames: the FilteredBus discards them (counted), nothing reaches
-    the decoders as a rejection, which would stop the machine."""
+    """udp_multicast hands every bus its own sent frames: the FilteredBus discards them (counted; the controller's,
+    which it receives by identifier to find another sender of them, as echoes), nothing reaches the decoders as a
+    rejection, which would stop the machine or fault the controller (``own_id``: BUS_INTEGRITY)."""
     run, sim = two["run"], two["sim"]
     assert run["bus"]["filtered"] > 0 and sim["filtered"] > 0
-    assert sim["stops"] in ({}, {"timeout": 1}) and run["decoder"]["unknown_id"] == sim["decoder"]["unknown_id"] == 0
+    assert sim["stops"] == {"mode_off": 1} and run["decoder"]["unknown_id"] == sim["decoder"]["unknown_id"] == 0
+    assert run["decoder"]["own_id"] == 0 and run["decoder"]["second_sender"] == 0 and run["second_sender"] is None

@@ -419,7 +419,7 @@ def cmd_run(args) -> int:
 
     import can
 
-    from .canbus import INPUT_MESSAGES, BusConfig, BusSupervisor, load_supervisor_settings, open_bus
+    from .canbus import CONTROLLER_RECEIVES, BusConfig, BusSupervisor, load_supervisor_settings, open_bus
     from .control.loop import ControlLoop
     from .control.states import load_loop_settings
     from .timing import MonotonicClock
@@ -429,7 +429,8 @@ def cmd_run(args) -> int:
     settings = load_loop_settings()
     bus_settings = load_supervisor_settings()
     try:  # bus errors and bus-off later on: closed and re-opened with back-off by the supervisor, never raised
-        bus = BusSupervisor(lambda: open_bus(BusConfig(args.interface, args.channel), INPUT_MESSAGES), bus_settings)
+        bus = BusSupervisor(lambda: open_bus(BusConfig(args.interface, args.channel), CONTROLLER_RECEIVES),
+                            bus_settings)
     except (can.CanError, OSError, ImportError) as exc:
         print(f"wlctl run: cannot open CAN bus {args.interface}/{args.channel}: {exc}", file=sys.stderr)
         return 1

@@ -11,8 +11,8 @@ the simulated machine ECU (``wlctl sim``, :func:`wlctl.sim.node.main_sim`).
   ``wlctl sim`` (0.01 ms after the freeze); in ``wlctl sim`` one such collection inside a tick delayed the
   machine's frames past the controller's 30 ms input timeout;
 * SIGINT and SIGTERM call ``on_stop`` and SIGUSR1 calls ``on_rearm`` (the operator's re-arm of the
-  controller: ``systemctl kill -s USR1 wlctl``; None: not handled), when called from the main thread; the
-  handlers must only set a flag.
+  controller, ``systemctl kill -s USR1 wlctl``, or the operator's confirmation at the simulated machine;
+  None: not handled), when called from the main thread; the handlers must only set a flag.
 
 Everything is restored on exit, whatever ends the cycle.
 """

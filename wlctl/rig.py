@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from . import config
-from .canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, open_bus
+from .canbus import CONTROLLER_RECEIVES, BusConfig, Decoder, Encoder, open_bus
 from .canbus.messages import COMMAND
 from .control.loop import ControlLoop
 from .machine.model import load_loader
@@ -77,7 +77,7 @@ def virtual_channel(prefix: str = "rig") -> VirtualChannel:
     """A fresh virtual channel with the machine's and the controller's buses on it (their acceptance filters)."""
     name = f"{prefix}-{uuid.uuid4()}"
     return VirtualChannel(name, open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), [COMMAND]),
-                          open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), INPUT_MESSAGES))
+                          open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), CONTROLLER_RECEIVES))
 
 
 def machine(plant: SimulatedLoader, bus, clock, sim=None, record: bool = False) -> LoaderNode:

@@ -14,15 +14,17 @@
 a :class:`FilteredBus`, so that ``drain`` reads until the queue is truly empty.  In the control process
 the bus is a :class:`BusSupervisor` around that ``open_bus`` call::
 
-    bus = BusSupervisor(lambda: open_bus(BusConfig("socketcan", "can0"), INPUT_MESSAGES),
+    bus = BusSupervisor(lambda: open_bus(BusConfig("socketcan", "can0"), CONTROLLER_RECEIVES),
                         load_supervisor_settings())
 
-Identifiers, layouts, resolutions and the alive-counter and checksum rules: ``drivers/wlctl.dbc``
+(``CONTROLLER_RECEIVES``: the machine's messages and the controller's own, which only another node can have
+sent: a second sender.)  Identifiers, layouts, resolutions and the alive-counter and checksum rules: ``drivers/wlctl.dbc``
 and ``drivers/README.md``.
 """
 
 from .bus import DRAIN_CAP, BusConfig, FilteredBus, can_filters, drain, open_bus, require_private_network, send
 from .codec import (
+    CONTROLLER_RECEIVES,
     INPUT_MESSAGES,
     OTHER_COUNTERS,
     OUTPUT_MESSAGES,
@@ -38,6 +40,7 @@ from .codec import (
 from .supervisor import BusSupervisor, SupervisorSettings, load_supervisor_settings
 
 __all__ = [
+    "CONTROLLER_RECEIVES",
     "DRAIN_CAP",
     "INPUT_MESSAGES",
     "OTHER_COUNTERS",

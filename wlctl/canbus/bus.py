@@ -23,6 +23,7 @@ import logging
 import math
 import socket
 import time
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,6 +39,11 @@ EXTENDED_MASK = 0x1FFFFFFF
 #: Interfaces that apply acceptance filters below python-can (SocketCAN: in the kernel); every other one is wrapped
 #: in a :class:`FilteredBus`.
 KERNEL_FILTERED = frozenset({"socketcan"})
+#: Interfaces that hand a bus its own sent frames whatever ``receive_own_messages`` says (python-can's
+#: ``udp_multicast``: multicast loopback): their :class:`FilteredBus` discards those echoes.
+ECHOING = frozenset({"udp_multicast"})
+#: Sent frames a :class:`FilteredBus` remembers to recognise their echoes (the controller sends 2 per 10 ms).
+ECHO_MEMORY = 64
 #: Frames one :func:`drain` reads at most: 1000 frames are 3 s of the controller's input traffic (3 frames per
 #: 10 ms) and 10 s of the machine's (a ControlCommand per 10 ms), far more than a cycle ever finds queued; a
 #: saturated 250 kbit/s bus carries about 20 frames per 10 ms.  The cap only bounds a drain against a bus that
@@ -79,16 +85,21 @@ class FilteredBus:
 
     ``recv(timeout)`` discards foreign frames and returns ``None`` only when no frame of ours is queued (after
     waiting at most ``timeout`` s for one, as python-can's ``recv``), so ``recv(0)`` returning ``None`` means the
-    queue is empty.  Each discarded frame counts in :attr:`filtered` (other nodes' traffic and, on
-    ``udp_multicast``, the bus's own sent frames, which every member of the group receives): it is not a
-    rejection.  ``send``, ``shutdown`` and every other attribute are the bus's.
+    queue is empty.  Each discarded frame counts in :attr:`filtered` (other nodes' traffic): it is not a
+    rejection.  With ``echoes`` (an interface of :data:`ECHOING`, whose every member of the group receives its
+    own sent frames) a received frame equal in identifier and data to one this bus sent (among its last
+    :data:`ECHO_MEMORY`) is that echo: discarded once and counted in :attr:`filtered` too, as SocketCAN never
+    hands a socket its own frames.  So a frame with one of our own identifiers that does arrive is another
+    node's (a second sender: :class:`~wlctl.canbus.Decoder`'s ``own``).  ``send``, ``shutdown`` and every other
+    attribute are the bus's.
     """
 
-    def __init__(self, bus: can.BusABC, filters: list[dict]):
+    def __init__(self, bus: can.BusABC, filters: list[dict], echoes: bool = False):
         self.bus = bus
         self.filters = filters  # as python-can's BusABC.filters
         self._ids = frozenset(f["can_id"] for f in filters)
-        self.filtered = 0  # foreign frames discarded
+        self._sent: deque[tuple[int, bytes]] | None = deque(maxlen=ECHO_MEMORY) if echoes else None
+        self.filtered = 0  # foreign frames and own echoes discarded
 
     def accepts(self, msg: can.Message) -> bool:
         return msg.is_error_frame or (msg.is_extended_id and msg.arbitration_id in self._ids)
@@ -98,14 +109,26 @@ class FilteredBus:
         wait = timeout
         while True:
             msg = self.bus.recv(wait)
-            if msg is None or self.accepts(msg):
+            if msg is None or (self.accepts(msg) and not self._echo(msg)):
                 return msg
             self.filtered += 1
             if deadline is not None:
                 wait = max(0.0, deadline - time.monotonic())
 
+    def _echo(self, msg: can.Message) -> bool:
+        """``msg`` is the echo of a frame this bus sent (forgotten once recognised)."""
+        if not self._sent:
+            return False
+        key = (msg.arbitration_id, bytes(msg.data))
+        if key not in self._sent:
+            return False
+        self._sent.remove(key)
+        return True
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.bus.send(msg, timeout)
+        if self._sent is not None:
+            self._sent.append((msg.arbitration_id, bytes(msg.data)))
 
     def shutdown(self) -> None:
         self.bus.shutdown()
@@ -153,7 +176,7 @@ def open_bus(cfg: BusConfig, ids: Iterable[int | str]) -> can.BusABC | FilteredB
         can_filters=filters if kernel else None,
         **kwargs,
     )
-    return bus if kernel else FilteredBus(bus, filters)
+    return bus if kernel else FilteredBus(bus, filters, echoes=cfg.interface in ECHOING)
 
 
 def drain(

@@ -20,6 +20,17 @@ The rules (``drivers/README.md`` has them in prose):
 * **Alive counter**: +1 mod 16 per frame of each message.  A repeated counter or a jump is
   rejected (a jump also counts the frames it skipped in ``frames_lost``); the first frame of a
   message, and the first after a silence of more than ``resync_cycles`` cycle times, re-synchronise.
+* **A second sender** (no keys needed): an alive-counter rejection that one sender cannot explain — a
+  repeated counter, or a jump by more frames than one sender can have sent since the previous frame
+  (elapsed time / cycle time + :data:`SENDER_JITTER_CYCLES`) — is counted as ``alive_implausible``.
+  :data:`SECOND_SENDER_EVIDENCE` of them on one message within :data:`SECOND_SENDER_WINDOW_CYCLES` cycle
+  times, with a frame of that message accepted in between (two streams interleaved; a stuck counter alone
+  accepts nothing and is a missing input), latch :attr:`Decoder.second_sender` (counted ``second_sender``)
+  until :meth:`Decoder.reset_second_sender`.  A third node that interleaves frames with the genuine
+  sender's makes one such rejection per genuine frame at least, so it is found within 3 cycles.
+* **Our own identifiers**: a node never receives the frames it sent itself (SocketCAN's default, python-can's
+  ``receive_own_messages=False``), so a frame of one of the decoder's ``own`` messages comes from another
+  node: rejected (``own_id``) and a second sender at once.
 * **Checksum** (only ``ControlCommand`` carries one): CRC-8/SAE-J1850 (crccheck's
   ``Crc8SaeJ1850``: poly 0x1D, init 0xFF, xorout 0xFF) over the data ID, the low byte of the PGN,
   followed by bytes 0–6; the result is byte 7.
@@ -29,6 +40,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +53,8 @@ DBC_FILE = "wlctl.dbc"
 INPUT_MESSAGES: tuple[str, ...] = ("HydraulicPressures", "JointAngles", "MachineMotion")
 #: Messages the controller sends.
 OUTPUT_MESSAGES: tuple[str, ...] = ("ControlCommand", "ControllerStatus")
+#: What the controller's bus receives: the machine's messages, and its own from any other node (a second sender).
+CONTROLLER_RECEIVES: tuple[str, ...] = INPUT_MESSAGES + OUTPUT_MESSAGES
 ALIVE_SIGNAL = "AliveCounter"
 CHECKSUM_SIGNAL = "Checksum"
 FRAME_LENGTH = 8
@@ -52,6 +66,7 @@ REJECT_REASONS: tuple[str, ...] = (
     "remote_frame",     # a remote (RTR) frame
     "not_extended",     # an 11-bit identifier
     "unknown_id",       # a 29-bit identifier not in the DBC (priority included)
+    "own_id",           # the identifier of a message this node sends itself: another node sent it
     "wrong_dlc",        # DLC or payload length other than 8
     "bad_checksum",     # checksum mismatch (messages with a Checksum signal)
     "alive_repeated",   # same alive counter as the previous frame of this message
@@ -64,7 +79,15 @@ REJECT_REASONS: tuple[str, ...] = (
 #: Counters that are not rejections: frames missing in alive-counter gaps, (re)synchronisations
 #: (first frame of a message, first after a silence), receive errors of the bus layer, drains that
 #: reached their cap (:func:`wlctl.canbus.drain`: frames left queued for the next one).
-OTHER_COUNTERS: tuple[str, ...] = ("frames_lost", "resync", "bus_error", "drain_capped")
+OTHER_COUNTERS: tuple[str, ...] = ("frames_lost", "resync", "bus_error", "drain_capped", "alive_implausible",
+                                   "second_sender")
+#: Cycles of sender jitter a jump of the alive counter may exceed the elapsed cycles by (a late frame followed by
+#: an on-time one, a sender catching up on its schedule) before it counts as ``alive_implausible``.
+SENDER_JITTER_CYCLES = 2.0
+#: ``alive_implausible`` rejections of one message, within SECOND_SENDER_WINDOW_CYCLES cycle times and with a
+#: frame of it accepted in between, that latch :attr:`Decoder.second_sender`.
+SECOND_SENDER_EVIDENCE = 3
+SECOND_SENDER_WINDOW_CYCLES = 100
 
 
 class DbcError(ValueError):
@@ -193,17 +216,26 @@ class Decoder:
     A frame whose timestamp (``msg.timestamp``, s) is more than ``resync_cycles`` cycle times
     (GenMsgCycleTime) after the previous frame of its message re-synchronises the alive counter,
     as does the first frame of each message; 10 cycles keeps a gap of up to 9 lost frames
-    countable with margin against the counter's wrap at 16.
+    countable with margin against the counter's wrap at 16.  A second sender of a message (module docstring)
+    latches :attr:`second_sender`; ``own`` names the messages this node sends (any frame of them received is
+    another node's).
     """
 
-    def __init__(self, db=None, *, resync_cycles: float = 10.0):
+    def __init__(self, db=None, *, resync_cycles: float = 10.0, own: tuple[str, ...] = ()):
         if not resync_cycles > 0:
             raise ValueError(f"resync_cycles must be > 0, got {resync_cycles!r}")
         self._specs = _specs(db if db is not None else load_database())
+        names = {s.name for s in self._specs.values()}
+        if unknown := set(own) - names:
+            raise ValueError(f"own messages not in the DBC: {', '.join(sorted(unknown))}")
+        self._own = frozenset(s.frame_id for s in self._specs.values() if s.name in own)
         self._timeout = {s.name: resync_cycles * s.cycle_time for s in self._specs.values()}
         self._counters = dict.fromkeys(REJECT_REASONS + OTHER_COUNTERS, 0)
         self._accepted = {s.name: 0 for s in self._specs.values()}
         self._last: dict[str, tuple[int, float]] = {}  # name -> (alive counter, timestamp)
+        self._evidence = {s.name: deque(maxlen=SECOND_SENDER_EVIDENCE) for s in self._specs.values()}  # stamps, s
+        self._accepted_at: dict[str, float] = {}  # name -> timestamp (s) of its last accepted frame
+        self._second_sender: str | None = None
 
     @property
     def counters(self) -> dict[str, int]:
@@ -230,6 +262,17 @@ class Decoder:
         else:
             self._last.pop(name, None)
 
+    @property
+    def second_sender(self) -> str | None:
+        """The message a second sender was found on (module docstring), latched; None if none."""
+        return self._second_sender
+
+    def reset_second_sender(self) -> None:
+        """Forget the second sender and its evidence (the operator's re-arm): the rule starts afresh."""
+        self._second_sender = None
+        for evidence in self._evidence.values():
+            evidence.clear()
+
     def decode(self, msg: can.Message) -> tuple[str, dict[str, float]] | None:
         try:
             reason, result = self._decode(msg)
@@ -251,6 +294,10 @@ class Decoder:
         spec = self._specs.get(msg.arbitration_id)
         if spec is None:
             return "unknown_id", None
+        if spec.frame_id in self._own:
+            self._counters["second_sender"] += 1
+            self._second_sender = self._second_sender or spec.name
+            return "own_id", None
         data = msg.data
         if msg.dlc != FRAME_LENGTH or data is None or len(data) != FRAME_LENGTH:
             return "wrong_dlc", None
@@ -266,9 +313,11 @@ class Decoder:
                 self._counters["resync"] += 1
             else:
                 step = (counter - last[0]) & 0xF
-                if step == 0:
-                    return "alive_repeated", None
                 if step != 1:
+                    if step == 0 or step > (stamp - last[1]) / spec.cycle_time + SENDER_JITTER_CYCLES:
+                        self._implausible(spec, stamp)
+                    if step == 0:
+                        return "alive_repeated", None
                     self._counters["frames_lost"] += step - 1
                     return "alive_skipped", None
         values: dict[str, float] = {}
@@ -284,7 +333,19 @@ class Decoder:
             values[ALIVE_SIGNAL] = float(raw[ALIVE_SIGNAL])
         if spec.has_checksum:
             values[CHECKSUM_SIGNAL] = float(raw[CHECKSUM_SIGNAL])
+        self._accepted_at[spec.name] = float(msg.timestamp)
         return None, (spec.name, values)
+
+    def _implausible(self, spec: _MessageSpec, stamp: float) -> None:
+        """An alive-counter rejection one sender cannot explain: evidence of a second sender (module docstring)."""
+        self._counters["alive_implausible"] += 1
+        evidence = self._evidence[spec.name]
+        evidence.append(stamp)
+        if (len(evidence) == SECOND_SENDER_EVIDENCE and stamp - evidence[0] <= SECOND_SENDER_WINDOW_CYCLES * spec.cycle_time
+                and self._accepted_at.get(spec.name, -math.inf) >= evidence[0]):
+            self._counters["second_sender"] += 1
+            self._second_sender = self._second_sender or spec.name
+            evidence.clear()
 
 
 class Encoder:

@@ -5,7 +5,8 @@
 * :meth:`~MachineIO.read` drains and decodes the queued input frames (:func:`wlctl.canbus.drain`, strict
   :class:`~wlctl.canbus.Decoder`), keeps the newest values per message and, for the two watched inputs
   (HydraulicPressures, JointAngles: :data:`~wlctl.control.states.WATCHED_INPUTS`), counts the periods
-  without one (the watchdog: :meth:`~MachineIO.input_fault`);
+  without one (the watchdog: :meth:`~MachineIO.input_fault`), and the decoder finds a second sender of an input message
+  (:attr:`~MachineIO.second_sender`: interleaved alive counters, FAULT BUS_INTEGRITY);
 * :meth:`~MachineIO.write_command` and :meth:`~MachineIO.write_status` encode and send ``ControlCommand``
   and ``ControllerStatus``; a ControlCommand that cannot be sent is counted, and a run of them is the
   COMMAND_NOT_SENT fault (:attr:`~MachineIO.commands_unsent`);
@@ -23,7 +24,7 @@ import time
 
 import can
 
-from ..canbus import Decoder, Encoder, drain, send
+from ..canbus import OUTPUT_MESSAGES, Decoder, Encoder, drain, send
 from ..canbus.messages import COMMAND, STATUS, MachineInputs, command_values, machine_inputs, status_values
 from .states import WATCHED_INPUTS, Fault, LoopSettings
 
@@ -57,7 +58,7 @@ class MachineIO:
                  recorder=None, clock=None):
         self.bus = bus
         self.settings = settings
-        self.decoder = decoder if decoder is not None else Decoder()
+        self.decoder = decoder if decoder is not None else Decoder(own=OUTPUT_MESSAGES)
         self.encoder = encoder if encoder is not None else Encoder()
         self.recorder = recorder
         self.log_offset = log_offset(clock) if clock is not None else 0.0
@@ -124,6 +125,11 @@ class MachineIO:
         if not lost:
             return Fault.NONE
         return lost[0] if len(lost) == 1 else Fault.BOTH_MISSING
+
+    @property
+    def second_sender(self) -> str | None:
+        """The input message a second node on the bus also sends (the decoder's rule; latched), or None."""
+        return self.decoder.second_sender
 
     @property
     def commands_unsent(self) -> bool:

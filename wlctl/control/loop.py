@@ -9,8 +9,8 @@ faults, the hand-off to the planning worker and the recorder, and the process's 
 2. **read** (:class:`~wlctl.control.io.MachineIO`): drain and decode the input frames, the watchdog;
 3. **estimate** (:class:`~wlctl.machine.estimator.InputEstimator`): joints, tip pose, rates, F^T, F^N;
 4. **safety**: a watched input missing for ``input_timeout_cycles`` periods (or never seen in the first
-   ``startup_timeout_cycles``), ``input_timeout_cycles`` ControlCommands unsent, or no estimate outside
-   IDLE → FAULT (the code in ControllerStatus): the commands ramp to zero at the configured ramp, and
+   ``startup_timeout_cycles``), a second sender of an input message on the bus (BUS_INTEGRITY, first),
+   ``input_timeout_cycles`` ControlCommands unsent, or no estimate outside IDLE → FAULT (the code in ControllerStatus): the commands ramp to zero at the configured ramp, and
    FAULT stays until the inputs are back and an operator calls :meth:`ControlLoop.rearm`;
 5. the **worker**'s result, if one came back, is offered to the dig controller (taken at the next
    APPROACH) and completes its dig's line for the recorder;
@@ -141,9 +141,11 @@ class ControlLoop:
         return self.io.inputs_ok
 
     def rearm(self) -> bool:
-        """Operator re-arm: leave FAULT (Mode = Rearm for ``rearm_cycles``, then Auto, IDLE) if the inputs are back."""
+        """Operator re-arm: leave FAULT (Mode = Rearm for ``rearm_cycles``, then Auto, IDLE) if the inputs are back.
+        The second-sender rule starts afresh (a sender still on the bus is found again within 3 cycles)."""
         if self.state != State.FAULT or not self.io.inputs_ok or not self.ramp.at_zero:
             return False
+        self.decoder.reset_second_sender()
         self._counters["rearms"] += 1
         self._rearm_left = self.settings.rearm_cycles
         self.fault = Fault.NONE
@@ -164,7 +166,7 @@ class ControlLoop:
         bus = self.io.bus
         return {"state": self.state.name, "waiting_for": self.waiting_for, "fault": self.fault.name,
                 "last_fault": self.last_fault.name,
-                "digs": self.dig_count, "plan": self.dig.plan.source, "counters": self.counters,
+                "second_sender": self.io.second_sender, "digs": self.dig_count, "plan": self.dig.plan.source, "counters": self.counters,
                 "decoder": self.decoder.counters, "worker": self.worker.counters if self.worker is not None else None,
                 "bus": bus.status() if hasattr(bus, "status") else None,
                 "loop": {"cycles": st.cycles, "overruns": st.overruns, "missed": st.missed, "period_p50_s": st.period_p50,
@@ -249,7 +251,7 @@ class ControlLoop:
             est = None
         self.estimate = est
 
-        fault = self.io.input_fault()
+        fault = Fault.BUS_INTEGRITY if self.io.second_sender is not None else self.io.input_fault()
         if fault == Fault.NONE and self.io.commands_unsent:
             fault = Fault.COMMAND_NOT_SENT  # the machine's ECU has stopped on the command timeout meanwhile
         if fault != Fault.NONE and self.state != State.FAULT:

@@ -4,7 +4,8 @@
 
 **Reading**: :func:`wlctl.control.logread.read_log` (every frame in order; bad, truncated and reordered
 ones skipped and reported).  Frames that are not controller inputs (``INPUT_MESSAGES``) are not fed (a
-live controller's socket filter drops them), except as cycle marks (below).
+live controller's socket filter drops them), except as cycle marks (below) and a third node's frames with the
+controller's identifiers in a controller's own log (the live controller received them: a second sender).
 
 **Cycles.**  The controller runs one :meth:`ControlLoop.cycle` per group of input frames:
 
@@ -100,14 +101,19 @@ def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle],
     Who sent a frame is told by its CAN identifier, not by the log's direction flag: ControlCommand and
     ControllerStatus are the controller's, the input messages the machine's (drivers/wlctl.dbc).  A ``candump -L``
     recording writes no flags (every frame reads as received), and a controller's own log marks its frames sent;
-    both give the same cycles."""
+    both give the same cycles.  In a controller's own log a frame with the controller's identifiers marked received
+    came from a third node: it is one of the cycle's inputs, as it was live (in a ``candump -L`` recording it cannot
+    be told from the controller's and marks a cycle)."""
     inputs = {frame_id(name) for name in INPUT_MESSAGES}
     command, status = frame_id(COMMAND), frame_id(STATUS)
     if any(m.arbitration_id == command for m in frames):
+        # a controller's own log marks its frames sent: a received frame with its identifiers is another node's,
+        # drained by the live controller like an input (its filter passes them: a second sender, FAULT BUS_INTEGRITY)
+        flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
         decoder, commands = Decoder(), Decoder()
         cycles, current = [], Cycle()
         for m in frames:
-            if m.arbitration_id in inputs:
+            if m.arbitration_id in inputs or (flagged and m.is_rx and m.arbitration_id in (command, status)):
                 current.frames.append(m)
             elif m.arbitration_id == command:
                 current.sent = m.timestamp

@@ -43,6 +43,7 @@ class Fault(enum.IntEnum):
     ESTIMATOR = 4  # the estimate could not be computed (statics/kinematics raised)
     MOTION = 5  # a move did not finish within its time limit, or the machine did not follow (tracking_limit)
     COMMAND_NOT_SENT = 6  # ControlCommand could not be sent for input_timeout_cycles periods
+    BUS_INTEGRITY = 7  # a second sender of an input message (its alive counters interleaved: wlctl.canbus.codec)
 
 
 #: Signals of the two safety-relevant input messages: (message name, fault code when it alone is missing).

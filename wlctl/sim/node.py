@@ -26,15 +26,25 @@ Safety, as a machine ECU does it (drivers/README.md):
   and rates (the older ones are counted, ``superseded_commands``), except that a fresh **Rearm**
   among them still clears the latch (it is an operator's request, not a setpoint: a Rearm followed by
   Auto within one cycle arms the machine and applies the Auto frame);
+* **a second sender** of ControlCommand stops it at once (``bus_integrity``): an alive counter one sender cannot
+  have sent (the decoder's ``alive_implausible``: a jump by more frames than the time since the previous frame
+  allows; a repeat already stops as ``alive_repeated``).  A third node interleaving forged commands with the
+  controller's makes the controller's next frame such a jump: the machine stops within 2 of its cycles;
+* **Mode Off or Manual** (the controller let go of the machine) stops it too (``mode_off``,
+  ``mode_manual``): after the controller's Off no command stream resumes motion without a Rearm;
 * a stop **latches**: the commanded rates go to zero (through the actuator lag and limits, so the
   rates ramp down), the reason is counted in :attr:`LoaderNode.stops` and kept in
-  :attr:`LoaderNode.fault`, until a valid frame with ``Mode`` = **Rearm** clears it.  The node
-  starts latched (``fault = "startup"``), so a (re)started controller never drives in Auto without
-  a Rearm first.
+  :attr:`LoaderNode.fault`, until a valid frame with ``Mode`` = **Rearm** clears it, **and only if the
+  operator confirmed it at the machine**: :meth:`LoaderNode.confirm_rearm` (``wlctl sim``: SIGUSR1, the
+  machine's local re-arm key) opens a window of ``rearm_confirm_window`` (30 s) for one re-arm; a Rearm
+  outside it is refused and counted (``rearm_unconfirmed``), so no CAN frame alone re-arms the machine.
+  The node starts latched (``fault = "startup"``), so a (re)started controller never drives in Auto
+  without a Rearm first; the start of the ECU is the operator's confirmation of its first re-arm (it
+  does not expire).
 * ``Mode`` **Auto** applies the frame's rates only when no fault is latched (else it is refused and
-  counted, ``auto_refused``); **Off**, **Manual** and **Rearm** apply no motion from the controller.
-  Within one cycle the valid frames are handled first, then a rejection (if any), so a fault
-  wins over a command received in the same cycle.
+  counted, ``auto_refused``); **Rearm** applies no motion from the controller.
+  Within one cycle the valid frames are handled first, then a rejection (if any) and a second sender, so
+  a stop wins over a command received in the same cycle.
 
 Two ways to run, the same node code: :meth:`LoaderNode.run_virtual` with a :class:`VirtualClock`
 (time jumps to each deadline: faster than real time, deterministic for a seed, python-can's
@@ -74,7 +84,9 @@ log = logging.getLogger(__name__)
 INVALID_REASONS = ("error_frame", "remote_frame", "not_extended", "unknown_id", "wrong_dlc", "bad_checksum",
                    "alive_repeated", "not_available", "error_indicator", "out_of_range", "malformed")
 #: Stop reasons counted in :attr:`LoaderNode.stops`.
-STOP_REASONS = ("timeout", *INVALID_REASONS)
+STOP_REASONS = ("timeout", *INVALID_REASONS, "bus_integrity", "mode_off", "mode_manual")
+#: Mode names → the stop they latch (the controller let go of the machine).
+RELEASING_MODES = {"Off": "mode_off", "Manual": "mode_manual"}
 _EPS = 1e-9
 
 
@@ -118,6 +130,7 @@ class NodeSettings:
     command_timeout: float = 0.05  # s
     stop_on_invalid_frame: bool = True
     max_catch_up_cycles: int = 10
+    rearm_confirm_window: float = 30.0  # s an operator's confirmation at the machine (confirm_rearm) is good for
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -126,6 +139,8 @@ class NodeSettings:
             raise ValueError(f"command_timeout must be finite and >= period, got {self.command_timeout!r}")
         if self.max_catch_up_cycles < 1:
             raise ValueError("max_catch_up_cycles must be >= 1")
+        if not (math.isfinite(self.rearm_confirm_window) and self.rearm_confirm_window > 0):
+            raise ValueError(f"rearm_confirm_window must be finite and > 0 s, got {self.rearm_confirm_window!r}")
 
 
 def node_settings(settings: SimSettings | None = None, path: str | Path | None = None) -> NodeSettings:
@@ -134,7 +149,7 @@ def node_settings(settings: SimSettings | None = None, path: str | Path | None =
     where = Path(path) if path is not None else Path("configs/sim.toml")
     v = config.read_table({"node": settings.node}, where, "node", {
         "period_s": config.NUMBER, "command_timeout_s": config.NUMBER, "stop_on_invalid_frame": config.FLAG,
-        "max_catch_up_cycles": config.WHOLE})
+        "max_catch_up_cycles": config.WHOLE, "rearm_confirm_s": config.NUMBER})
     with config.checked(where, "node"):
         return NodeSettings(*v.values())
 
@@ -173,12 +188,16 @@ class LoaderNode:
         self.last_valid_time: float | None = None
         self.stops = dict.fromkeys(STOP_REASONS, 0)
         self.counters = {"cycles": 0, "tx_frames": 0, "tx_failed": 0, "rx_valid": 0, "stale_commands": 0,
-                         "superseded_commands": 0, "rearm": 0, "auto_refused": 0, "overruns": 0, "reanchored": 0}
+                         "superseded_commands": 0, "rearm": 0, "rearm_unconfirmed": 0, "operator_confirmations": 0,
+                         "auto_refused": 0, "overruns": 0, "reanchored": 0}
         self.stop_times: list[tuple[float, str]] = []  # (time s, reason) of every stop
         self.late_log: deque[dict] = deque(maxlen=20)  # real time: the last late cycles (when, how late, last tick)
         self.tick_max_s = 0.0  # real time: the longest tick (its compute)
         self._seen = self.decoder.counters
         self._stop_requested = threading.Event()
+        self._confirm_requested = threading.Event()
+        # node time (s) until which one Rearm may clear the latch; the ECU's start is a confirmation without expiry
+        self._confirmed_until = math.inf
 
     # ---- one cycle
 
@@ -196,13 +215,20 @@ class LoaderNode:
             if self.record:
                 self.tx_log.append((now, msg.arbitration_id, bytes(msg.data)))
 
+        if self._confirm_requested.is_set():
+            self._confirm_requested.clear()
+            self.counters["operator_confirmations"] += 1
+            self._confirmed_until = now + self.settings.rearm_confirm_window
         frames = drain(self._rx, self.decoder)
         counters = self.decoder.counters
         rejected = [r for r in INVALID_REASONS if counters[r] > self._seen[r]]
+        second_sender = counters["alive_implausible"] > self._seen["alive_implausible"]
         self._seen = counters
         self._commands([(vals, t) for name, vals, t in frames if name == COMMAND], now)
         if rejected and self.settings.stop_on_invalid_frame:
             self._stop(rejected[0], now)
+        elif second_sender:
+            self._stop("bus_integrity", now)
         if self.fault is None and (self.last_valid_time is None
                                    or now - self.last_valid_time >= self.settings.command_timeout - _EPS):
             self._stop("timeout", now)
@@ -223,27 +249,40 @@ class LoaderNode:
         self.counters["superseded_commands"] += len(fresh) - 1
         for vals, _ in fresh[:-1]:
             if _mode(vals) == "Rearm":
-                self._rearm()
-        self._command(*fresh[-1])
+                self._rearm(now)
+        self._command(*fresh[-1], now)
 
-    def _command(self, vals: dict, arrived: float) -> None:
+    def _command(self, vals: dict, arrived: float, now: float) -> None:
         self.last_valid_time = arrived
         mode = _mode(vals)
         self.mode = mode
         self.requested = ZERO
         if mode == "Rearm":
-            self._rearm()
+            self._rearm(now)
         elif mode == "Auto":
             if self.fault is not None:
                 self.counters["auto_refused"] += 1
             else:
                 self.requested = RateCommand(*command_of(vals)[0])
+        elif self.fault is None:
+            self._stop(RELEASING_MODES[mode], now)
 
-    def _rearm(self) -> None:
-        if self.fault is not None:
-            log.info("rearmed after %s", self.fault)
-            self.counters["rearm"] += 1
-            self.fault = None
+    def confirm_rearm(self) -> None:
+        """The operator's confirmation at the machine (its local re-arm key; ``wlctl sim``: SIGUSR1): the next
+        Rearm within ``rearm_confirm_window`` s clears the latch.  Thread- and signal-safe (takes effect in the
+        next cycle)."""
+        self._confirm_requested.set()
+
+    def _rearm(self, now: float) -> None:
+        if self.fault is None:
+            return
+        if now > self._confirmed_until:
+            self.counters["rearm_unconfirmed"] += 1
+            return
+        log.info("rearmed after %s", self.fault)
+        self.counters["rearm"] += 1
+        self.fault = None
+        self._confirmed_until = -math.inf  # one confirmation, one re-arm
 
     def _stop(self, reason: str, now: float) -> None:
         self.requested = ZERO
@@ -334,6 +373,9 @@ def main_sim(interface: str, channel: str, soil: str | None = None, seed: int | 
              duration: float | None = None, command_timeout: float | None = None) -> int:
     """``wlctl sim``: the simulated loader in real time on ``interface``/``channel`` until ``duration`` s or SIGINT/SIGTERM.
 
+    SIGUSR1 is the operator's confirmation at the machine (:meth:`LoaderNode.confirm_rearm`): after a stop, the
+    controller's Rearm re-arms the machine only within ``rearm_confirm_s`` of it.
+
     Prints a JSON summary (counters, stops, per-dig metering) on stdout at the end.  Exit status 0;
     2 for a bad config or soil; 1 if the bus cannot be opened.
     """
@@ -346,7 +388,7 @@ def main_sim(interface: str, channel: str, soil: str | None = None, seed: int | 
         print(f"wlctl sim: cannot open CAN bus {interface}/{channel}: {exc}", file=sys.stderr)
         return 1
     try:
-        with realtime_process(None, lambda *_: node.request_stop()):
+        with realtime_process(None, lambda *_: node.request_stop(), lambda *_: node.confirm_rearm()):
             node.run_realtime(duration)
     finally:
         node.bus.shutdown()
