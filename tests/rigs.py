@@ -40,12 +40,13 @@ class DroppingBus:
 
 
 class Rig(VirtualRig):
-    """The sand rig of the loop tests (module docstring): ``soil`` the first estimate, ``digs`` the run limit."""
+    """The sand rig of the loop tests (module docstring): ``soil`` the first estimate, ``digs`` the run limit, ``key``
+    authenticated frames."""
 
-    def __init__(self, seed: int = 1, digs=None, soil=SOIL, digs_before: int = 0):
+    def __init__(self, seed: int = 1, digs=None, soil=SOIL, digs_before: int = 0, key: bytes | None = None):
         plan = PLAN if soil is SOIL else template_plan(soil, ENV, PLANNER)
         super().__init__("sand", seed, estimate=soil, model=MODEL, sim=SIM, planner_settings=PLANNER, settings=LOOP,
-                         plan=plan, digs=digs, digs_before=digs_before)
+                         plan=plan, digs=digs, digs_before=digs_before, key=key)
         self.dropper = DroppingBus(self.node_bus)
         self.node.bus = self.dropper  # the node sends through it (its receive side keeps the raw bus)
 

@@ -176,6 +176,10 @@ def _build(d: Path) -> None:
     (d / "empty-run").mkdir()
     (d / "adir").mkdir()
     (d / "afile").write_text("a file, not a directory\n")
+    for name, text, mode in (("open.key", "00" * 16, 0o644), ("short.key", "abcd", 0o600), ("nothex.key", "zz" * 16, 0o600),
+                             ("group-write.key", "00" * 16, 0o620)):
+        (d / name).write_text(text + "\n")
+        (d / name).chmod(mode)
 
 
 @pytest.fixture(scope="module")
@@ -481,6 +485,12 @@ UNUSABLE = [
     ("sobol --dig {in}/no-contact.csv --samples 64 --json o.json", 2, ("no sample in contact",)),
     (f"{_SIM} --duration 1 --soil moon", 2, ("unknown truth soil 'moon'",)),
     (f"{_RUN} --duration 1 --soil moon", 2, ("unknown soil 'moon'",)),
+    *((f"{cmd} --duration 1 --key-file {{in}}/{name}", 2, (f"{name}", says)) for cmd in (_SIM, _RUN) for name, says in (
+        ("missing.key", "No such file"), ("adir", "not a regular file"), ("open.key", "mode 0644 lets others use it"),
+        ("group-write.key", "mode 0620"), ("short.key", "not 32 hexadecimal digits"),
+        ("nothex.key", "not 32 hexadecimal digits"))),
+    ("keygen {in}/afile", 2, ("afile exists", "never overwritten")),
+    ("keygen {in}/missing/k.key", 2, ("missing/k.key", "No such file")),
 ]
 
 
@@ -553,6 +563,7 @@ SMALL = [
     (f"{_SIM} --seed -1 --duration 1", 2, ("argument --seed", ">= 0")),
     (f"{_SIM} --duration 0", 2, ("argument --duration",)),
     (f"{_SIM} --duration -5", 2, ("argument --duration",)),
+    ("keygen k.key", 0, ("wrote a new 128-bit key to k.key", "mode 0600"), ("k.key",)),
 ]
 
 

@@ -45,14 +45,19 @@ REQUIRED = {
     "MachineMotion": {"TravelSpeed", "TravelDistance", "AliveCounter"},
     "ControlCommand": {"TravelSpeedCmd", "BoomRateCmd", "BucketRateCmd", "Mode", "AliveCounter", "Checksum"},
     "ControllerStatus": {"State", "FaultCode", "DigCount", "OverrunCount", "CycleTimeMax"},
+    "MachineAuth": {"Covered", "Freshness", "Mac"},
+    "ControllerAuth": {"Covered", "Freshness", "Mac"},
 }
+MACHINE_SENDS = (*INPUT_MESSAGES, "MachineAuth")
+CODEC = sorted(set(REQUIRED) - {"MachineAuth", "ControllerAuth"})  # the authenticators are wlctl.canbus.secoc's
 UNITS = {
     "LiftHeadPressure": "Pa", "LiftRodPressure": "Pa", "TiltHeadPressure": "Pa", "TiltRodPressure": "Pa",
     "BoomAngle": "rad", "BucketAngle": "rad", "BoomRate": "rad/s", "BucketRate": "rad/s",
     "TravelSpeed": "m/s", "TravelDistance": "m",
-    "TravelSpeedCmd": "m/s", "BoomRateCmd": "rad/s", "BucketRateCmd": "rad/s", "CycleTimeMax": "s",
+    "TravelSpeedCmd": "m/s", "BoomRateCmd": "rad/s", "BucketRateCmd": "rad/s", "CycleTimeMax": "s", "Freshness": "ms",
 }
-CYCLE_MS = {"HydraulicPressures": 10, "JointAngles": 10, "MachineMotion": 10, "ControlCommand": 10, "ControllerStatus": 100}
+CYCLE_MS = {"HydraulicPressures": 10, "JointAngles": 10, "MachineMotion": 10, "ControlCommand": 10, "ControllerStatus": 100,
+            "MachineAuth": 10, "ControllerAuth": 10}
 MACHINE_SA, CONTROLLER_SA = 0x80, 0xA0
 FILLED = {"AliveCounter", "Checksum"}
 FOREIGN_ID = 0x0CFF3080  # a proprietary-B PGN (0xFF30) from the machine's address that is not ours
@@ -117,11 +122,11 @@ def test_identifiers_are_j1939_proprietary_b_with_our_source_addresses():
     for m in DB.messages:
         fid = frame_id_unpack(m.frame_id)
         assert fid.pdu_format == 0xFF and fid.data_page == 0 and fid.reserved == 0, m.name
-        sa = MACHINE_SA if m.name in INPUT_MESSAGES else CONTROLLER_SA
+        sa = MACHINE_SA if m.name in MACHINE_SENDS else CONTROLLER_SA
         assert fid.source_address == sa, m.name
-        assert m.senders == (["MachineECU"] if m.name in INPUT_MESSAGES else ["WlctlController"])
+        assert m.senders == (["MachineECU"] if m.name in MACHINE_SENDS else ["WlctlController"])
         assert fid.priority == (6 if m.name == "ControllerStatus" else 3), m.name
-    assert set(INPUT_MESSAGES) | set(OUTPUT_MESSAGES) == set(REQUIRED)
+    assert set(INPUT_MESSAGES) | set(OUTPUT_MESSAGES) | {"MachineAuth", "ControllerAuth"} == set(REQUIRED)
     assert len({m.frame_id for m in DB.messages}) == len(DB.messages)
 
 
@@ -170,7 +175,7 @@ def value_strategy(s):
     return st.floats(s.minimum, s.maximum, allow_nan=False)
 
 
-@pytest.mark.parametrize("name", sorted(REQUIRED))
+@pytest.mark.parametrize("name", CODEC)
 @SETTINGS
 @given(data=st.data())
 def test_round_trip_within_one_resolution_step(name, data):
@@ -193,7 +198,7 @@ def test_round_trip_within_one_resolution_step(name, data):
 
 
 @SETTINGS
-@given(payload=st.binary(min_size=8, max_size=8), name=st.sampled_from(sorted(REQUIRED)))
+@given(payload=st.binary(min_size=8, max_size=8), name=st.sampled_from(CODEC))
 def test_decoded_values_agree_with_cantools_on_any_payload(payload, name):
     m = msg_def(name)
     if "Checksum" in REQUIRED[name]:
@@ -244,7 +249,7 @@ def test_encoder_accepts_range_ends_and_value_names():
 
 def test_valid_frames_of_the_helper_are_accepted():
     dec = Decoder()
-    for name in REQUIRED:
+    for name in CODEC:
         assert dec.decode(frame(name)) is not None, name
     assert dec.rejected == 0
 

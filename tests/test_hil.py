@@ -99,6 +99,7 @@ pytestmark = [
 from canframes import forged  # noqa: E402
 from wlctl.canbus import BusConfig, Decoder, Encoder, frame_id, load_database, open_bus  # noqa: E402  (after the marks)
 from wlctl.canbus.codec import SECOND_SENDER_WINDOW_CYCLES  # noqa: E402
+from wlctl.canbus.secoc import write_key  # noqa: E402
 from wlctl.control.loop import IDENTIFICATION  # noqa: E402
 
 REPLAYS = 5  # JointAngles frames replayed (repeated alive counter) ...
@@ -359,6 +360,7 @@ class Scenario:
 
     tmp: Path
     run_dir: Path
+    key_file: Path | None = None  # authenticated frames (both processes get the key), or none
     listener: Listener | None = None
     procs: list[Proc] = field(default_factory=list)
     t: dict[str, float] = field(default_factory=dict)
@@ -381,6 +383,10 @@ class Scenario:
         self.procs.append(proc)
         return proc
 
+    def keyed(self, command: list[str]) -> list[str]:
+        """``command`` with the scenario's key file, if it has one."""
+        return command if self.key_file is None else [*command, "--key-file", str(self.key_file)]
+
     def need(self, phase: str) -> None:
         """Fail (not skip) a test whose phase did not finish."""
         if phase in self.errors:
@@ -402,12 +408,13 @@ class Scenario:
         self.t["end"] = time.monotonic()
 
     def digging(self) -> None:
-        self.sim1 = self.start("sim1", _sim(), "machine")
+        self.sim1 = self.start("sim1", self.keyed(_sim()), "machine")
         up = _wait_for_machine(60.0)
         if up is None:
             raise RuntimeError("the simulator sent no JointAngles within 60 s")
         self.t["sim1_up"] = time.monotonic()
-        self.ctl1 = self.start("ctl1", _wlctl("run", "--run-dir", str(self.run_dir), "--duration", "600"), "controller")
+        self.ctl1 = self.start("ctl1", self.keyed(_wlctl("run", "--run-dir", str(self.run_dir), "--duration", "600")),
+                               "controller")
         self.t["ctl1_started"] = time.monotonic()
         auto = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Auto"], self.t["ctl1_started"], 60)
         if auto is None:
@@ -451,7 +458,7 @@ class Scenario:
 
     def machine_back(self) -> None:
         self.t["sim2_started"] = time.monotonic()
-        self.sim2 = self.start("sim2", _sim(), "machine")
+        self.sim2 = self.start("sim2", self.keyed(_sim()), "machine")
         if _wait_for_machine(60.0) is None:
             raise RuntimeError("the restarted simulator sent no JointAngles within 60 s")
         self.t["sim2_up"] = time.monotonic()
@@ -464,7 +471,8 @@ class Scenario:
         # ctl1's clean stop ended in Mode Off: the machine is latched, and the operator confirms at the machine that
         # the new controller may re-arm it (again every 20 s while it starts: the confirmation lasts 30 s)
         self.sim2.popen.send_signal(signal.SIGUSR1)
-        self.ctl2 = self.start("ctl2", _wlctl("run", "--run-dir", str(self.run_dir), "--duration", "600"), "controller")
+        self.ctl2 = self.start("ctl2", self.keyed(_wlctl("run", "--run-dir", str(self.run_dir), "--duration", "600")),
+                               "controller")
         self.t["ctl2_started"] = time.monotonic()
         moving = None
         for _ in range(3):
@@ -571,10 +579,15 @@ class Scenario:
             self.listener.close()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="module", params=["keys", "no_keys"])
 def hil(tmp_path_factory, request):
-    tmp = tmp_path_factory.mktemp("hil")
-    scenario = Scenario(tmp, tmp / "run")
+    """The scenario twice: with authenticated frames (a key file, mode 0600, for both processes) and without."""
+    tmp = tmp_path_factory.mktemp(f"hil-{request.param}")
+    key_file = None
+    if request.param == "keys":
+        key_file = tmp / "can.key"
+        write_key(key_file)
+    scenario = Scenario(tmp, tmp / "run", key_file)
     try:
         scenario.run()
         yield scenario
@@ -582,9 +595,10 @@ def hil(tmp_path_factory, request):
         scenario.close()
         keep = os.environ.get("WLCTL_HIL_KEEP")
         if keep and scenario.run_dir.exists():  # after the run: fsyncs to a UML guest's hostfs stall the whole guest
-            shutil.copytree(scenario.run_dir, Path(keep) / "run", dirs_exist_ok=True)
+            keep = Path(keep) / request.param
+            shutil.copytree(scenario.run_dir, keep / "run", dirs_exist_ok=True)
             for path in [*tmp.glob("*.json"), *tmp.glob("*.err")]:  # each process's summary and its log
-                shutil.copy(path, Path(keep))
+                shutil.copy(path, keep)
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
         spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom_rates"}
@@ -595,7 +609,7 @@ def hil(tmp_path_factory, request):
         capture = request.config.pluginmanager.get_plugin("capturemanager")
         if reporter is not None and capture is not None:  # in the log when the tests pass too (CI: they ran, how long)
             with capture.global_and_fixture_disabled():
-                reporter.write_line(f"\nHIL scenario timeline (s since start): {spent}")
+                reporter.write_line(f"\nHIL scenario ({request.param}) timeline (s since start): {spent}")
                 for proc in scenario.procs:
                     doc = proc.doc or {}
                     timing = doc.get("loop") or {"tick_max_s": doc.get("tick_max_s")}
@@ -672,22 +686,30 @@ def test_injected_input_frames_rejected_and_counted(hil):
     assert not faults, faults[0].values  # the injected JointAngles never made the genuine ones count as missing
     hil.need("machine_back")
     decoder = hil.ctl1.doc["decoder"]
-    assert decoder["wrong_dlc"] == SHORT, decoder
-    # Each replay is rejected for its alive counter: as a repeat when it arrives before the machine's next frame, as
-    # a jump (alive_skipped) when the scheduler lets that frame in first.  How many land which way depends on the
-    # load, so only the sum is asserted.
-    assert decoder["alive_repeated"] + decoder["alive_skipped"] >= REPLAYS, decoder
+    assert decoder["wrong_dlc"] == SHORT, decoder  # with keys too: a frame that is not 8 bytes is the decoder's
+    if hil.key_file is None:
+        # Each replay is rejected for its alive counter: as a repeat when it arrives before the machine's next frame,
+        # as a jump (alive_skipped) when the scheduler lets that frame in first.  How many land which way depends on
+        # the load, so only the sum is asserted.
+        assert decoder["alive_repeated"] + decoder["alive_skipped"] >= REPLAYS, decoder
+    else:  # a copy of a genuine frame in its cycle: one of the two is verified, the other dropped (counted)
+        assert decoder["unverified"] >= REPLAYS, decoder
     assert decoder["second_sender"] == 0 and hil.ctl1.doc["second_sender"] is None, decoder
 
 
 def test_bad_checksum_rejected_and_stops_the_machine(hil):
     """ControlCommand frames with a corrupted CRC from a third node: rejected and counted by the machine, which stops
-    (latched); the controller receives frames with its own identifier and faults BUS_INTEGRITY."""
+    (latched); the controller receives frames with its own identifier and faults BUS_INTEGRITY.  With keys the
+    machine drops them unverified (their MAC fails first) and, five within 50 ms, stops on a second sender."""
     hil.need("third_node")
     sim = hil.sim2.doc
     assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
-    assert sim["decoder"]["bad_checksum"] == BAD_CRC, sim["decoder"]
-    assert sim["stops"].get("bad_checksum") == 1, sim["stops"]
+    if hil.key_file is None:
+        assert sim["decoder"]["bad_checksum"] == BAD_CRC, sim["decoder"]
+        assert sim["stops"].get("bad_checksum") == 1, sim["stops"]
+    else:
+        assert sim["decoder"]["bad_checksum"] == 0 and sim["decoder"]["unverified"] >= BAD_CRC, sim["decoder"]
+        assert sim["stops"].get("bus_integrity", 0) >= 2, sim["stops"]  # the forged commands' stop, then this one
     assert hil.listener.decoder.counters["bad_checksum"] == BAD_CRC  # the listening node saw them as bad too
     assert "bad_crc_fault" in hil.t
 
@@ -793,8 +815,13 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
     still = _boom_still_after(attack)
     assert len(still) > 50 and max(still) < 0.01, max(still, default=None)
     sim, ctl = hil.sim2.doc, hil.ctl2.doc
-    assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
-    assert sim["decoder"]["alive_implausible"] >= 1, sim["decoder"]
+    if hil.key_file is None:
+        assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
+        assert sim["decoder"]["alive_implausible"] >= 1, sim["decoder"]
+    else:  # dropped unverified, never applied: the boom never moved on them, not even before the stop
+        assert sim["stops"].get("bus_integrity", 0) >= 1 and sim["decoder"]["unverified"] >= attack["forged"], sim
+        moving = _boom_still_after(attack, 0.0)
+        assert moving and max(moving) < 0.01, max(moving)
     assert ctl["decoder"]["own_id"] >= attack["forged"] + hil.attacks["rearms"]["forged"] + BAD_CRC, ctl["decoder"]
 
 
@@ -805,7 +832,10 @@ def test_a_forged_rearm_does_not_rearm_the_machine(hil):
     attack = hil.attacks["rearms"]
     assert attack["forged"] > 50, attack
     sim = hil.sim2.doc
-    assert sim["counters"]["rearm_unconfirmed"] >= 1, sim["counters"]  # forged Rearms that decoded: refused
+    if hil.key_file is None:
+        assert sim["counters"]["rearm_unconfirmed"] >= 1, sim["counters"]  # forged Rearms that decoded: refused
+    else:
+        assert sim["counters"]["rearm_unconfirmed"] == 0, sim["counters"]  # none passed the MAC
     assert sim["counters"]["rearm"] == 2 + len(hil.third_node_rearms), sim["counters"]  # only the operator's
     still = _boom_still_after(attack, 0.0)
     assert still and max(still) < 0.01, max(still)
@@ -818,6 +848,7 @@ def test_forged_joint_angles_fault_the_controller(hil):
     attack = hil.attacks["joints"]
     assert attack["forged"] > 50 and "joints_fault" in hil.t, attack
     ctl = hil.ctl2.doc
-    assert ctl["second_sender"] == "JointAngles" and ctl["decoder"]["alive_implausible"] >= 3, ctl["decoder"]
+    evidence = "alive_implausible" if hil.key_file is None else "unverified"
+    assert ctl["second_sender"] == "JointAngles" and ctl["decoder"][evidence] >= 3, ctl["decoder"]
     assert ctl["counters"]["faults"] >= 3 and ctl["last_fault"] == "BUS_INTEGRITY", ctl["counters"]
     assert hil.sim2.doc["fault"] is not None  # stopped, latched

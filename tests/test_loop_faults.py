@@ -32,6 +32,7 @@ from wlctl.sim.actuators import ZERO
 ZERO3 = (0.0, 0.0, 0.0)
 STATUS_ID = frame_id("ControllerStatus")
 COMMAND_ID = frame_id("ControlCommand")
+MACHINE_IDS = {frame_id(name) for name in ("HydraulicPressures", "JointAngles", "MachineMotion", "MachineAuth")}
 PRESSURES_ID = frame_id("HydraulicPressures")
 PRESSURES = load_database().get_message_by_name("HydraulicPressures")
 RAMP_CYCLES = math.ceil(LOOP.ramp_time / PERIOD) + 2  # enough cycles for the ramp to reach zero, with margin
@@ -390,6 +391,88 @@ def test_forged_commands_from_a_third_node_fault_bus_integrity_at_once_and_the_m
     assert len(forged_boom) <= 1  # at most the one cycle before the controller's next frame told the two apart
     assert r.node.fault == "bus_integrity" and r.node.applied == ZERO
     assert loop.command == ZERO3 and loop.mode == "Off"
+
+
+def test_with_keys_forged_joint_angles_never_reach_the_estimate_and_fault_bus_integrity_within_three_periods():
+    """Authenticated frames (wlctl.canbus.secoc): the third node's JointAngles fail their cycle's MAC and are dropped
+    (counted ``unverified``), the genuine ones pass; three dropped within the window are a second sender."""
+    r = FaultRig(key=bytes(range(16)))
+    loop = r.loop
+    try:
+        r.run_to(State.APPROACH, 300, moving=True)
+        third = ThirdNode(r)
+        boom = [loop.estimate.joints[1]]
+        t_first = r.clock.now()
+        assert r.run_until(lambda: boom.append(loop.estimate.joints[1]) or loop.state == State.FAULT, 10)
+        assert loop.fault == Fault.BUS_INTEGRITY and loop.fault_time - t_first <= 2 * PERIOD + EPS
+        counters = loop.decoder.counters
+        assert counters["unverified"] == 4 and counters["alive_implausible"] == 0 and counters["second_sender"] == 1
+        assert max(abs(b - a) for a, b in zip(boom, boom[1:])) < 0.01  # never the forged +0.1 rad
+        assert loop.io.auth.verifier.counters["mac_failed"] == 0  # every cycle's genuine frames were verified
+        third.close()
+    finally:
+        r.close()
+
+
+def test_with_keys_forged_commands_never_drive_the_machine_which_stops_on_them():
+    """The third node's Auto commands (boom 0.4 rad/s, valid CRC and counters, no key) are dropped by the machine
+    ECU, never applied: three of them are a second sender and the machine stops (``bus_integrity``); the controller,
+    receiving its own identifier from another node, faults BUS_INTEGRITY at once; forged Rearms re-arm nothing."""
+    r = FaultRig(key=bytes(range(16)))
+    loop = r.loop
+    third = can.Bus(interface="virtual", channel=r.channel, preserve_timestamps=True)
+    try:
+        r.run_to(State.APPROACH, 300, moving=True)
+        while third.recv(0.0) is not None:
+            pass
+        applied = []
+        for k in range(RAMP_CYCLES + 50):
+            r.step()
+            applied.append(r.node.applied.boom_rate)
+            while (msg := third.recv(0.0)) is not None:
+                if msg.arbitration_id == COMMAND_ID:
+                    mode = 3 if k > RAMP_CYCLES else 2  # Rearm, after Auto
+                    for step in (1, 2):
+                        third.send(forged(msg, step, BoomRateCmd=0.4, Mode=mode))
+    finally:
+        third.shutdown()
+    try:
+        assert max(applied) < 0.39  # no forged rate ever applied
+        assert loop.state == State.FAULT and loop.fault == Fault.BUS_INTEGRITY
+        (t_stop, why), = r.node.stop_times
+        assert why == "bus_integrity" and r.node.fault == "bus_integrity" and r.node.counters["rearm"] == 1
+        assert r.node.decoder.counters["unverified"] >= 3 and r.node.counters["rearm_unconfirmed"] == 0
+        assert r.node.auth.verifier.counters["mac_failed"] == 0
+    finally:
+        r.close()
+
+
+def test_with_keys_a_recorded_cycle_played_back_is_stale():
+    """A recording of the machine's frames and authenticator, played back a second later by a third node: the
+    freshness value is older than the last one accepted, so the cycle is dropped (``freshness_failed``); not as
+    evidence of a second sender (a receiver that stalled reads its backlog so too), and nothing else changes."""
+    r = FaultRig(key=bytes(range(16)))
+    recorder = can.Bus(interface="virtual", channel=r.channel, preserve_timestamps=True)
+    try:
+        r.run_to(State.APPROACH, 300, moving=True)
+        while recorder.recv(0.0) is not None:
+            pass
+        r.step()
+        recorded = []
+        while (msg := recorder.recv(0.0)) is not None:
+            if msg.arbitration_id in MACHINE_IDS:
+                recorded.append(msg)
+        r.step(100)
+        before = r.loop.io.auth.verifier.counters["freshness_failed"]
+        for msg in recorded:  # played back, 1 s later
+            recorder.send(msg)
+        r.step()
+        counters = r.loop.io.auth.verifier.counters
+        assert len(recorded) == 4 and counters["freshness_failed"] == before + 1 and counters["stale_frames"] == 3
+        assert r.loop.fault == Fault.NONE and r.loop.decoder.counters["unverified"] == 0
+    finally:
+        recorder.shutdown()
+        r.close()
 
 
 # ---------------------------------------------------------------------------------- transmit failures

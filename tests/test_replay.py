@@ -7,6 +7,7 @@ import pytest
 
 from wlctl import cli, config
 from wlctl import demo
+from wlctl.canbus import frame_id
 from wlctl.control.rundir import read_digs
 from wlctl.control.logread import recorded_start_estimate
 from wlctl.control.replay import replay
@@ -99,7 +100,8 @@ def test_a_corrupted_log_is_reported_line_by_line_and_the_rest_replayed(tmp_path
     details = " | ".join(summary["log"]["skipped_detail"])
     assert "bad.log:100" in details and "bad.log:200" in details and "no newline" in details
     assert summary["digs_found"] == 1 and summary["digs"][0]["error"] == "no worker"
-    assert summary["log"]["frames"] == 6598 - 2 - 1  # the two unparsable lines and the truncated one are not frames
+    frames = len(SAND_LOG.read_text().splitlines())  # one frame per line
+    assert summary["log"]["frames"] == frames - 2 - 1  # the two unparsable lines and the truncated one are not frames
 
 
 def test_a_recorded_overrun_is_replayed_on_the_recorded_period_grid(tmp_path):
@@ -170,7 +172,9 @@ def test_a_log_without_the_controllers_frames_is_cut_on_the_period_grid(tmp_path
     soil, env = config.load_soil("sand")
     summary = replay(machine_only, soil, env, worker=None)
     assert summary["log"]["cycles_from"] == "grid" and summary["recorded_dig_starts"] == 0
-    assert summary["log"]["inputs_fed"] == 4824 and summary["digs_found"] >= 1
+    inputs = [f"{frame_id(name):08X}#" for name in ("HydraulicPressures", "JointAngles", "MachineMotion")]
+    fed = sum(1 for line in machine_only.read_text().splitlines() if any(i in line for i in inputs))
+    assert summary["log"]["inputs_fed"] == fed and summary["digs_found"] >= 1  # not the authenticators
 
 
 def test_a_candump_recording_without_direction_flags_replays_as_the_controllers_own_log(tmp_path):
@@ -192,8 +196,6 @@ def test_a_candump_recording_without_direction_flags_replays_as_the_controllers_
 def test_a_log_whose_recorded_digs_the_replay_cannot_follow_exits_3_with_the_reason(tmp_path, capsys):
     """The recorded controller dug (its ControllerStatus says so) but the replay followed no dig: here the machine's
     JointAngles frames are gone, so the replayed loop faults on missing inputs.  Exit 3, and the reason on stderr."""
-    from wlctl.canbus import frame_id
-
     angles = f"{frame_id('JointAngles'):08X}#"
     broken = tmp_path / "no-angles.log"
     broken.write_text("".join(line + "\n" for line in SAND_LOG.read_text().splitlines() if angles not in line))
@@ -220,8 +222,6 @@ def test_a_third_nodes_frame_with_the_controllers_identifier_is_an_input_of_the_
     """In a controller's own log a received ControlCommand came from another node (the live controller faulted
     BUS_INTEGRITY on it): the replay feeds it to the replayed loop in its cycle, which faults the same way, and it does
     not cut a cycle."""
-    from wlctl.canbus import frame_id
-
     command = f"{frame_id('ControlCommand'):08X}#"
     lines = SAND_LOG.read_text().splitlines()
     sent = [i for i, line in enumerate(lines) if command in line and line.endswith(" T")]

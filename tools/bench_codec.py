@@ -4,8 +4,10 @@
 Decodes the three input frames of each 10 ms cycle (HydraulicPressures, JointAngles,
 MachineMotion; consecutive alive counters, so every frame is accepted and fully checked), the
 three together as one cycle, the encoding of ControlCommand (alive counter and CRC-8 included),
-and one cycle's ``drain`` (receive + decode of the three frames) on python-can's in-process
-``virtual`` bus.  Each call is timed on its own with ``perf_counter_ns``; the timer's own cost is
+one cycle's ``drain`` (receive + decode of the three frames) on python-can's in-process
+``virtual`` bus, and the authentication of a cycle (wlctl.canbus.secoc): the machine's seal of its three frames
+and the controller's verification of them with their MachineAuth, the same drain behind the verifier, and the
+controller's seal of one ControlCommand and the machine's verification of it.  Each call is timed on its own with ``perf_counter_ns``; the timer's own cost is
 printed beside.
 
     python tools/bench_codec.py [--cycles 20000] [--json out.json]
@@ -24,6 +26,7 @@ import can
 import numpy as np
 
 from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, drain, open_bus
+from wlctl.canbus.secoc import AuthenticatedRx, Signer, Verifier
 
 
 def input_frames(enc: Encoder, rng: np.random.Generator) -> list[can.Message]:
@@ -109,10 +112,71 @@ def main() -> None:
     machine.shutdown()
     controller.shutdown()
 
+    key = os.urandom(16)
+    signer, verifier = Signer(key, "machine"), Verifier(key, "machine")
+    seal, verify = [], []
+    for i, frames in enumerate(cycles):
+        t = 0.01 * i
+        t0 = clock()
+        for msg in frames:
+            signer.add(msg)
+        auth = signer.seal(t)
+        t1 = clock()
+        released = []
+        for msg in (*frames, auth):
+            released += verifier.offer(msg, t)
+        t2 = clock()
+        assert len(released) == 3, verifier.counters
+        if i >= warm:
+            seal.append(t1 - t0)
+            verify.append(t2 - t1)
+    command_signer, command_verifier = Signer(key, "controller"), Verifier(key, "controller")
+    seal_cmd, verify_cmd = [], []
+    for i in range(args.cycles + warm):
+        msg = command_enc.encode("ControlCommand", {"TravelSpeedCmd": 0.1, "BoomRateCmd": 0.0, "BucketRateCmd": 0.0,
+                                                    "Mode": 2})
+        t0 = clock()
+        command_signer.add(msg)
+        auth = command_signer.seal(0.01 * i)
+        t1 = clock()
+        got = command_verifier.offer(msg, 0.01 * i) + command_verifier.offer(auth, 0.01 * i)
+        t2 = clock()
+        assert len(got) == 1
+        if i >= warm:
+            seal_cmd.append(t1 - t0)
+            verify_cmd.append(t2 - t1)
+
+    channel = f"bench-{uuid.uuid4().hex}"
+    machine = can.Bus(interface="virtual", channel=channel)
+    controller = open_bus(BusConfig("virtual", channel), (*INPUT_MESSAGES, "MachineAuth"))
+    sim_clock = [0.0]
+    rx = AuthenticatedRx(controller, Verifier(key, "machine"), lambda: sim_clock[0])
+    machine_signer, auth_dec, auth_enc = Signer(key, "machine"), Decoder(), Encoder()
+    auth_drains = []
+    for i in range(n_drain + warm):
+        sim_clock[0] = 0.01 * i
+        for msg in input_frames(auth_enc, rng):
+            machine.send(msg)
+            machine_signer.add(msg)
+        machine.send(machine_signer.seal(sim_clock[0]))
+        t0 = clock()
+        got = drain(rx, auth_dec)
+        t1 = clock()
+        assert len(got) == 3, (auth_dec.counters, rx.verifier.counters)
+        if i >= warm:
+            auth_drains.append(t1 - t0)
+    machine.shutdown()
+    controller.shutdown()
+
     rows = {f"decode {name}": stats_us(per_message[name]) for name in INPUT_MESSAGES}
     rows["decode cycle (3 frames)"] = stats_us(per_cycle)
     rows["encode ControlCommand"] = stats_us(encode)
     rows["drain cycle, virtual bus"] = stats_us(drains)
+    rows["machine seal (3 frames)"] = stats_us(seal)
+    rows["verify machine cycle"] = stats_us(verify)
+    rows["drain cycle, authenticated"] = stats_us(auth_drains)
+    rows["controller seal (command)"] = stats_us(seal_cmd)
+    rows["verify command"] = stats_us(verify_cmd)
     rows["timer overhead"] = stats_us(timer)
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

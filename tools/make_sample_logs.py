@@ -3,13 +3,14 @@
     python tools/make_sample_logs.py [--out tests/data]
 
 Each log is the CAN traffic ``wlctl demo --run-dir`` records (the simulated loader's frames ``R``
-and the controller's ``T``, virtual time from 0 s):
+and the controller's ``T``, each side's authenticator among them, virtual time from 0 s):
 
 * ``sand-1dig.log``: candump text, soil sand, seed 1, one dig;
 * ``gravel-2digs.blf``: Vector BLF (python-can's writer, zlib-compressed), soil gravel, seed 2,
   two digs, converted frame by frame from the candump log with python-can's reader and writer.
 
-The demo is deterministic for a seed, so re-running this reproduces the same frames.
+The demo is deterministic for a seed, so re-running this reproduces the same frames, except the 4 ``Mac``
+bytes of each authenticator: the demo draws its key for each run (tests/data/README.md).
 """
 
 from __future__ import annotations

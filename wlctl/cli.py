@@ -397,7 +397,24 @@ def cmd_sim(args) -> int:
     from .sim.node import main_sim
 
     return main_sim(args.interface, args.channel, soil=args.soil, seed=args.seed, duration=args.duration,
-                    command_timeout=args.command_timeout)
+                    command_timeout=args.command_timeout, key_file=args.key_file)
+
+
+def cmd_keygen(args) -> int:
+    """A new CAN key file (wlctl.canbus.secoc.write_key): mode 0600, never over an existing file (exit 2)."""
+    from .canbus.secoc import write_key
+
+    try:
+        write_key(args.path)
+    except FileExistsError:
+        print(f"wlctl keygen: {args.path} exists; a key is never overwritten (remove it first)", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"wlctl keygen: {args.path}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(f"wlctl keygen: wrote a new 128-bit key to {args.path} (mode 0600); give the controller and the machine "
+          "ECU the same key", file=sys.stderr)
+    return 0
 
 
 def cmd_demo(args) -> int:
@@ -420,6 +437,7 @@ def cmd_run(args) -> int:
     import can
 
     from .canbus import CONTROLLER_RECEIVES, BusConfig, BusSupervisor, load_supervisor_settings, open_bus
+    from .canbus.secoc import Authentication, KeyFileError, load_key
     from .control.loop import ControlLoop
     from .control.states import load_loop_settings
     from .timing import MonotonicClock
@@ -428,9 +446,14 @@ def cmd_run(args) -> int:
     soil, env = _soil_and_env(args.soil)
     settings = load_loop_settings()
     bus_settings = load_supervisor_settings()
+    try:
+        auth = Authentication(load_key(args.key_file), "controller") if args.key_file else None
+    except KeyFileError as exc:
+        print(f"wlctl run: key: {exc}", file=sys.stderr)
+        return 2
+    receives = CONTROLLER_RECEIVES + (("MachineAuth",) if auth is not None else ())
     try:  # bus errors and bus-off later on: closed and re-opened with back-off by the supervisor, never raised
-        bus = BusSupervisor(lambda: open_bus(BusConfig(args.interface, args.channel), CONTROLLER_RECEIVES),
-                            bus_settings)
+        bus = BusSupervisor(lambda: open_bus(BusConfig(args.interface, args.channel), receives), bus_settings)
     except (can.CanError, OSError, ImportError) as exc:
         print(f"wlctl run: cannot open CAN bus {args.interface}/{args.channel}: {exc}", file=sys.stderr)
         return 1
@@ -449,7 +472,7 @@ def cmd_run(args) -> int:
 
             worker = PlanningWorker(WorkerConfig.for_environment(env)).start()  # ready in ~1 s; a job waits till then
         loop = ControlLoop(bus, soil, env, clock=MonotonicClock(), settings=settings, worker=worker,
-                           recorder=recorder, pile=pile, digs_before=digs_before)
+                           recorder=recorder, pile=pile, digs_before=digs_before, auth=auth)
         summary = loop.run(MonotonicClock(), duration=args.duration)
     finally:
         if worker is not None:
@@ -603,7 +626,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=DURATION, help="seconds to run, > 0 (default: until SIGINT/SIGTERM)")
     p.add_argument("--command-timeout", type=number(0, 10, low_open=True, unit="s"), metavar="S",
                    help="the machine ECU's command timeout in s, at most 10 (default: configs/sim.toml, 0.05)")
+    p.add_argument("--key-file", help="authenticate the CAN frames with this key (wlctl keygen; a file only its owner "
+                                      "can read; drivers/README.md). Default: no authentication")
     p.set_defaults(func=cmd_sim, outputs={})
+
+    p = sub.add_parser("keygen", help="write a new key for authenticated CAN frames (mode 0600)")
+    p.add_argument("path", help="the key file to create (never overwritten)")
+    p.set_defaults(func=cmd_keygen, outputs={})
 
     p = sub.add_parser("demo", help="the closed loop: simulated loader + controller on a virtual bus, virtual time")
     p.add_argument("--digs", type=number(1, 1000, integer=True), default=5, help="digs to run, 1-1000 (default 5)")
@@ -629,6 +658,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=DURATION, help="seconds to run, > 0 (default: until SIGINT/SIGTERM)")
     p.add_argument("--no-worker", action="store_true", help="no dig-to-dig identification and planning")
     p.add_argument("--run-dir", help="record the run here (CAN logs, dig CSVs, digs.jsonl); start from its last soil estimate")
+    p.add_argument("--key-file", help="authenticate the CAN frames with this key (wlctl keygen; a file only its owner "
+                                      "can read; drivers/README.md). Default: no authentication")
     p.set_defaults(func=cmd_run, outputs={"run_dir": "dir"})
 
     p = sub.add_parser("replay", help="feed a recorded CAN log through the controller in virtual time")

@@ -22,6 +22,10 @@ the most payload), the payload the controller weighed at the end of CARRY (``pay
 With ``run_dir`` a :class:`~wlctl.control.recorder.Recorder` records the run (CAN frames, dig CSVs,
 digs.jsonl) and the last soil estimate found there is the starting estimate.
 
+The machine and the controller authenticate their frames (:mod:`wlctl.canbus.secoc`, drivers/README.md) with a
+key drawn for the run (``os.urandom``, never stored): a run directory's CAN log holds the authenticators as a
+keyed machine's would, and the loop does every cycle's verification.
+
 ``path`` other than ``optimal`` adds a *baseline* run: the same digs again with the same seed, truth
 soil and starting estimate (a fresh simulator, loop and worker), but the worker returns, instead of
 each optimal plan, the comparison path :data:`BASELINES` made from it by
@@ -33,11 +37,13 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from typing import TextIO
 
 import numpy as np
 
+from .canbus.secoc import KEY_BYTES
 from .control.recorder import Recorder
 from .control.rundir import last_soil_estimate
 from .control.states import State
@@ -150,7 +156,8 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path, planner=planner)).start()
             if not worker.wait_ready(60.0):  # the loop runs on (template plan, refusals counted); say why
                 log.warning("planning worker not ready after 60 s: %s", worker.last_error)
-        rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder, planner_settings=planner)
+        rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder, planner_settings=planner,
+                         key=os.urandom(KEY_BYTES))
     except BaseException:
         if worker is not None:
             worker.stop()

@@ -22,6 +22,7 @@ from typing import NamedTuple
 from . import config
 from .canbus import CONTROLLER_RECEIVES, BusConfig, Decoder, Encoder, open_bus
 from .canbus.messages import COMMAND
+from .canbus.secoc import SENDERS, Authentication
 from .control.loop import ControlLoop
 from .machine.model import load_loader
 from .planning import settings as planning_settings
@@ -73,18 +74,22 @@ class VirtualChannel(NamedTuple):
 VIRTUAL_OPTIONS = {"preserve_timestamps": True}
 
 
-def virtual_channel(prefix: str = "rig") -> VirtualChannel:
-    """A fresh virtual channel with the machine's and the controller's buses on it (their acceptance filters)."""
+def virtual_channel(prefix: str = "rig", authenticated: bool = False) -> VirtualChannel:
+    """A fresh virtual channel with the machine's and the controller's buses on it (their acceptance filters; with
+    ``authenticated`` also what each needs to verify the other: wlctl.canbus.secoc)."""
     name = f"{prefix}-{uuid.uuid4()}"
-    return VirtualChannel(name, open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), [COMMAND]),
-                          open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), CONTROLLER_RECEIVES))
+    machine_receives = SENDERS["controller"][1] + (SENDERS["controller"][0],) if authenticated else (COMMAND,)
+    controller_receives = CONTROLLER_RECEIVES + ((SENDERS["machine"][0],) if authenticated else ())
+    return VirtualChannel(name, open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), machine_receives),
+                          open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), controller_receives))
 
 
-def machine(plant: SimulatedLoader, bus, clock, sim=None, record: bool = False) -> LoaderNode:
+def machine(plant: SimulatedLoader, bus, clock, sim=None, record: bool = False, key: bytes | None = None) -> LoaderNode:
     """The simulated loader ``plant`` as the machine ECU on ``bus`` (node settings of ``sim``, default
-    configs/sim.toml; ``record``: keep the frames it sends)."""
+    configs/sim.toml; ``record``: keep the frames it sends; ``key``: authenticated frames)."""
     sim = sim if sim is not None else load_settings()
-    return LoaderNode(plant, bus, Encoder(), Decoder(), clock, node_settings(sim), record=record)
+    auth = Authentication(key, "machine") if key is not None else None
+    return LoaderNode(plant, bus, Encoder(), Decoder(), clock, node_settings(sim), record=record, auth=auth)
 
 
 class VirtualRig:
@@ -93,22 +98,24 @@ class VirtualRig:
     ``soil`` (:func:`soil_setup`) and ``seed`` set up the machine; ``estimate`` the controller's first soil
     estimate (default the setup's nominal); the other keywords go to :class:`~wlctl.control.loop.ControlLoop`
     (``worker``, ``digs``, ``recorder``, ``plan``, ``settings``, ``pile``, ``digs_before``, …).  ``model`` and
-    ``sim`` (loader and simulator configs) are loaded once if not given.
+    ``sim`` (loader and simulator configs) are loaded once if not given.  With ``key`` (16 bytes) the two
+    authenticate their frames (wlctl.canbus.secoc).
     """
 
     def __init__(self, soil: "str | SoilSetup" = "sand", seed: int = 1, *, estimate=None, model=None, sim=None,
-                 planner_settings=None, **loop_options):
+                 planner_settings=None, key: bytes | None = None, **loop_options):
         setup = soil_setup(soil)
         self.setup = setup
         self.clock = VirtualClock()
         model = model if model is not None else load_loader()
         sim = sim if sim is not None else load_settings()
         self.plant = SimulatedLoader(model, sim, soil=setup.truth, seed=seed)  # before the buses: it checks the seed
-        self.channel, self.node_bus, self.ctl_bus = virtual_channel()
-        self.node = machine(self.plant, self.node_bus, self.clock, sim)
+        self.channel, self.node_bus, self.ctl_bus = virtual_channel(authenticated=key is not None)
+        self.node = machine(self.plant, self.node_bus, self.clock, sim, key=key)
         self.loop = ControlLoop(self.ctl_bus, estimate if estimate is not None else setup.nominal, setup.env,
                                 clock=self.clock, model=model,
-                                planner_settings=planner_settings or planning_settings.load(), **loop_options)
+                                planner_settings=planner_settings or planning_settings.load(),
+                                auth=Authentication(key, "controller") if key is not None else None, **loop_options)
         self.cycle_s: list[float] = []  # wall time of each loop.cycle() (s): its compute, virtual time costs none
         self.commands: list[tuple[float, tuple, str]] = []  # (time s, command, Mode) of each cycle
 

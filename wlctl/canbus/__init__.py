@@ -1,5 +1,6 @@
-"""CAN I/O: the DBC codec (:mod:`.codec`), the python-can bus layer (:mod:`.bus`) and its supervision
-(:mod:`.supervisor`: bus errors and bus-off counted, the bus closed and re-opened with back-off).
+"""CAN I/O: the DBC codec (:mod:`.codec`), the python-can bus layer (:mod:`.bus`), its supervision
+(:mod:`.supervisor`: bus errors and bus-off counted, the bus closed and re-opened with back-off) and the
+authenticated frames (:mod:`.secoc`: a truncated AES-CMAC and a freshness value per sender and cycle).
 
     from wlctl.canbus import BusConfig, Decoder, Encoder, INPUT_MESSAGES, drain, open_bus, send
 

@@ -27,7 +27,9 @@ The rules (``drivers/README.md`` has them in prose):
   times, with a frame of that message accepted in between (two streams interleaved; a stuck counter alone
   accepts nothing and is a missing input), latch :attr:`Decoder.second_sender` (counted ``second_sender``)
   until :meth:`Decoder.reset_second_sender`.  A third node that interleaves frames with the genuine
-  sender's makes one such rejection per genuine frame at least, so it is found within 3 cycles.
+  sender's makes one such rejection per genuine frame at least, so it is found within 3 cycles.  With
+  authenticated frames (:mod:`wlctl.canbus.secoc`) a frame that failed its MAC is such evidence too
+  (:meth:`Decoder.unverified`).
 * **Our own identifiers**: a node never receives the frames it sent itself (SocketCAN's default, python-can's
   ``receive_own_messages=False``), so a frame of one of the decoder's ``own`` messages comes from another
   node: rejected (``own_id``) and a second sender at once.
@@ -57,6 +59,11 @@ OUTPUT_MESSAGES: tuple[str, ...] = ("ControlCommand", "ControllerStatus")
 CONTROLLER_RECEIVES: tuple[str, ...] = INPUT_MESSAGES + OUTPUT_MESSAGES
 ALIVE_SIGNAL = "AliveCounter"
 CHECKSUM_SIGNAL = "Checksum"
+#: The authenticators of the machine's and the controller's cycles: built and checked by :mod:`wlctl.canbus.secoc`
+#: (its byte layout: :data:`AUTH_LAYOUT`), not by the Encoder and Decoder.
+AUTH_MESSAGES: tuple[str, ...] = ("MachineAuth", "ControllerAuth")
+#: Signal → (start bit, length) of an authenticator, as wlctl.canbus.secoc packs it.
+AUTH_LAYOUT = {"Covered": (0, 8), "Freshness": (8, 24), "Mac": (32, 32)}
 FRAME_LENGTH = 8
 
 #: Why a frame was rejected; each rejected frame counts once, under the first reason that applies,
@@ -80,7 +87,7 @@ REJECT_REASONS: tuple[str, ...] = (
 #: (first frame of a message, first after a silence), receive errors of the bus layer, drains that
 #: reached their cap (:func:`wlctl.canbus.drain`: frames left queued for the next one).
 OTHER_COUNTERS: tuple[str, ...] = ("frames_lost", "resync", "bus_error", "drain_capped", "alive_implausible",
-                                   "second_sender")
+                                   "unverified", "second_sender")
 #: Cycles of sender jitter a jump of the alive counter may exceed the elapsed cycles by (a late frame followed by
 #: an on-time one, a sender catching up on its schedule) before it counts as ``alive_implausible``.
 SENDER_JITTER_CYCLES = 2.0
@@ -105,8 +112,17 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
     """The cantools database of ``path`` (default :func:`dbc_path`), loaded and checked once."""
     db = cantools.database.load_file(str(path or dbc_path()), strict=True)
     for message in db.messages:
-        _MessageSpec.from_cantools(message)  # raises DbcError on a convention it breaks
+        if message.name in AUTH_MESSAGES:
+            _check_authenticator(message)
+        else:
+            _MessageSpec.from_cantools(message)  # raises DbcError on a convention it breaks
     return db
+
+
+def _check_authenticator(m) -> None:
+    layout = {s.name: (s.start, s.length) for s in m.signals if s.byte_order == "little_endian" and not s.is_signed}
+    if not m.is_extended_frame or m.length != FRAME_LENGTH or layout != AUTH_LAYOUT:
+        raise DbcError(f"{m.name}: an authenticator is 8 bytes with a 29-bit identifier and the signals {AUTH_LAYOUT}")
 
 
 def frame_id(name: str) -> int:
@@ -202,7 +218,7 @@ class _MessageSpec:
 
 
 def _specs(db) -> dict[int, _MessageSpec]:
-    return {m.frame_id: _MessageSpec.from_cantools(m) for m in db.messages}
+    return {m.frame_id: _MessageSpec.from_cantools(m) for m in db.messages if m.name not in AUTH_MESSAGES}
 
 
 class Decoder:
@@ -233,8 +249,8 @@ class Decoder:
         self._counters = dict.fromkeys(REJECT_REASONS + OTHER_COUNTERS, 0)
         self._accepted = {s.name: 0 for s in self._specs.values()}
         self._last: dict[str, tuple[int, float]] = {}  # name -> (alive counter, timestamp)
-        self._evidence = {s.name: deque(maxlen=SECOND_SENDER_EVIDENCE) for s in self._specs.values()}  # stamps, s
-        self._accepted_at: dict[str, float] = {}  # name -> timestamp (s) of its last accepted frame
+        # name -> the last evidence of a second sender: (timestamp s, frames of the message accepted before it)
+        self._evidence = {s.name: deque(maxlen=SECOND_SENDER_EVIDENCE) for s in self._specs.values()}
         self._second_sender: str | None = None
 
     @property
@@ -333,16 +349,28 @@ class Decoder:
             values[ALIVE_SIGNAL] = float(raw[ALIVE_SIGNAL])
         if spec.has_checksum:
             values[CHECKSUM_SIGNAL] = float(raw[CHECKSUM_SIGNAL])
-        self._accepted_at[spec.name] = float(msg.timestamp)
         return None, (spec.name, values)
+
+    def unverified(self, msg: can.Message) -> None:
+        """A frame of ours that the authentication dropped (:mod:`wlctl.canbus.secoc`: its MAC or freshness failed, or
+        another frame won its cycle's MAC): counted ``unverified``, and evidence of a second sender of its message,
+        as an implausible alive counter is (module docstring)."""
+        self._counters["unverified"] += 1
+        spec = self._specs.get(msg.arbitration_id)
+        if spec is not None:
+            self._evidence_of(spec, float(msg.timestamp))
 
     def _implausible(self, spec: _MessageSpec, stamp: float) -> None:
         """An alive-counter rejection one sender cannot explain: evidence of a second sender (module docstring)."""
         self._counters["alive_implausible"] += 1
+        self._evidence_of(spec, stamp)
+
+    def _evidence_of(self, spec: _MessageSpec, stamp: float) -> None:
         evidence = self._evidence[spec.name]
-        evidence.append(stamp)
-        if (len(evidence) == SECOND_SENDER_EVIDENCE and stamp - evidence[0] <= SECOND_SENDER_WINDOW_CYCLES * spec.cycle_time
-                and self._accepted_at.get(spec.name, -math.inf) >= evidence[0]):
+        evidence.append((stamp, self._accepted[spec.name]))
+        first_stamp, accepted_before = evidence[0]
+        if (len(evidence) == SECOND_SENDER_EVIDENCE and stamp - first_stamp <= SECOND_SENDER_WINDOW_CYCLES * spec.cycle_time
+                and self._accepted[spec.name] > accepted_before):
             self._counters["second_sender"] += 1
             self._second_sender = self._second_sender or spec.name
             evidence.clear()

@@ -12,7 +12,11 @@
   COMMAND_NOT_SENT fault (:attr:`~MachineIO.commands_unsent`);
 * the recorder (if any: a python-can ``Listener``, :class:`~wlctl.control.recorder.Recorder`) gets every
   received frame as it is read (``on_message_received``) and every sent frame with its cycle's time in the
-  received frames' time base (``on_message_sent``, :func:`log_offset`).
+  received frames' time base (``on_message_sent``, :func:`log_offset`);
+* with a key (``auth``, :class:`~wlctl.canbus.secoc.Authentication`) the machine's frames reach the decoder only
+  once its cycle's MachineAuth proves them (each dropped frame counted ``unverified`` and evidence of a second
+  sender), and every ControlCommand is followed by ControllerAuth, which covers it and any ControllerStatus sent
+  since the previous one.  The freshness clock is the loop's clock in the received frames' time base.
 
 Nothing here raises into the cycle: bus errors are counted by :func:`~wlctl.canbus.drain` and
 :func:`~wlctl.canbus.send`.
@@ -25,6 +29,7 @@ import time
 import can
 
 from ..canbus import OUTPUT_MESSAGES, Decoder, Encoder, drain, send
+from ..canbus.secoc import Authentication, AuthenticatedRx
 from ..canbus.messages import COMMAND, STATUS, MachineInputs, command_values, machine_inputs, status_values
 from .states import WATCHED_INPUTS, Fault, LoopSettings
 
@@ -55,29 +60,40 @@ class MachineIO:
     """The bus side of the control process (module docstring)."""
 
     def __init__(self, bus, settings: LoopSettings, decoder: Decoder | None = None, encoder: Encoder | None = None,
-                 recorder=None, clock=None):
+                 recorder=None, clock=None, auth: Authentication | None = None):
         self.bus = bus
         self.settings = settings
         self.decoder = decoder if decoder is not None else Decoder(own=OUTPUT_MESSAGES)
         self.encoder = encoder if encoder is not None else Encoder()
         self.recorder = recorder
         self.log_offset = log_offset(clock) if clock is not None else 0.0
+        self.auth = auth
+        if auth is not None:
+            if clock is None:
+                raise ValueError("authenticated frames need the loop's clock (their freshness)")
+            auth.verifier.on_dropped = self.decoder.unverified
+        self._clock = clock
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.latest: dict[str, dict[str, float]] = {}
         self._seen = dict.fromkeys((name for name, _ in WATCHED_INPUTS), False)
         self._missing = dict.fromkeys((name for name, _ in WATCHED_INPUTS), 0)
         self._unsent_run = 0  # consecutive ControlCommand frames not sent
         self._rx = None
+        self._rx_of = None
 
     # ---- read
 
     def _rx_bus(self):
-        """The bus to drain: ``bus`` itself, or with a recorder a tap giving it every received frame."""
-        if self.recorder is None:
-            return self.bus
-        if self._rx is None or self._rx.bus is not self.bus or self._rx.recorder is not self.recorder:
-            self._rx = _RecordingRx(self.bus, self.recorder)
+        """The bus to drain: ``bus`` itself, or with a recorder a tap giving it every received frame (as received:
+        the log keeps what the authentication drops), and with a key behind the verifier."""
+        if self._rx is None or self._rx_of != (self.bus, self.recorder):
+            rx = self.bus if self.recorder is None else _RecordingRx(self.bus, self.recorder)
+            self._rx = rx if self.auth is None else AuthenticatedRx(rx, self.auth.verifier, self._freshness_clock)
+            self._rx_of = (self.bus, self.recorder)
         return self._rx
+
+    def _freshness_clock(self) -> float:
+        return self._clock.now() + self.log_offset
 
     def read(self) -> MachineInputs:
         """This cycle's input: the newest machine values (absent: none arrived); the watchdog counts a period
@@ -153,6 +169,17 @@ class MachineIO:
             return
         self._unsent_run = 0
         self._record_sent(msg, now)
+        if self.auth is not None:
+            self.auth.signer.add(msg)
+            self._send_authenticator(now)
+
+    def _send_authenticator(self, now: float) -> None:
+        """ControllerAuth over the frames sent since the last one (their freshness: ``now`` in the log's time base)."""
+        msg = self.auth.signer.seal(now + self.log_offset)
+        if send(self.bus, msg):
+            self._record_sent(msg, now)
+        else:
+            self.counters["tx_failed"] += 1
 
     def write_status(self, state: int, cycle_time_max: float, fault: int, digs: int, overruns: int, now: float) -> bool:
         """Send ``ControllerStatus`` (state and fault codes, longest cycle s, dig and overrun counts) stamped ``now``;
@@ -164,4 +191,6 @@ class MachineIO:
             return False
         self.counters["status_sent"] += 1
         self._record_sent(msg, now)
+        if self.auth is not None:
+            self.auth.signer.add(msg)  # covered by the next ControllerAuth
         return True

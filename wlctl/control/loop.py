@@ -73,19 +73,20 @@ class ControlLoop:
     digs to run (None = no limit); ``recorder`` an optional :class:`~wlctl.control.recorder.Recorder`;
     ``pile`` the first pile map (default: the linear pile of slope α with its toe at x = 0);
     ``digs_before`` the digs a previous process recorded in the same run directory (a restart): the next
-    dig is number ``digs_before + 1``; ``policy`` the dig cycle's transition policy (replay).
+    dig is number ``digs_before + 1``; ``policy`` the dig cycle's transition policy (replay); ``auth`` the
+    controller's :class:`~wlctl.canbus.secoc.Authentication` (a key: authenticated frames; None: none).
     """
 
     def __init__(self, bus, soil, env, *, clock=None, model=None, settings: LoopSettings | None = None,
                  limits=None, filter_settings=None, planner_settings=None, plan: TipPlan | None = None,
                  worker=None, recorder=None, digs: int | None = None, decoder=None, encoder=None, pile=None,
-                 digs_before: int = 0, policy=own_conditions):
+                 digs_before: int = 0, policy=own_conditions, auth=None):
         self.env = env
         self.clock = clock if clock is not None else VirtualClock()
         self.model = model if model is not None else load_loader()
         self.settings = settings if settings is not None else LoopSettings()
         self.planner_settings = planner_settings if planner_settings is not None else planner_settings_mod.load()
-        self.io = MachineIO(bus, self.settings, decoder, encoder, recorder, self.clock)
+        self.io = MachineIO(bus, self.settings, decoder, encoder, recorder, self.clock, auth)
         self.estimator = InputEstimator(self.model, filter_settings or load_filter_settings())
         plan = plan if plan is not None else template_plan(soil, env, self.planner_settings)
         self.dig = DigController(self.model, soil, env, self.settings, limits if limits is not None else load_limits(),

@@ -69,6 +69,7 @@ from pathlib import Path
 import can
 
 from ..canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, drain, open_bus, send
+from ..canbus.secoc import Authentication, AuthenticatedRx, KeyFileError, load_key
 from ..canbus.messages import COMMAND, command_of
 from .. import config
 from ..config import ConfigError
@@ -165,12 +166,16 @@ def _mode(vals: dict) -> str:
 class LoaderNode:
     """The machine ECU on the bus (module docstring).
 
-    ``record`` keeps every sent frame in :attr:`tx_log` as ``(timestamp s, identifier, bytes)``.
+    ``record`` keeps every sent frame in :attr:`tx_log` as ``(timestamp s, identifier, bytes)``.  With ``auth``
+    (the machine's :class:`~wlctl.canbus.secoc.Authentication`) the controller's frames reach the decoder only once
+    its ControllerAuth proves them (a dropped frame is counted ``unverified`` and is evidence of a second sender),
+    and each cycle's three frames are followed by MachineAuth.  The freshness clock is the node's clock moved to the
+    wall clock in real time.
     """
 
     def __init__(self, plant: SimulatedLoader, bus: can.BusABC, encoder: Encoder | None = None,
                  decoder: Decoder | None = None, clock=None, settings: NodeSettings | None = None,
-                 record: bool = False):
+                 record: bool = False, auth: Authentication | None = None):
         self.plant = plant
         self.bus = bus
         self.encoder = encoder if encoder is not None else Encoder()
@@ -179,6 +184,11 @@ class LoaderNode:
         self._started = self.clock.now()
         self.settings = settings if settings is not None else NodeSettings()
         self._rx = _ArrivalTimeBus(bus, self.clock)
+        self.auth = auth
+        self._wall = 0.0 if getattr(self.clock, "virtual", False) else time.time() - self.clock.now()
+        if auth is not None:
+            auth.verifier.on_dropped = self.decoder.unverified
+            self._rx = AuthenticatedRx(self._rx, auth.verifier, lambda: self.clock.now() + self._wall)
         self.record = record
         self.tx_log: list[tuple[float, int, bytes]] = []
         self.fault: str | None = "startup"  # latched stop reason; None = armed
@@ -205,15 +215,16 @@ class LoaderNode:
         """One period: send, receive, decide, step the plant; returns the applied command."""
         now = self.clock.now()
         values = self.plant.measure()
-        for name in INPUT_MESSAGES:
-            msg = self.encoder.encode(name, values[name])
+        frames = [self.encoder.encode(name, values[name]) for name in INPUT_MESSAGES]
+        for msg in frames:
             msg.timestamp = now
-            if send(self.bus, msg):
-                self.counters["tx_frames"] += 1
-            else:
-                self.counters["tx_failed"] += 1
-            if self.record:
-                self.tx_log.append((now, msg.arbitration_id, bytes(msg.data)))
+            self._send(msg, now)
+            if self.auth is not None:
+                self.auth.signer.add(msg)
+        if self.auth is not None:
+            auth = self.auth.signer.seal(now + self._wall)
+            auth.timestamp = now
+            self._send(auth, now)
 
         if self._confirm_requested.is_set():
             self._confirm_requested.clear()
@@ -227,7 +238,7 @@ class LoaderNode:
         self._commands([(vals, t) for name, vals, t in frames if name == COMMAND], now)
         if rejected and self.settings.stop_on_invalid_frame:
             self._stop(rejected[0], now)
-        elif second_sender:
+        elif second_sender or self.decoder.second_sender is not None:
             self._stop("bus_integrity", now)
         if self.fault is None and (self.last_valid_time is None
                                    or now - self.last_valid_time >= self.settings.command_timeout - _EPS):
@@ -237,6 +248,14 @@ class LoaderNode:
         self.plant.step(self.settings.period, self.applied)
         self.counters["cycles"] += 1
         return self.applied
+
+    def _send(self, msg: can.Message, now: float) -> None:
+        if send(self.bus, msg):
+            self.counters["tx_frames"] += 1
+        else:
+            self.counters["tx_failed"] += 1
+        if self.record:
+            self.tx_log.append((now, msg.arbitration_id, bytes(msg.data)))
 
     def _commands(self, commands: list[tuple[dict, float]], now: float) -> None:
         """Act on the cycle's valid commands ``[(values, arrival time s)]``, oldest first (module docstring): the
@@ -283,6 +302,7 @@ class LoaderNode:
         self.counters["rearm"] += 1
         self.fault = None
         self._confirmed_until = -math.inf  # one confirmation, one re-arm
+        self.decoder.reset_second_sender()
 
     def _stop(self, reason: str, now: float) -> None:
         self.requested = ZERO
@@ -353,9 +373,9 @@ class LoaderNode:
 
 def build(interface: str, channel: str, soil: str | None = None, seed: int | None = None, clock=None,
           record: bool = False, sim_config: str | Path | None = None,
-          command_timeout: float | None = None) -> LoaderNode:
+          command_timeout: float | None = None, key: bytes | None = None) -> LoaderNode:
     """Plant, bus, codec and node from the configs (loader.toml, sim.toml, the truth soil); ``command_timeout`` (s)
-    overrides the config's ``[node] command_timeout_s``."""
+    overrides the config's ``[node] command_timeout_s``; ``key`` (16 bytes) authenticates the frames."""
     settings = load_settings(sim_config)
     node = node_settings(settings, sim_config)
     if command_timeout is not None:
@@ -364,13 +384,14 @@ def build(interface: str, channel: str, soil: str | None = None, seed: int | Non
         except ValueError as exc:
             raise ConfigError(f"command timeout: {exc}") from None
     plant = SimulatedLoader(load_loader(), settings, soil=soil, seed=seed)
-    bus = open_bus(BusConfig(interface, channel), [COMMAND])
+    auth = Authentication(key, "machine") if key is not None else None
+    bus = open_bus(BusConfig(interface, channel), auth.receives if auth is not None else [COMMAND])
     return LoaderNode(plant, bus, Encoder(), Decoder(), clock if clock is not None else MonotonicClock(), node,
-                      record=record)
+                      record=record, auth=auth)
 
 
 def main_sim(interface: str, channel: str, soil: str | None = None, seed: int | None = None,
-             duration: float | None = None, command_timeout: float | None = None) -> int:
+             duration: float | None = None, command_timeout: float | None = None, key_file: str | None = None) -> int:
     """``wlctl sim``: the simulated loader in real time on ``interface``/``channel`` until ``duration`` s or SIGINT/SIGTERM.
 
     SIGUSR1 is the operator's confirmation at the machine (:meth:`LoaderNode.confirm_rearm`): after a stop, the
@@ -380,8 +401,9 @@ def main_sim(interface: str, channel: str, soil: str | None = None, seed: int | 
     2 for a bad config or soil; 1 if the bus cannot be opened.
     """
     try:
-        node = build(interface, channel, soil, seed, command_timeout=command_timeout)
-    except ConfigError as exc:
+        key = load_key(key_file) if key_file is not None else None
+        node = build(interface, channel, soil, seed, command_timeout=command_timeout, key=key)
+    except (ConfigError, KeyFileError) as exc:
         print(f"wlctl sim: {exc}", file=sys.stderr)
         return 2
     except (can.CanError, OSError, ValueError, ImportError) as exc:
