@@ -520,9 +520,9 @@ def test_a_meaningless_fit_is_not_reported_as_a_success(server, inputs, tmp_path
 
 REPLAY = [
     ("replay {in}/zero.log --no-worker --json r.json", 3, ("zero.log: 0 bytes", "no input frame could be fed"), ("r.json",)),
-    ("replay {in}/trunc.blf --no-worker --json r.json", 0, ("truncated", "trunc.blf: 55132 of the 165398 bytes"),
+    ("replay {in}/trunc.blf --no-worker --json r.json", 0, ("truncated", "trunc.blf: 84847 of the 254542 bytes"),
      ("r.json",)),
-    ("replay {in}/head.blf --no-worker --json r.json", 3, ("head.blf: 200 of the 165398 bytes", "no input frame"),
+    ("replay {in}/head.blf --no-worker --json r.json", 3, ("head.blf: 200 of the 254542 bytes", "no input frame"),
      ("r.json",)),
     ("replay {in}/trunc.asc --no-worker --json r.json", 0, ("truncated", "trunc.asc: no 'End TriggerBlock' at its end"),
      ("r.json",)),

@@ -580,8 +580,9 @@ def test_run_in_real_time_stopped_while_moving_ramps_down_to_a_zero_command():
         result = rig.loop.run(MonotonicClock())
         assert result["stop_reason"] == "requested"
         cmds = _assert_clean_stop(rig, result)
-        assert rig.node.counters["rearm"] == 1 and rig.node.fault in (None, "timeout")
-        assert sum(n for reason, n in rig.node.stops.items() if reason != "timeout") == 0  # no rejected frame
+        # the machine latched the clean stop's last command (Mode Off), or timed out if its thread read it no more
+        assert rig.node.counters["rearm"] == 1 and rig.node.fault in (None, "timeout", "mode_off")
+        assert sum(n for reason, n in rig.node.stops.items() if reason not in ("timeout", "mode_off")) == 0  # none rejected
         assert rig.loop.state in (State.IDLE, State.APPROACH) and rig.loop.counters["faults"] == 0
         assert any(c["Mode"] == 2 for c in cmds)  # it did run in Auto
         values = np.array([[c["TravelSpeedCmd"], c["BoomRateCmd"], c["BucketRateCmd"]] for c in cmds])

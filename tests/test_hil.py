@@ -64,6 +64,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -96,6 +97,7 @@ pytestmark = [
                        "python tools/vcan_run.py -- .venv/bin/python -m pytest -m hil -p no:cacheprovider"),
 ]
 
+import can  # noqa: E402
 from canframes import forged  # noqa: E402
 from wlctl.canbus import BusConfig, Decoder, Encoder, frame_id, load_database, open_bus  # noqa: E402  (after the marks)
 from wlctl.canbus.codec import SECOND_SENDER_WINDOW_CYCLES  # noqa: E402
@@ -337,6 +339,46 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
     return seen
 
 
+MARKER_ID = 0x1FFFFF00  # a 29-bit identifier no node of ours uses: the marks of a candump recording
+
+
+def _mark(path: Path, n: int, timeout: float = 30.0) -> None:
+    """Send marker frame ``n`` on vcan0 and wait until the candump recording ``path`` holds it: what was sent before
+    the mark is recorded (candump writes each frame as it reads it; ``-L`` lines are flushed per frame)."""
+    bus = can.Bus(interface="socketcan", channel=CHANNEL)
+    try:
+        bus.send(can.Message(arbitration_id=MARKER_ID, is_extended_id=True, data=bytes((n,))))
+    finally:
+        bus.shutdown()
+    needle, deadline = f"{MARKER_ID:08X}#{n:02X}", time.monotonic() + timeout
+    while needle not in path.read_text():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"candump did not record marker {n} within {timeout:g} s")
+        time.sleep(0.05)
+
+
+def _candump(path: Path) -> subprocess.Popen:
+    """``candump -L vcan0`` (can-utils: another program's reading of the bus) writing to ``path``, recording from the
+    moment this returns (a first marker frame seen in the file)."""
+    candump = shutil.which("candump")
+    if candump is None:
+        raise RuntimeError("candump not found: apt-get install can-utils (.ci/run installs it)")
+    # a bus monitor: a 4 MiB receive buffer (-r; root forces it past rmem_max) and, as root, SCHED_FIFO above the
+    # controller (a monitor at this process's nice 10 dropped seconds of frames in the guest)
+    prefix = [shutil.which("chrt"), "--fifo", "55"] if os.geteuid() == 0 and shutil.which("chrt") else []
+    popen = subprocess.Popen([*prefix, candump, "-L", "-r", str(1 << 22), CHANNEL], stdout=path.open("w"),
+                             stderr=subprocess.DEVNULL)
+    for attempt in range(600):  # until candump's socket is bound: a marker sent before that is not seen
+        try:
+            _mark(path, attempt % 256, timeout=0.5)
+            return popen
+        except RuntimeError:
+            if popen.poll() is not None:
+                raise RuntimeError(f"candump exited with {popen.returncode}") from None
+    popen.kill()
+    raise RuntimeError("candump recorded none of its markers in 300 s")
+
+
 def _digs(run_dir: Path) -> list[dict]:
     path = run_dir / "digs.jsonl"
     if not path.exists():
@@ -370,6 +412,7 @@ class Scenario:
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms while digging: when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     errors: dict[str, str] = field(default_factory=dict)
+    candump: subprocess.Popen | None = None
     sim1: Proc | None = None
     sim2: Proc | None = None
     ctl1: Proc | None = None
@@ -398,6 +441,7 @@ class Scenario:
     def run(self) -> None:
         _lower_this_process()
         self.listener = Listener()
+        self.candump = _candump(self.tmp / "candump.log")  # an independent recording of the whole bus (can-utils)
         self.t["start"] = time.monotonic()
         for phase in (self.digging, self.machine_lost, self.machine_back, self.controller_restarted, self.third_node):
             try:
@@ -406,6 +450,9 @@ class Scenario:
                 self.errors[phase.__name__] = f"{type(exc).__name__}: {exc}"
                 break
         self.t["end"] = time.monotonic()
+        _mark(self.tmp / "candump.log", 255)  # everything until here is in the recording
+        self.candump.send_signal(signal.SIGINT)
+        self.candump.wait(10)
 
     def digging(self) -> None:
         self.sim1 = self.start("sim1", self.keyed(_sim()), "machine")
@@ -571,10 +618,10 @@ class Scenario:
         ctl.stop()
 
     def close(self) -> None:
-        for proc in self.procs:
-            if proc.popen.poll() is None:
-                proc.popen.kill()
-                proc.popen.wait()
+        for popen in [p.popen for p in self.procs] + ([self.candump] if self.candump is not None else []):
+            if popen.poll() is None:
+                popen.kill()
+                popen.wait()
         if self.listener is not None:
             self.listener.close()
 
@@ -597,7 +644,7 @@ def hil(tmp_path_factory, request):
         if keep and scenario.run_dir.exists():  # after the run: fsyncs to a UML guest's hostfs stall the whole guest
             keep = Path(keep) / request.param
             shutil.copytree(scenario.run_dir, keep / "run", dirs_exist_ok=True)
-            for path in [*tmp.glob("*.json"), *tmp.glob("*.err")]:  # each process's summary and its log
+            for path in [*tmp.glob("*.json"), *tmp.glob("*.err"), *tmp.glob("candump.log")]:  # summaries, logs
                 shutil.copy(path, keep)
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
@@ -794,6 +841,50 @@ def test_the_hil_log_replays_to_the_live_soil_estimates(hil, tmp_path):
         for name, value in live["theta"].items():
             assert replayed["theta"][name] == pytest.approx(value, rel=1e-6, abs=1e-9), (name, replayed, live)
 
+
+
+def test_a_candump_recording_of_the_scenario_replays_to_the_live_digs(hil, tmp_path):
+    """``candump -L vcan0`` recorded the whole scenario (no direction flags; the third node's frames and, with keys,
+    the authenticators among them): ``wlctl replay`` of it finds the first two digs again, with the plans the live
+    controller dug, and identifies a soil from each.
+
+    Not to the live estimates: a recording of the bus cannot say in which cycle the controller read a frame that
+    arrived while it computed (candump puts it before the cycle's command, the controller read it in the next
+    cycle), so the replayed dig records differ by such frames; the run directory's own log, cut where the
+    controller drained, replays to the live estimates (test_the_hil_log_replays_to_the_live_soil_estimates)."""
+    hil.need("third_node")
+    log = hil.tmp / "candump.log"
+    out = tmp_path / "replay.json"
+    done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", str(log), "--soil", "sand", "--json", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    summary = json.loads(out.read_text()) if out.exists() else None
+    assert summary is not None, done.stderr[-3000:]
+    assert summary["log"]["cycles_from"] == "recorded" and summary["controller"]["restarts"] >= 1, summary["log"]
+    assert len(summary["digs"]) >= DIGS, summary["digs"]
+    for replayed, live in zip(summary["digs"][:DIGS], hil.digs[:DIGS]):
+        assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)
+        assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed
+
+
+def test_the_sample_log_plays_with_canplayer():
+    """can-utils' canplayer plays tests/data/sand-1dig.log onto vcan0 (its interface name can0 mapped there), and
+    candump records every frame of it, bytes unchanged."""
+    sample = Path(__file__).parent / "data" / "sand-1dig.log"
+    canplayer = shutil.which("canplayer")
+    assert canplayer is not None, "canplayer not found: apt-get install can-utils (.ci/run installs it)"
+    with tempfile.TemporaryDirectory() as tmp:
+        captured = Path(tmp) / "captured.log"
+        candump = _candump(captured)
+        try:
+            subprocess.run([canplayer, "vcan0=can0", "-I", str(sample)], check=True, timeout=120)
+            _mark(captured, 255)  # every frame canplayer sent is recorded before this one
+        finally:
+            candump.send_signal(signal.SIGINT)
+            candump.wait(10)
+        frames = [line.split()[2] for line in captured.read_text().splitlines()]
+        frames = [f for f in frames if not f.startswith(f"{MARKER_ID:08X}#")]
+    expected = [line.split()[2] for line in sample.read_text().splitlines()]
+    assert frames == expected, (len(frames), len(expected))
 
 
 # --------------------------------------------------------------------------- a third node on the bus (issue 17)
