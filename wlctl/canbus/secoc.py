@@ -27,6 +27,7 @@ each cycle's authenticator.  Keys: :func:`load_key` (a file only its owner can r
 
 from __future__ import annotations
 
+import hmac
 import itertools
 import os
 import stat
@@ -49,7 +50,8 @@ KEY_BYTES = 16  # AES-128
 MAC_BYTES = 4  # 32 bits of the CMAC (SecOC profiles on classic CAN send 24–32)
 FRESHNESS_BITS = 24
 FRESHNESS_WINDOW_S = 1.0  # s, |FV − receiver's clock| accepted (clock agreement and bus latency)
-MAX_CANDIDATES = 4  # frames per covered message held for one authenticator (MAC tries: at most 4^3 = 64)
+MAX_CANDIDATES = 4  # frames per covered message held for one authenticator (at most 4^3 = 64 CMACs, about 1 ms
+#                      at the ~15 us one costs here, in a cycle flooded with forgeries: bounded)
 #: Counters of a :class:`Verifier`.
 COUNTERS = ("verified", "mac_failed", "freshness_failed", "unverified", "stale_frames", "auth_malformed")
 
@@ -207,7 +209,7 @@ class Verifier:
             return []                                          # sees its backlog so (its input watchdog acts)
         for chosen in itertools.product(*candidates):
             frames = [(self.sender.ids[bit], m.data) for bit, m in zip(bits, chosen)]
-            if _mac(self.key, self.sender.auth_id, covered, fv, frames) == mac:
+            if hmac.compare_digest(_mac(self.key, self.sender.auth_id, covered, fv, frames), mac):  # constant time
                 self._last_fv = fv
                 self.counters["verified"] += 1
                 self._drop([m for m in everything if not any(m is c for c in chosen)])
