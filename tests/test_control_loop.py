@@ -616,6 +616,85 @@ def test_frames_queued_before_the_loop_starts_are_flushed_unrecorded_and_counted
         rig.close()
 
 
+def test_a_cycle_reads_the_frames_stamped_up_to_its_deadline_and_the_next_cycle_the_later_ones():
+    """Input sampling at the deadline (docs/control.md): JointAngles stamped 1.000, 1.004 and 1.012 s are all queued
+    when the cycle due at 1.010 s reads; it takes the first two (the newest value is the second's), and the frame
+    stamped after its deadline is the next cycle's.  The recorder has all three as drained from the bus (the log
+    holds what the process received; a replay cuts it at the deadlines)."""
+    from wlctl.canbus import Encoder
+    from wlctl.control.io import MachineIO
+    from wlctl.control.states import LoopSettings
+
+    class Tap:  # a python-can Listener: the frames as the cycles read them
+        def __init__(self):
+            self.read = []
+
+        def on_message_received(self, msg):
+            self.read.append(msg.timestamp)
+
+    name = f"sampling-{uuid.uuid4()}"
+    machine_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), ("ControlCommand",))
+    controller_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), INPUT_MESSAGES)
+    enc, tap = Encoder(), Tap()
+    io = MachineIO(controller_bus, LoopSettings(), decoder=Decoder(), recorder=tap)
+    try:
+        for stamp, boom in ((1.000, 0.1), (1.004, 0.2), (1.012, 0.3)):
+            msg = enc.encode("JointAngles", {"BoomAngle": boom, "BucketAngle": 0.0, "BoomRate": 0.0, "BucketRate": 0.0})
+            msg.timestamp = stamp
+            machine_bus.send(msg)
+        io.read(until=1.010)
+        assert io.latest["JointAngles"]["BoomAngle"] == pytest.approx(0.2) and io.decoder.accepted["JointAngles"] == 2
+        assert tap.read == [1.000, 1.004, 1.012]
+        io.read(until=1.020)
+        assert io.latest["JointAngles"]["BoomAngle"] == pytest.approx(0.3) and tap.read == [1.000, 1.004, 1.012]
+        io.read(until=1.030)
+        assert "JointAngles" not in io.latest and io.decoder.accepted["JointAngles"] == 3
+    finally:
+        machine_bus.shutdown()
+        controller_bus.shutdown()
+
+
+def test_one_cycle_without_an_input_then_two_frames_is_jitter_two_cycles_without_it_are_not():
+    """The machine's frames at about the controller's deadline (aliasing, docs/control.md "Input sampling"): a cycle
+    whose window holds no frame of a watched input, followed by one holding two, leaves the inputs ok (a re-arm, a
+    dig's start); two cycles in a row without one do not."""
+    from wlctl.canbus import Encoder
+    from wlctl.control.io import MachineIO
+    from wlctl.control.states import LoopSettings
+
+    name = f"aliasing-{uuid.uuid4()}"
+    machine_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), ("ControlCommand",))
+    controller_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), INPUT_MESSAGES)
+    enc = Encoder()
+    io = MachineIO(controller_bus, LoopSettings(), decoder=Decoder())
+
+    def tick(stamp: float) -> None:  # the machine's two watched inputs, stamped ``stamp``
+        for message, values in (("JointAngles", {"BoomAngle": 0.1, "BucketAngle": 0.0, "BoomRate": 0.0,
+                                                 "BucketRate": 0.0}),
+                                ("HydraulicPressures", {"LiftHeadPressure": 1e6, "LiftRodPressure": 1e6,
+                                                        "TiltHeadPressure": 1e6, "TiltRodPressure": 1e6})):
+            msg = enc.encode(message, values)
+            msg.timestamp = stamp
+            machine_bus.send(msg)
+
+    try:
+        tick(0.9999)
+        io.read(until=1.000)
+        assert io.inputs_ok
+        tick(1.0101)  # just after the deadline 1.010: the next cycle's
+        io.read(until=1.010)
+        assert io.inputs_ok  # one period without: jitter
+        tick(1.0199)
+        io.read(until=1.020)  # two ticks' frames
+        assert io.inputs_ok and io.decoder.accepted["JointAngles"] == 3
+        io.read(until=1.030)
+        io.read(until=1.040)
+        assert not io.inputs_ok  # two periods without: missing
+    finally:
+        machine_bus.shutdown()
+        controller_bus.shutdown()
+
+
 def test_the_first_cycle_is_due_one_period_after_the_start_up_work_not_before_it():
     """run()'s start-up (stale-frame flush, GC freeze) takes time: the schedule starts after it, so the first cycles
     are on time (virtual clock; the flush of five stale frames takes 0.1 s)."""

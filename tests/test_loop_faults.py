@@ -553,18 +553,20 @@ def test_after_a_transmit_outage_the_loop_faults_and_an_operator_rearm_brings_th
 
 @pytest.mark.parametrize("compute, missed", [(1.5, 1), (2.5, 2)])
 def test_an_overrun_is_counted_its_deadlines_skipped_and_the_loop_goes_on(frig, compute, missed):
+    """One cycle computes ``compute`` periods before its command goes out (the cycle ends then): the deadlines passed
+    meanwhile are missed and skipped, and its successor starts at the next deadline after that command."""
     r, loop = frig, frig.loop
     r.run_to(State.APPROACH, 300, moving=True)
-    real_step = loop._step
+    real_write = loop._write
     slow = {"left": 1}
 
-    def step(now):
-        real_step(now)
+    def write():
         if slow["left"]:
             slow["left"] -= 1
             r.clock.advance(compute * PERIOD)  # this cycle computes for longer than a period
+        real_write()
 
-    loop._step = step
+    loop._write = write
     n0 = len(r.commands)
     r.step(LOOP.status_every + 2)
     t = np.array([c[0] for c in r.commands[n0 - 1:]])

@@ -123,11 +123,10 @@ def test_a_recorded_overrun_is_replayed_on_the_recorded_period_grid(tmp_path):
     assert late["digs_found"] == 1 and late["controller"]["faults"] == 0
 
 
-@pytest.mark.parametrize("shift", [0.006, -0.002], ids=["sent-late", "stamped-before-its-inputs"])
+@pytest.mark.parametrize("shift", [0.006, 0.0099], ids=["sent-late", "sent-at-the-end-of-its-period"])
 def test_a_command_sent_late_in_its_period_stays_in_its_slot(tmp_path, shift):
-    """One cycle's sent frames 6 ms late (a late start or a long compute, no live overrun), or stamped 2 ms before
-    the last input frames that cycle read (the cycle's time is its start; an input can arrive during it): nothing
-    skipped, no overrun in the replay, and the dig is found as before."""
+    """One cycle's sent frames 6 or 9.9 ms late (a late start or a long compute, no live overrun; a command is stamped
+    when it is sent): nothing skipped, no overrun in the replay, and the dig is found as before."""
     lines = SAND_LOG.read_text().splitlines()
     commands = [line for line in lines if line.endswith(" T") and " 0CFF20A0#" in line]
     stamp = commands[300][1:].split(")", 1)[0]  # the cycle's sent frames (command, status) share its stamp
@@ -193,12 +192,83 @@ def test_a_candump_recording_without_direction_flags_replays_as_the_controllers_
     assert (tmp_path / "own.log").read_bytes() == (tmp_path / "candump-cmds.log").read_bytes()
 
 
+def _cycles_in_real_time(lines: list[str], machine_s: float, controller_s: float, late: dict[int, float],
+                         skipped: set[int]) -> list[tuple[list, list]]:
+    """The sample run (virtual time: each cycle's machine frames, then its controller frames, all stamped on its
+    deadline) as (machine frames, controller frames) per cycle k, rows (time, interface, frame, flag): the machine's
+    frames ``machine_s`` after the deadline, the controller's ``controller_s`` after it (``late[k]`` in cycle k), and
+    no controller frames in the cycles ``skipped`` (deadlines an overrun skipped)."""
+    cycles, previous = [([], [])], "R"
+    for line in lines:
+        stamp, iface, frame, flag = line.split()
+        t = float(stamp.strip("()"))
+        if flag == "R" and previous == "T":
+            cycles.append(([], []))
+        previous, k = flag, len(cycles) - 1
+        if flag == "R":
+            cycles[-1][0].append((t + machine_s, iface, frame, flag))
+        elif k not in skipped:
+            cycles[-1][1].append((t + late.get(k, controller_s), iface, frame, flag))
+    return cycles
+
+
+def _write_log(path: Path, rows, flags: bool) -> None:
+    path.write_text("".join(f"({t:.6f}) {i} {f}" + (f" {d}" if flags else "") + "\n" for t, i, f, d in rows))
+
+
+def test_a_bus_recording_is_cut_at_each_cycles_deadline_by_the_frames_times(tmp_path):
+    """A recording of the bus lists the frames as they arrived.  The sample run as a real-time bus would show it: the
+    machine's frames 1 ms after the deadline, so they arrive while the cycle computes and the next cycle reads them
+    (sampling at the deadline), though the recording lists them before this cycle's command; every command 3 ms
+    after its deadline, but cycle 400's 12 ms (it began late), so deadline 401 passed and was skipped.  Its replay
+    (no flags, time order) equals that of the controller's own log of that run, in which the frames a cycle read come
+    before its command: each cycle's controller frames, then the machine frames stamped after its deadline."""
+    cycles = _cycles_in_real_time(SAND_LOG.read_text().splitlines(), 0.001, 0.003, late={400: 0.012}, skipped={401})
+    bus, own = tmp_path / "candump.log", tmp_path / "own.log"
+    _write_log(bus, sorted((row for m, c in cycles for row in m + c), key=lambda row: row[0]), flags=False)
+    _write_log(own, [row for m, c in cycles for row in c + m], flags=True)
+    assert bus.read_text() != SAND_LOG.read_text() and len(bus.read_text().splitlines()) < len(SAND_LOG.read_text().splitlines())
+    soil, env = config.load_soil("sand")
+    from_bus = replay(bus, soil, env, worker=None, commands_path=tmp_path / "bus-cmds.log")
+    from_own = replay(own, soil, env, worker=None, commands_path=tmp_path / "own-cmds.log")
+    assert from_bus["log"]["cycles_from"] == from_own["log"]["cycles_from"] == "recorded"
+    assert from_bus["log"]["cycles"] == from_own["log"]["cycles"] and from_bus["digs_found"] == 1
+    assert from_bus["digs"] == from_own["digs"] and from_bus["controller"] == from_own["controller"]
+    assert (tmp_path / "bus-cmds.log").read_bytes() == (tmp_path / "own-cmds.log").read_bytes()
+
+
+def test_with_keys_a_frame_is_read_at_its_authenticators_time_and_never_if_its_cycle_cannot_verify():
+    """The sample run (keys): each machine frame's sampling time is its cycle's MachineAuth's (the verifier releases it
+    then); with one frame of a cycle gone, that authenticator's MAC covers a frame no one has: the cycle's other
+    frames get no time (the verifier drops them, as live)."""
+    from wlctl.control.logread import read_log
+    from wlctl.control.replay import sampling_times
+
+    frames, _ = read_log([SAND_LOG])
+    auth, pressures = frame_id("MachineAuth"), frame_id("HydraulicPressures")
+    times = sampling_times(frames)
+    k = next(i for i, m in enumerate(frames) if m.arbitration_id == auth and i > 5000)  # a cycle mid-run
+    cycle = [m for m in frames[k - 6:k] if m.arbitration_id in {frame_id(n) for n in ("HydraulicPressures",
+                                                                                     "JointAngles", "MachineMotion")}]
+    cycle = cycle[-3:]  # its three frames, just before its authenticator
+    assert {m.arbitration_id for m in cycle} == {frame_id(n) for n in ("HydraulicPressures", "JointAngles",
+                                                                       "MachineMotion")}
+    assert all(times[id(m)] == frames[k].timestamp for m in cycle)
+    gone = next(m for m in cycle if m.arbitration_id == pressures)
+    without = [m for m in frames if m is not gone]
+    after = sampling_times(without)
+    assert all(id(m) not in after for m in cycle if m is not gone)
+    assert len(after) == len(times) - 3  # that cycle's three frames, and nothing else
+
+
 def test_a_log_whose_recorded_digs_the_replay_cannot_follow_exits_3_with_the_reason(tmp_path, capsys):
     """The recorded controller dug (its ControllerStatus says so) but the replay followed no dig: here the machine's
-    JointAngles frames are gone, so the replayed loop faults on missing inputs.  Exit 3, and the reason on stderr."""
-    angles = f"{frame_id('JointAngles'):08X}#"
+    JointAngles frames are gone (and the machine's authenticators, which cover them: with them no other frame would
+    verify either), so the replayed loop faults on missing inputs.  Exit 3, and the reason on stderr."""
+    gone = (f"{frame_id('JointAngles'):08X}#", f"{frame_id('MachineAuth'):08X}#")
     broken = tmp_path / "no-angles.log"
-    broken.write_text("".join(line + "\n" for line in SAND_LOG.read_text().splitlines() if angles not in line))
+    broken.write_text("".join(line + "\n" for line in SAND_LOG.read_text().splitlines()
+                              if not any(ident in line for ident in gone)))
     assert cli.main(["replay", str(broken), "--no-worker", "--soil", "sand", "--json", str(tmp_path / "s.json")]) == 3
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["recorded_dig_starts"] == 1 and summary["digs_found"] == 0

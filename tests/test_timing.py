@@ -1,5 +1,7 @@
-"""Cyclic schedule: absolute deadlines, overruns detected, missed cycles counted and skipped, statistics."""
+"""Cyclic schedule: absolute deadlines, overruns detected, missed cycles counted and skipped, statistics; deadlines on
+whole periods of the bus's clock (a time base)."""
 
+import numpy as np
 import pytest
 
 from wlctl.timing import CycleSchedule, VirtualClock
@@ -49,3 +51,39 @@ def test_timing_statistics():
 def test_bad_period():
     with pytest.raises(ValueError):
         CycleSchedule(0.0, VirtualClock())
+
+
+def test_with_a_time_base_the_deadlines_lie_on_whole_periods_of_the_bus_clock_and_follow_its_slew():
+    """Slot n is due at n·period on the bus's clock (the clock plus the time base): here the base is 3.7 ms and slews
+    by +20 µs a cycle (a wall clock being corrected).  Started at 5.0012 s (5.0049 s on the bus clock) the first cycle
+    runs at once as slot 500 (its deadline 5.000 s, before it), and every later one begins on its deadline there."""
+    clock = VirtualClock(5.0012)
+    base = [0.0037]
+    schedule = CycleSchedule(PERIOD, clock, time_base=lambda: base[0])
+    seen = []
+    for _ in range(50):
+        t = schedule.begin()
+        seen.append((t + base[0], schedule.slot, schedule.due))
+        clock.advance(0.002)
+        base[0] += 20e-6
+        schedule.end()
+    assert [slot for _, slot, _ in seen] == list(range(500, 550))
+    assert seen[0][0] == pytest.approx(5.0049) and seen[0][2] == pytest.approx(5.0)
+    for bus_t, slot, due in seen[1:]:
+        assert bus_t == pytest.approx(slot * PERIOD, abs=1e-9) and due == pytest.approx(slot * PERIOD, abs=1e-12)
+    assert schedule.overruns == 0
+
+
+def test_a_time_base_stepped_back_does_not_stall_the_schedule_and_one_stepped_on_skips_the_passed_deadlines():
+    """The wall clock stepped back by 1 s: the next cycle is still one period on (not 1 s); stepped on by 1 s: the 100
+    deadlines of that second have passed (counted as missed, skipped) and the cycles go on one period apart."""
+    clock = VirtualClock(0.0)
+    base = [100.0]
+    schedule = CycleSchedule(PERIOD, clock, time_base=lambda: base[0])
+    starts = run(schedule, clock, [0.001] * 3)
+    base[0] -= 1.0
+    starts += run(schedule, clock, [0.001] * 3)
+    assert max(np.diff(starts)) == pytest.approx(PERIOD) and schedule.missed == 0
+    base[0] += 1.0
+    starts += run(schedule, clock, [0.001] * 3)
+    assert max(np.diff(starts)) == pytest.approx(PERIOD) and schedule.missed == 100

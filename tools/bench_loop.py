@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     from wlctl.machine import load_loader
     from wlctl.rig import machine, virtual_channel
     from wlctl.sim.plant import SimulatedLoader, load_settings
-    from wlctl.timing import CycleSchedule, MonotonicClock
+    from wlctl.timing import CycleSchedule, MonotonicClock, bus_time_base
 
     soil, env = config.load_soil(a.soil)
     settings = load_loop_settings()
@@ -105,7 +105,8 @@ def main(argv=None) -> int:
     clock = MonotonicClock()
     loop = ControlLoop(ctl_bus, soil, env, clock=clock, settings=settings, worker=worker)
     target = settings.period
-    loop.schedule = CycleSchedule(target, clock, window=int(a.seconds / target) + 1000)  # every cycle in the stats
+    loop.schedule = CycleSchedule(target, clock, window=int(a.seconds / target) + 1000,  # every cycle in the stats
+                                  time_base=lambda: bus_time_base(clock, loop.io.bus))  # the loop's own: sampling at the deadline
 
     if node is not None:
         node_thread = threading.Thread(target=node.run_realtime, name="bench-node", daemon=True)

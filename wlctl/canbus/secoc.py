@@ -257,7 +257,8 @@ class AuthenticatedRx:
 
     def __init__(self, bus, verifier: Verifier, clock):
         self.bus, self.verifier, self.clock = bus, verifier, clock
-        self._ready: deque[can.Message] = deque()
+        self._ready: deque[tuple[can.Message, float]] = deque()
+        self.released_at: float | None = None  # s, stamp of the frame that let the last one out: its authenticator's
 
     def recv(self, timeout: float | None = None):
         wait = timeout
@@ -266,8 +267,9 @@ class AuthenticatedRx:
             if msg is None:
                 return None
             wait = 0.0
-            self._ready.extend(self.verifier.offer(msg, self.clock()))
-        return self._ready.popleft()
+            self._ready.extend((out, msg.timestamp) for out in self.verifier.offer(msg, self.clock()))
+        msg, self.released_at = self._ready.popleft()
+        return msg
 
     def __getattr__(self, name: str):
         return getattr(self.bus, name)

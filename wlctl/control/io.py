@@ -2,7 +2,9 @@
 
 :class:`MachineIO` owns the bus side of one cycle:
 
-* :meth:`~MachineIO.read` drains and decodes the queued input frames (:func:`wlctl.canbus.drain`, strict
+* :meth:`~MachineIO.read` drains and decodes the input frames stamped up to the cycle's deadline (``until``: a frame
+  stamped later is the next cycle's, held back, so what a cycle reads is fixed by the frames' timestamps, not by when
+  the process woke: docs/control.md "Input sampling"; :func:`wlctl.canbus.drain`, strict
   :class:`~wlctl.canbus.Decoder`), keeps the newest values per message and, for the two watched inputs
   (HydraulicPressures, JointAngles: :data:`~wlctl.control.states.WATCHED_INPUTS`), counts the periods
   without one (the watchdog: :meth:`~MachineIO.input_fault`), and the decoder finds a second sender of an input message
@@ -11,8 +13,9 @@
   and ``ControllerStatus``; a ControlCommand that cannot be sent is counted, and a run of them is the
   COMMAND_NOT_SENT fault (:attr:`~MachineIO.commands_unsent`);
 * the recorder (if any: a python-can ``Listener``, :class:`~wlctl.control.recorder.Recorder`) gets every
-  received frame as it is read (``on_message_received``) and every sent frame with its cycle's time in the
-  received frames' time base (``on_message_sent``, :func:`log_offset`);
+  received frame as it is drained from the bus (``on_message_received``; a frame held for the next cycle is logged
+  before this cycle's command) and every sent frame with its cycle's time in the
+  received frames' time base (``on_message_sent``, :func:`~wlctl.timing.bus_time_base`);
 * with a key (``auth``, :class:`~wlctl.canbus.secoc.Authentication`) the machine's frames reach the decoder only
   once its cycle's MachineAuth proves them (each dropped frame counted ``unverified`` and evidence of a second
   sender), and every ControlCommand is followed by ControllerAuth, which covers it and any ControllerStatus sent
@@ -24,36 +27,72 @@ Nothing here raises into the cycle: bus errors are counted by :func:`~wlctl.canb
 
 from __future__ import annotations
 
-import time
-
 import can
 
 from ..canbus import OUTPUT_MESSAGES, Decoder, Encoder, drain, send
 from ..canbus.secoc import Authentication, AuthenticatedRx
 from ..canbus.messages import COMMAND, STATUS, MachineInputs, command_values, machine_inputs, status_values
+from ..timing import bus_time_base
 from .states import WATCHED_INPUTS, Fault, LoopSettings
 
 COUNTERS = ("tx_failed", "status_sent", "stale_flushed")
 
 
-def log_offset(clock) -> float:
-    """s to add to ``clock`` times to stamp sent frames in the CAN log in the received frames' time base: a real
-    bus (SocketCAN) stamps frames with the wall clock, a virtual-time run's node with the virtual clock."""
-    return 0.0 if getattr(clock, "virtual", False) else time.time() - clock.now()
-
-
-class _RecordingRx:
-    """``recv()`` of ``bus`` handing every received frame to the recorder (a python-can ``Listener``:
-    ``on_message_received``); the drains read through it."""
+class _BusRx:
+    """``recv()`` of ``bus``: a frame put back (:meth:`unread`) first; every frame it returns is handed to the recorder
+    (if any: a python-can ``Listener``, ``on_message_received``) as it is read, so the log holds every frame the
+    process received, what the authentication drops included."""
 
     def __init__(self, bus, recorder):
         self.bus, self.recorder = bus, recorder
+        self.back: can.Message | None = None
+
+    def unread(self, msg: can.Message) -> None:
+        self.back = msg
 
     def recv(self, timeout=None):
-        msg = self.bus.recv(timeout)
-        if msg is not None:
+        msg, self.back = self.back, None
+        if msg is None:
+            msg = self.bus.recv(timeout)
+        if msg is not None and self.recorder is not None:
             self.recorder.on_message_received(msg)
         return msg
+
+
+class _SampledRx:
+    """``recv()`` of ``rx`` up to a sampling instant ``until`` (s, the frames' time base; None: everything queued): a
+    frame whose sampling time (``stamp_of(frame)``: its timestamp, or with keys its authenticator's, which released it)
+    is after ``until`` is held, and handed out first once ``until`` has passed it.  A frame at or before ``since`` (the
+    process's start) is dropped and counted (:meth:`take_stale`)."""
+
+    def __init__(self, rx, stamp_of):
+        self.rx, self.stamp_of = rx, stamp_of
+        self.until: float | None = None
+        self.since: float | None = None
+        self._held: tuple[can.Message, float] | None = None
+        self._stale = 0
+
+    def recv(self, timeout=None):
+        while True:
+            if self._held is not None:
+                (msg, at), self._held = self._held, None
+            else:
+                msg = self.rx.recv(timeout)
+                if msg is None:
+                    return None
+                at = self.stamp_of(msg)
+            if self.since is None or at > self.since:
+                break
+            self._stale += 1
+        if self.until is not None and at > self.until:
+            self._held = (msg, at)
+            return None
+        return msg
+
+    def take_stale(self) -> int:
+        """The frames dropped as stale since the last call."""
+        stale, self._stale = self._stale, 0
+        return stale
 
 
 class MachineIO:
@@ -66,42 +105,54 @@ class MachineIO:
         self.decoder = decoder if decoder is not None else Decoder(own=OUTPUT_MESSAGES)
         self.encoder = encoder if encoder is not None else Encoder()
         self.recorder = recorder
-        self.log_offset = log_offset(clock) if clock is not None else 0.0
         self.auth = auth
         if auth is not None:
             if clock is None:
                 raise ValueError("authenticated frames need the loop's clock (their freshness)")
             auth.verifier.on_dropped = self.decoder.unverified
-        self._clock = clock
+        self.clock = clock  # the loop's
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.latest: dict[str, dict[str, float]] = {}
         self._seen = dict.fromkeys((name for name, _ in WATCHED_INPUTS), False)
         self._missing = dict.fromkeys((name for name, _ in WATCHED_INPUTS), 0)
         self._unsent_run = 0  # consecutive ControlCommand frames not sent
-        self._rx = None
+        self._bus_rx: _BusRx | None = None
+        self._rx: _SampledRx | None = None
         self._rx_of = None
+
+    @property
+    def log_offset(self) -> float:
+        """s from the loop's clock to the frames' time base (re-read each time: a slewing wall clock is followed)."""
+        return bus_time_base(self.clock, self.bus) if self.clock is not None else 0.0
 
     # ---- read
 
-    def _rx_bus(self):
-        """The bus to drain: ``bus`` itself, or with a recorder a tap giving it every received frame (as received:
-        the log keeps what the authentication drops), and with a key behind the verifier."""
+    def _rx_bus(self) -> _SampledRx:
+        """The bus to drain: ``bus``, each frame recorded as read, with a key behind the verifier, up to the sampling
+        instant (``until``; the verifier's frames at their authenticator's time)."""
         if self._rx is None or self._rx_of != (self.bus, self.recorder):
-            rx = self.bus if self.recorder is None else _RecordingRx(self.bus, self.recorder)
-            self._rx = rx if self.auth is None else AuthenticatedRx(rx, self.auth.verifier, self._freshness_clock)
+            self._bus_rx = _BusRx(self.bus, self.recorder)
+            if self.auth is None:
+                self._rx = _SampledRx(self._bus_rx, lambda msg: msg.timestamp)
+            else:
+                verified = AuthenticatedRx(self._bus_rx, self.auth.verifier, self._freshness_clock)
+                self._rx = _SampledRx(verified, lambda msg: verified.released_at)
             self._rx_of = (self.bus, self.recorder)
         return self._rx
 
     def _freshness_clock(self) -> float:
-        return self._clock.now() + self.log_offset
+        return self.clock.now() + self.log_offset
 
-    def read(self) -> MachineInputs:
-        """This cycle's input: the newest machine values (absent: none arrived); the watchdog counts a period
-        without each watched input."""
+    def read(self, until: float | None = None) -> MachineInputs:
+        """This cycle's input: the newest machine values of the frames sampled up to ``until`` (s, the frames' time
+        base; None: all queued; absent: none arrived); the watchdog counts a period without each watched input."""
         latest = self.latest
         latest.clear()
-        for name, values, _ in drain(self._rx_bus(), self.decoder):
+        rx = self._rx_bus()
+        rx.until = until
+        for name, values, _ in drain(rx, self.decoder):
             latest[name] = values
+        self.counters["stale_flushed"] += rx.take_stale()
         for name in self._missing:
             if name in latest:
                 self._seen[name] = True
@@ -110,28 +161,39 @@ class MachineIO:
                 self._missing[name] += 1
         return machine_inputs(latest)
 
-    def discard(self) -> None:
-        """Read and drop what is queued (recorded; the wind-down after a stop request)."""
-        for _ in drain(self._rx_bus(), self.decoder):
+    def discard(self, until: float | None = None) -> None:
+        """Read and drop what is queued up to ``until`` (recorded; the wind-down after a stop request)."""
+        rx = self._rx_bus()
+        rx.until = until
+        for _ in drain(rx, self.decoder):
             pass
 
-    def flush_stale(self, limit: int = 100_000) -> None:
-        """Discard the frames queued on the bus before the loop starts, unrecorded and counted (``stale_flushed``):
-        what the machine sent while the process started up (seconds in a slow start) is no input of the first cycle.
-        The first cycle then starts on fresh frames, and so does a replay of the recorded log."""
+    def flush_stale(self, before: float, limit: int = 100_000) -> None:
+        """Discard the frames stamped at or before ``before`` (s, the frames' time base), unrecorded and counted
+        (``stale_flushed``): what the machine sent while the process started up (seconds in a slow start) is no input
+        of the first cycle, which reads the frames of its own period only, and so does a replay of the recorded log.
+        The first later frame is put back for the first cycle; one at or before ``before`` read later is dropped
+        (counted the same)."""
+        rx = self._rx_bus()
+        rx.since = before
         for _ in range(limit):
             try:
                 msg = self.bus.recv(0.0)
             except (can.CanError, OSError):
-                break
+                return
             if msg is None:
-                break
+                return
+            if msg.timestamp > before:
+                self._bus_rx.unread(msg)
+                return
             self.counters["stale_flushed"] += 1
 
     @property
     def inputs_ok(self) -> bool:
-        """Every watched input seen, and none missing in the last period."""
-        return all(self._seen.values()) and all(v == 0 for v in self._missing.values())
+        """Every watched input seen, and none missing for more than one period: sampled at the deadline, a frame the
+        machine sends at about the deadline falls into one cycle or the next by its jitter, so one cycle without it,
+        then two frames, is the machine's timing, not a lost input (docs/control.md "Input sampling")."""
+        return all(self._seen.values()) and all(v <= 1 for v in self._missing.values())
 
     def input_fault(self) -> Fault:
         """A watched input missing for ``input_timeout_cycles`` periods, or never seen in ``startup_timeout_cycles``."""

@@ -6,7 +6,8 @@ faults, the hand-off to the planning worker and the recorder, and the process's 
 
 1. ``schedule.begin()`` (:class:`~wlctl.timing.CycleSchedule`: absolute deadlines, overruns counted and
    skipped);
-2. **read** (:class:`~wlctl.control.io.MachineIO`): drain and decode the input frames, the watchdog;
+2. **read** (:class:`~wlctl.control.io.MachineIO`): drain and decode the input frames stamped up to the cycle's
+   deadline (on whole periods of the bus's clock: docs/control.md "Input sampling"), the watchdog;
 3. **estimate** (:class:`~wlctl.machine.estimator.InputEstimator`): joints, tip pose, rates, F^T, F^N;
 4. **safety**: a watched input missing for ``input_timeout_cycles`` periods (or never seen in the first
    ``startup_timeout_cycles``), a second sender of an input message on the bus (BUS_INTEGRITY, first),
@@ -40,9 +41,9 @@ from ..machine.filters import load_settings as load_filter_settings
 from ..machine.model import load_loader
 from ..motion.streamer import load_limits
 from ..planning import settings as planner_settings_mod
-from ..timing import CycleSchedule, MonotonicClock, VirtualClock
+from ..timing import CycleSchedule, MonotonicClock, VirtualClock, bus_time_base
 from .dig import ZERO3, DigController, FinishedDig, own_conditions
-from .io import MachineIO, log_offset
+from .io import MachineIO
 from .plans import TipPlan, template_plan
 from ..realtime import realtime_process
 from .states import CommandRamp, Fault, LoopSettings, State
@@ -58,7 +59,7 @@ OVERRUN_LOG = 20
 IDENTIFICATION = ("identified", "failed", "no_worker", "worker_refused", "pending_at_stop")
 #: What keeps the next dig from starting in IDLE (``status()["waiting_for"]``), in the order checked: the digs asked
 #: for are done, the re-arm cycles (Mode Rearm) are still running, the estimate is not ready (an input never measured),
-#: an input missed in the last period, the previous dig's worker result is out (at most ``plan_wait``).
+#: an input missing for more than one period, the previous dig's worker result is out (at most ``plan_wait``).
 START_CONDITIONS = ("digs_done", "rearm", "estimate", "inputs", "plan")
 COUNTERS = ("cycles", "faults", "rearms", "estimator_errors", "worker_refused", "worker_failed", "no_worker",
             "rearms_refused")
@@ -74,13 +75,14 @@ class ControlLoop:
     ``pile`` the first pile map (default: the linear pile of slope α with its toe at x = 0);
     ``digs_before`` the digs a previous process recorded in the same run directory (a restart): the next
     dig is number ``digs_before + 1``; ``policy`` the dig cycle's transition policy (replay); ``auth`` the
-    controller's :class:`~wlctl.canbus.secoc.Authentication` (a key: authenticated frames; None: none).
+    controller's :class:`~wlctl.canbus.secoc.Authentication` (a key: authenticated frames; None: none);
+    ``sample_at_deadline`` False for a replay, whose cycles are the recorded ones (its frames are grouped already).
     """
 
     def __init__(self, bus, soil, env, *, clock=None, model=None, settings: LoopSettings | None = None,
                  limits=None, filter_settings=None, planner_settings=None, plan: TipPlan | None = None,
                  worker=None, recorder=None, digs: int | None = None, decoder=None, encoder=None, pile=None,
-                 digs_before: int = 0, policy=own_conditions, auth=None):
+                 digs_before: int = 0, policy=own_conditions, auth=None, sample_at_deadline: bool = True):
         self.env = env
         self.clock = clock if clock is not None else VirtualClock()
         self.model = model if model is not None else load_loader()
@@ -97,7 +99,8 @@ class ControlLoop:
         self.worker = worker
         self.recorder = recorder
         self.digs_wanted = digs
-        self.schedule = CycleSchedule(self.settings.period, self.clock)
+        self.sample_at_deadline = sample_at_deadline
+        self.schedule = self._schedule(self.clock)
         self._counters = dict.fromkeys(COUNTERS, 0)
         self.fault = self.last_fault = Fault.NONE
         self.fault_time: float | None = None
@@ -117,6 +120,7 @@ class ControlLoop:
         self._rearm_requested = False  # set by request_rearm (SIGUSR1): the operator re-arms
         self.waiting_for: str | None = None  # in IDLE: the first of START_CONDITIONS not met (None: a dig may start)
         self._status_state: State | None = None  # State of the last ControllerStatus sent
+        self._sent_at: float | None = None  # s, the loop's clock: when this cycle's ControlCommand was sent
 
     # ------------------------------------------------------------------ public
 
@@ -158,7 +162,7 @@ class ControlLoop:
         now = self.schedule.begin()
         state = self.state
         self._step(now)
-        missed = self.schedule.end()
+        missed = self.schedule.end(self._sent_at)  # the cycle ends when its command went out (a bus recording shows it)
         if missed:
             self._log_overrun(now, state, missed)
 
@@ -197,16 +201,14 @@ class ControlLoop:
         clock = clock if clock is not None else MonotonicClock()
         if clock is not self.clock:
             self.clock = clock
-            self.schedule = CycleSchedule(self.settings.period, clock)
-        self.io.log_offset = log_offset(clock)
+            self.schedule = self._schedule(clock)
+        self.io.clock = clock
         self._stop_requested = False
         self.stop_reason = None
         try:
             with realtime_process(self.settings.switch_interval, self.request_stop, self.request_rearm):
                 try:
-                    self.io.flush_stale()
-                    self._t_start = clock.now()
-                    self.schedule.deadline = self._t_start + self.settings.period  # after start-up: no first overrun
+                    self._start_schedule(clock)
                     self._run_cycles(clock, duration)
                     self._wind_down()
                 finally:
@@ -215,6 +217,17 @@ class ControlLoop:
             self._close_helpers()
         log.info("control loop stopped (%s): %s", self.stop_reason, self.status()["loop"])
         return {**self.status(), "stop_reason": self.stop_reason}
+
+    def _start_schedule(self, clock) -> None:
+        """The first cycle at the next deadline after the start-up work (no first overrun), reading the frames of its
+        own period only: the ones stamped before it were queued while the process started up
+        (``MachineIO.flush_stale``; a slow flush moves the start on, and the second flush takes the frames of that)."""
+        period = self.settings.period
+        for _ in range(2):
+            self.schedule.start(clock.now() + period)  # the slot of the next deadline
+            self.io.flush_stale(self.schedule.due - period)
+        clock.sleep_until(self.schedule.deadline)
+        self._t_start = clock.now()
 
     def _run_cycles(self, clock, duration: float | None) -> None:
         t_end = None if duration is None else clock.now() + float(duration)
@@ -242,9 +255,18 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ one cycle
 
+    def _schedule(self, clock) -> CycleSchedule:
+        """The cycle schedule on ``clock``: sampling at the deadline, its slots on whole periods of the bus's clock."""
+        base = (lambda: bus_time_base(clock, self.io.bus)) if self.sample_at_deadline else None
+        return CycleSchedule(self.settings.period, clock, time_base=base)
+
+    def _sampling_instant(self) -> float | None:
+        """s, the frames' time base: this cycle's deadline, the newest frame time it reads (None in a replay)."""
+        return self.schedule.due if self.sample_at_deadline else None
+
     def _step(self, now: float) -> None:
         self._counters["cycles"] += 1
-        latest = self.io.read()
+        latest = self.io.read(self._sampling_instant())
         try:
             est = self.estimator.update(latest, payload=self.dig.m_p)
         except ValueError:
@@ -270,9 +292,10 @@ class ControlLoop:
         if finished is not None:
             self._hand_off(finished)
         self.command = self.ramp(target)
-        self._write(now)
+        self._write()
 
-    def _write(self, now: float) -> None:
+    def _write(self) -> None:
+        now = self._sent_at = self.clock.now()  # the frames are stamped when they are sent
         if self._rearm_left > 0:
             self._rearm_left -= 1
             mode = "Rearm"
@@ -407,11 +430,12 @@ class ControlLoop:
         for _ in range(cycles):
             if self.ramp.at_zero:
                 break
-            now = self.schedule.begin()
-            self.io.discard()
+            self.schedule.begin()
+            self.io.discard(self._sampling_instant())
             self.command = self.ramp(ZERO3)
-            self.io.write_command(self.command, mode, now)
-            self.schedule.end()
+            sent = self.clock.now()
+            self.io.write_command(self.command, mode, sent)
+            self.schedule.end(sent)
 
     def _close_helpers(self) -> None:
         if self.worker is not None:

@@ -9,19 +9,18 @@ controller's identifiers in a controller's own log (the live controller received
 
 **Cycles.**  The controller runs one :meth:`ControlLoop.cycle` per group of input frames:
 
-* a log recorded by ``wlctl run`` (or ``wlctl demo --run-dir``, or ``candump -L`` on the bus of a live run)
-  holds the controller's ``ControlCommand`` frames, one per cycle, after the frames that cycle drained:
-  each group is the input frames between two of them, exactly what the live controller read in
-  that cycle.  The controller's frames are told by their CAN identifiers, not by the log's R/T flag,
-  which ``candump -L`` does not write (:func:`cycle_groups`);
+* a log holding the controller's ``ControlCommand`` frames (recorded by ``wlctl run`` or ``wlctl demo --run-dir``,
+  or ``candump -L`` on the bus of a live run: no direction flags, the frames as they arrived) is cut at the recorded
+  cycles' deadlines by the frames' timestamps: the live controller read the frames stamped up to its cycle's
+  deadline (with keys: whose authenticator was), and the deadlines follow from the commands' times
+  (docs/control.md "Input sampling"), so each group is exactly what the live controller read in that cycle.  The
+  controller's frames are told by their CAN identifiers, not by the log's R/T flag (:func:`_recorded_cycles`);
 * any other log (a machine recorded by candump) is cut on a grid of the loop period from its first
   input frame: each group is the input frames with a timestamp in [t_k, t_k + period) (to 1 ns).
 
-The loop runs on a :class:`~wlctl.timing.VirtualClock` stepping one period per group (a recorded
-cycle at least one period after the previous one and on the recorded controller's period grid: at
-its ControlCommand's time from its process's first one, in whole periods (``_Grid``), so the
-deadlines the live loop skipped after an overrun are skipped here too and every timeout sees the
-recorded time), on
+The loop runs on a :class:`~wlctl.timing.VirtualClock` stepping one period per group, a recorded
+cycle at its recorded deadline (so the deadlines the live loop skipped after an overrun are skipped
+here too and every timeout sees the recorded time), on
 :class:`ReplayBus`: ``recv`` hands out the group's frames, ``send`` writes what the controller
 sends to the commands log (python-can :class:`can.Logger`, format by suffix) with the virtual
 time as timestamp.  Decoding, estimation, the dig state machine, the pile map, the dig records,
@@ -59,6 +58,7 @@ moved as the controller would have moved it.
 
 from __future__ import annotations
 
+import bisect
 import json
 import logging
 import math
@@ -67,7 +67,8 @@ from pathlib import Path
 
 import can
 
-from ..canbus import INPUT_MESSAGES, Decoder, frame_id
+from ..canbus import INPUT_MESSAGES, Decoder, checksum, frame_id, load_database
+from ..canbus.secoc import SENDERS
 from ..canbus.messages import COMMAND, STATUS, command_of, status_state
 from ..timing import VirtualClock
 from .dig import own_conditions
@@ -80,9 +81,8 @@ log = logging.getLogger(__name__)
 #: s: a gap in the recorded controller's ControlCommand frames longer than this, ended by a command with
 #: Mode = Rearm, is a restart of the controller process (a live loop sends one every period, in every state).
 RESTART_GAP_S = 0.5
-#: Periods a recorded command may be sent before its slot on the period grid and still count in it (its process's
-#: first command, the grid's anchor, may itself have been sent late in its period).
-GRID_TOLERANCE = 0.2
+#: s: a frame stamped within this of a deadline is at it (a virtual-time run stamps on the deadline; float grid).
+SAME_TIME_S = 1e-9
 
 @dataclass
 class Cycle:
@@ -92,42 +92,17 @@ class Cycle:
     frames: list[can.Message] = field(default_factory=list)
     recorded_states: list[int] = field(default_factory=list)
     sent: float | None = None  # s, timestamp of the recorded ControlCommand that closed it
+    due: float | None = None  # s, its deadline (the frames' time base: docs/control.md "Input sampling")
     mode: str | None = None  # that command's Mode (the DBC's name: "Off", "Manual", "Auto", "Rearm")
 
 
 def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle], str]:
-    """The controller cycles of the log (module docstring) and how they were cut: "recorded" or "grid".
-
-    Who sent a frame is told by its CAN identifier, not by the log's direction flag: ControlCommand and
-    ControllerStatus are the controller's, the input messages the machine's (drivers/wlctl.dbc).  A ``candump -L``
-    recording writes no flags (every frame reads as received), and a controller's own log marks its frames sent;
-    both give the same cycles.  In a controller's own log a frame with the controller's identifiers marked received
-    came from a third node: it is one of the cycle's inputs, as it was live (in a ``candump -L`` recording it cannot
-    be told from the controller's and marks a cycle)."""
+    """The controller cycles of the log (module docstring) and how they were cut: "recorded" or "grid"."""
     inputs = {frame_id(name) for name in INPUT_MESSAGES}
-    command, status = frame_id(COMMAND), frame_id(STATUS)
-    if any(m.arbitration_id == command for m in frames):
-        # a controller's own log marks its frames sent: a received frame with its identifiers is another node's,
-        # drained by the live controller like an input (its filter passes them: a second sender, FAULT BUS_INTEGRITY)
-        flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
-        decoder, commands = Decoder(), Decoder()
-        cycles, current = [], Cycle()
-        for m in frames:
-            if m.arbitration_id in inputs or (flagged and m.is_rx and m.arbitration_id in (command, status)):
-                current.frames.append(m)
-            elif m.arbitration_id == command:
-                current.sent = m.timestamp
-                decoded = commands.decode(m)
-                current.mode = command_of(decoded[1])[1] if decoded is not None else None
-                cycles.append(current)
-                current = Cycle()
-            elif m.arbitration_id == status and cycles:
-                decoded = decoder.decode(m)
-                if decoded is not None:
-                    cycles[-1].recorded_states.append(status_state(decoded[1]))
-        if current.frames:
-            cycles.append(current)
-        return cycles, "recorded"
+    if any(m.arbitration_id == frame_id(COMMAND) for m in frames):
+        cycles = _recorded_cycles(frames, period, inputs)
+        if cycles:
+            return cycles, "recorded"
     fed = [m for m in frames if m.arbitration_id in inputs]
     if not fed:
         return [], "grid"
@@ -136,6 +111,92 @@ def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle],
     for m in fed:
         cycles[int(math.floor((m.timestamp - t0) / period + 1e-7))].frames.append(m)  # 1e-7 periods: float grid
     return cycles, "grid"
+
+
+def _slot(stamp: float, period: float) -> int:
+    """The number of the last deadline at or before ``stamp`` (s; 1e-7 periods: a virtual-time log stamps on it)."""
+    return math.floor(stamp / period + 1e-7)
+
+
+def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int]) -> list[Cycle]:
+    """The cycles of a log holding the controller's commands (module docstring, "Cycles"): one per ControlCommand with
+    a valid checksum, due at the deadline :class:`~wlctl.timing.CycleSchedule` gave it, each reading the input frames
+    sampled after the previous cycle's deadline and up to its own (:func:`sampling_times`).
+
+    The deadlines follow from the commands' times, in slots of one period on the frames' clock: a process's first
+    cycle (the log's first; after a gap of more than ``RESTART_GAP_S`` a command with Mode = Rearm) is due at the last
+    deadline before its command; a later one at the next deadline after the previous cycle's, or, if the previous
+    command went out after that (an overrun: the passed deadlines are skipped), at the first after it.  A command due
+    after its own time is none of the controller's cycles (a third node's, or the process's last Mode Off, sent
+    outside a cycle).  A process's first cycle read only the frames of its own period (the older ones it flushed as
+    stale).  In a controller's own log the frames with its identifiers marked received are a third node's: inputs,
+    as they were live."""
+    command, status = frame_id(COMMAND), frame_id(STATUS)
+    flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
+    db, decoder = load_database(), Decoder()
+    cycles: list[Cycle] = []
+    slots: list[int] = []
+    fed = []
+    for m in frames:
+        foreign = flagged and m.is_rx and m.arbitration_id in (command, status)
+        if m.arbitration_id in inputs or foreign:
+            fed.append(m)
+        elif m.arbitration_id == command and len(m.data) == 8 and checksum(command, m.data) == m.data[7]:
+            mode = command_of(db.decode_message(command, m.data, decode_choices=False))[1]
+            previous = cycles[-1] if cycles else None
+            if previous is None or (m.timestamp - previous.sent > RESTART_GAP_S and mode == "Rearm"):
+                slot = _slot(m.timestamp, period)
+            else:
+                slot = max(slots[-1] + 1, _slot(previous.sent, period) + 1)
+                if slot > _slot(m.timestamp, period):
+                    continue
+            cycles.append(Cycle(sent=m.timestamp, mode=mode, due=slot * period))  # as CycleSchedule.due
+            slots.append(slot)
+        elif m.arbitration_id == status and cycles:
+            decoded = decoder.decode(m)
+            if decoded is not None:
+                cycles[-1].recorded_states.append(status_state(decoded[1]))
+    if not cycles:
+        return []
+    deadlines = [cycle.due for cycle in cycles]
+    starts = {0} | recorded_restarts(cycles)
+    late = Cycle()
+    times = sampling_times(frames)
+    for m in fed:
+        at = times.get(id(m))
+        if at is None:
+            continue
+        k = bisect.bisect_left(deadlines, at - SAME_TIME_S)  # the first cycle due at or after the frame's time
+        if k in starts and at <= deadlines[k] - period:
+            continue
+        (cycles[k] if k < len(cycles) else late).frames.append(m)
+    return cycles + ([late] if late.frames else [])
+
+
+def sampling_times(frames: list[can.Message]) -> dict[int, float]:
+    """{id(frame): s} the time at which the live controller could read each frame (docs/control.md "Input
+    sampling"): its timestamp; in a run with keys (the log holds MachineAuth frames) a frame of a covered message
+    at the first MachineAuth after it that covers its message, which let the verifier release it.  Of the frames of
+    one message waiting for one authenticator the newest is released (the verifier tries the newest first; the
+    replay has no key to try them), the others, and frames no authenticator followed, get no time (never read); so do
+    the frames of an authenticator that covers a message none of whose frames waited (its MAC cannot verify: the
+    verifier drops the others, ``unverified``; e.g. a frame of the cycle flushed as stale at the process's start)."""
+    auth_id = frame_id(SENDERS["machine"][0])
+    covered = [frame_id(name) for name in SENDERS["machine"][1]]  # bit order of the Covered signal
+    keyed = any(m.arbitration_id == auth_id for m in frames)
+    times: dict[int, float] = {}
+    waiting: dict[int, can.Message] = {}
+    for m in frames:
+        if keyed and m.arbitration_id in covered:
+            waiting[m.arbitration_id] = m
+        elif keyed and m.arbitration_id == auth_id and len(m.data) == 8:
+            idents = [ident for bit, ident in enumerate(covered) if m.data[0] >> bit & 1]
+            held = [waiting.pop(ident) for ident in idents if ident in waiting]
+            if len(held) == len(idents):  # its MAC covers a frame of each: with one missing none verifies
+                times.update((id(frame), m.timestamp) for frame in held)
+        else:
+            times[id(m)] = m.timestamp
+    return times
 
 
 def recorded_events(cycles: list[Cycle]) -> tuple[dict[int, State], set[int]]:
@@ -164,33 +225,6 @@ def recorded_restarts(cycles: list[Cycle]) -> set[int]:
             restarts.add(k)
         last = cycle.sent
     return restarts
-
-
-class _Grid:
-    """Puts each recorded cycle on the recorded controller's period grid (module docstring): the slot of its
-    ControlCommand's time since the process's first one, ``floor(Δt/period + GRID_TOLERANCE)`` (a command is sent
-    after its cycle's deadline, by the cycle's lateness and compute time), and the virtual clock moved there only if
-    that is at least half a period ahead (else the schedule's own next deadline is that slot)."""
-
-    def __init__(self, period: float, clock: VirtualClock):
-        self.period, self.clock = period, clock
-        self.anchor_sent: float | None = None
-        self.anchor_t = clock.t
-        self.last_sent: float | None = None
-
-    def place(self, sent: float) -> None:
-        if self.anchor_sent is None:
-            self.anchor_sent, self.anchor_t = sent, self.clock.t
-        slot = math.floor((sent - self.anchor_sent) / self.period + GRID_TOLERANCE)
-        target = self.anchor_t + slot * self.period
-        if target > self.clock.t + 0.5 * self.period:
-            self.clock.t = target
-        self.last_sent = sent
-
-    def restart(self, sent: float) -> None:
-        """A new process: its first command ``sent`` - ``last_sent`` after the previous process's last one; a new grid."""
-        self.clock.t += max(sent - self.last_sent, self.period) if self.last_sent is not None else 0.0
-        self.anchor_sent, self.anchor_t, self.last_sent = sent, self.clock.t, sent
 
 
 class RecordedTransitions:
@@ -240,7 +274,8 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     entered, rearm_at = recorded_events(cycles)
     restarts = recorded_restarts(cycles)
     report.inputs = sum(len(c.frames) for c in cycles)
-    t0 = next((c.frames[0].timestamp for c in cycles if c.frames), 0.0)
+    t0 = cycles[0].due if cycles and cycles[0].due is not None else \
+        next((c.frames[0].timestamp for c in cycles if c.frames), 0.0)
     clock = VirtualClock(t0)
     writer = can.Logger(str(commands_path)) if commands_path is not None else None
     bus = ReplayBus(writer, clock)
@@ -250,24 +285,22 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
 
     def start(estimate, digs_before: int = 0, pile=None) -> ControlLoop:
         return ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before,
-                           pile=pile, policy=policy)
-        return loop
+                           pile=pile, policy=policy, sample_at_deadline=False)
 
     loops = [start(soil)]
     rearms = 0
-    grid = _Grid(settings.period, clock)
     try:
         for k, cycle in enumerate(cycles):
             loop = loops[-1]
             if k in restarts:  # a restarted `wlctl run` (cli.cmd_run, wlctl.control.rundir): from the last soil
                 loop.flush_records()  # estimate, digs numbered on, the pile map the previous process cut
-                grid.restart(cycle.sent)  # the new process's time and period grid, before its schedule starts
+                clock.t = max(cycle.due, clock.t)  # the new process's first deadline, before its schedule starts
                 last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.dig.soil)
                 dig_log = loop.dig.dig_log
                 loop = start(last, dig_log[-1]["index"] if dig_log else loop.dig_count, loop.dig.pile.copy())
                 loops.append(loop)
-            elif cycle.sent is not None:
-                grid.place(cycle.sent)
+            elif cycle.due is not None and cycle.due > clock.t + 0.5 * settings.period:
+                clock.t = cycle.due  # deadlines the live loop skipped after an overrun are skipped here too
             bus.pending = list(cycle.frames)
             if policy is not own_conditions:
                 policy.next = entered.get(k)
