@@ -93,6 +93,7 @@ class Cycle:
     recorded_states: list[int] = field(default_factory=list)
     sent: float | None = None  # s, timestamp of the recorded ControlCommand that closed it
     due: float | None = None  # s, its deadline (the frames' time base: docs/control.md "Input sampling")
+    first: bool = False  # the first cycle of a controller process (the log's first, or a restart's)
     mode: str | None = None  # that command's Mode (the DBC's name: "Off", "Manual", "Auto", "Rearm")
 
 
@@ -135,7 +136,7 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
     db, decoder = load_database(), Decoder()
     cycles: list[Cycle] = []
-    slots: list[int] = []
+    slot = 0
     fed = []
     for m in frames:
         foreign = flagged and m.is_rx and m.arbitration_id in (command, status)
@@ -144,14 +145,12 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
         elif m.arbitration_id == command and len(m.data) == 8 and checksum(command, m.data) == m.data[7]:
             mode = command_of(db.decode_message(command, m.data, decode_choices=False))[1]
             previous = cycles[-1] if cycles else None
-            if previous is None or (m.timestamp - previous.sent > RESTART_GAP_S and mode == "Rearm"):
-                slot = _slot(m.timestamp, period)
-            else:
-                slot = max(slots[-1] + 1, _slot(previous.sent, period) + 1)
-                if slot > _slot(m.timestamp, period):
-                    continue
-            cycles.append(Cycle(sent=m.timestamp, mode=mode, due=slot * period))  # as CycleSchedule.due
-            slots.append(slot)
+            first = previous is None or (m.timestamp - previous.sent > RESTART_GAP_S and mode == "Rearm")
+            due_slot = _slot(m.timestamp, period) if first else max(slot + 1, _slot(previous.sent, period) + 1)
+            if due_slot > _slot(m.timestamp, period):
+                continue
+            slot = due_slot
+            cycles.append(Cycle(sent=m.timestamp, mode=mode, due=slot * period, first=first))  # as CycleSchedule.due
         elif m.arbitration_id == status and cycles:
             decoded = decoder.decode(m)
             if decoded is not None:
@@ -159,7 +158,6 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     if not cycles:
         return []
     deadlines = [cycle.due for cycle in cycles]
-    starts = {0} | recorded_restarts(cycles)
     late = Cycle()
     times = sampling_times(frames)
     for m in fed:
@@ -167,7 +165,7 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
         if at is None:
             continue
         k = bisect.bisect_left(deadlines, at - SAME_TIME_S)  # the first cycle due at or after the frame's time
-        if k in starts and at <= deadlines[k] - period:
+        if k < len(cycles) and cycles[k].first and at <= deadlines[k] - period:
             continue
         (cycles[k] if k < len(cycles) else late).frames.append(m)
     return cycles + ([late] if late.frames else [])
@@ -216,15 +214,9 @@ def recorded_events(cycles: list[Cycle]) -> tuple[dict[int, State], set[int]]:
 
 def recorded_restarts(cycles: list[Cycle]) -> set[int]:
     """The cycles in which a new controller process started (module docstring): after a gap of more than
-    ``RESTART_GAP_S`` in the recorded ControlCommand frames, a first command with Mode = Rearm."""
-    restarts, last = set(), None
-    for k, cycle in enumerate(cycles):
-        if cycle.sent is None:
-            continue
-        if last is not None and cycle.sent - last > RESTART_GAP_S and cycle.mode == "Rearm":
-            restarts.add(k)
-        last = cycle.sent
-    return restarts
+    ``RESTART_GAP_S`` in the recorded ControlCommand frames, a first command with Mode = Rearm
+    (:func:`_recorded_cycles` marks them)."""
+    return {k for k, cycle in enumerate(cycles) if cycle.first and k > 0}
 
 
 class RecordedTransitions:
