@@ -42,7 +42,7 @@ def test_loop_rearms_the_machine_and_moves_it_under_auto(rig):
     moved = np.array(rig.plant.truth.pose) - np.array(start)
     assert np.linalg.norm(moved[:2]) > 0.1  # the tip travels towards the plan's start
     st = rig.loop.status()
-    assert st["loop"]["cycles"] == 155 and st["loop"]["overruns"] == 0
+    assert st["loop"]["cycles"] == 155 and st["loop"]["overruns"] == 0 and st["auth"] is None  # no key
     changes = sum(1 for (_, a), (_, b) in zip(rig.loop.dig.state_log, rig.loop.dig.state_log[1:]) if a != b)
     assert rig.loop.counters["status_sent"] == 16 + changes  # every 100 ms, and in each cycle the state changed
     decoder = Decoder()

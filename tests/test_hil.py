@@ -57,6 +57,7 @@ logs, dig CSVs, digs.jsonl: a HIL run to replay) and the processes' status JSON 
 
 from __future__ import annotations
 
+import bisect
 import json
 import os
 import shutil
@@ -108,6 +109,7 @@ REPLAYS = 5  # JointAngles frames replayed (repeated alive counter) ...
 REPLAY_SPACING_S = 1.2 * SECOND_SENDER_WINDOW_CYCLES * 0.01  # ... this far apart: never three in the second-sender window
 REPLAY_FRESH_S = 0.05  # s: a JointAngles frame is replayed only this soon after the kernel received it (< 100 ms)
 FORGE_S = 2.0  # s each attack of the third node lasts
+AUTH_ID = frame_id("ControllerAuth")
 BUS_INTEGRITY = 7  # FaultCode: a second sender on the bus
 SHORT = 5  # JointAngles frames with DLC 7
 BAD_CRC = 5  # ControlCommand frames with a corrupted checksum (to the machine)
@@ -198,10 +200,11 @@ class Frame:
 
 
 class Listener:
-    """A listening node: ControlCommand and ControllerStatus on vcan0, decoded in a thread."""
+    """A listening node: ControlCommand and ControllerStatus on vcan0, decoded in a thread, and the stamps of the
+    controller's authenticators (ControllerAuth: no signals of interest, ``values`` empty)."""
 
     def __init__(self):
-        self.bus = open_bus(BusConfig("socketcan", CHANNEL), ["ControlCommand", "ControllerStatus"])
+        self.bus = open_bus(BusConfig("socketcan", CHANNEL), ["ControlCommand", "ControllerStatus", "ControllerAuth"])
         try:  # root: a larger receive buffer than the default ~280 frames (this thread may be held by the GIL)
             self.bus.socket.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 1 << 20)
         except (AttributeError, OSError):
@@ -218,7 +221,7 @@ class Listener:
             msg = self.bus.recv(0.05)
             if msg is None:
                 continue
-            decoded = self.decoder.decode(msg)
+            decoded = ("ControllerAuth", {}) if msg.arbitration_id == AUTH_ID else self.decoder.decode(msg)
             if decoded is not None:
                 with self._lock:
                     self.frames.append(Frame(time.monotonic(), *decoded, msg.timestamp))
@@ -312,12 +315,13 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
     ``seconds`` of the bus's time (kernel stamps: a guest that stalls this process does not shorten the attack; at
     most 60 s of wall time).  Returns how many it forged, the kernel stamps of the first and last genuine frames it
     answered (s), the wall-clock time just before its first forged frame (s; the genuine frame's stamp may be older
-    by this process's lag in the guest), and (stamp, BoomRate) of the machine's JointAngles frames meanwhile."""
+    by this process's lag in the guest), and (stamp s, BoomAngle rad, BoomRate rad/s) of the machine's JointAngles
+    frames meanwhile (``boom``)."""
     target, joints_id = frame_id(message), frame_id("JointAngles")
     db = load_database()
     spec, joints = db.get_message_by_frame_id(target), db.get_message_by_name("JointAngles")
     bus = open_bus(BusConfig("socketcan", CHANNEL), sorted({message, "JointAngles"}))
-    seen = {"forged": 0, "first_stamp": None, "first_forged": None, "last_stamp": None, "boom_rates": []}
+    seen = {"forged": 0, "first_stamp": None, "first_forged": None, "last_stamp": None, "boom": []}
     try:
         while bus.recv(0) is not None:
             pass
@@ -328,7 +332,7 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
             if msg is None:
                 continue
             if msg.arbitration_id == joints_id:  # decoded afterwards: this process keeps up with the bus
-                seen["boom_rates"].append((msg.timestamp, bytes(msg.data)))
+                seen["boom"].append((msg.timestamp, bytes(msg.data)))
             if msg.arbitration_id == target:
                 values = change(spec.decode(bytes(msg.data), decode_choices=False))
                 if seen["first_forged"] is None:  # the wall clock, as the kernel's stamps: when the attack began
@@ -341,7 +345,8 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
                 seen["last_stamp"] = msg.timestamp
     finally:
         bus.shutdown()
-    seen["boom_rates"] = [(stamp, joints.decode(data)["BoomRate"]) for stamp, data in seen["boom_rates"]]
+    seen["boom"] = [(stamp, *(joints.decode(data)[name] for name in ("BoomAngle", "BoomRate")))
+                    for stamp, data in seen["boom"]]
     return seen
 
 
@@ -560,10 +565,13 @@ class Scenario:
         """Attack ``name`` (``run()``: its record, with the kernel-time stamp of its first frame) on a controller that
         drives the machine; with ``fault``, its FAULT BUS_INTEGRITY.  In the guest a stall may have faulted the
         controller first (a machine timeout, then MOTION): a FAULT keeps its code, so the operator re-arms and the
-        attack is made again (once)."""
+        attack is made again (once).  ``sent``: the frames it forged over every attempt (another node's frames the
+        controller may count)."""
+        sent = 0
         for attempt in range(2):
             self.t[name] = time.monotonic()
             attack = self.attacks[name] = run()
+            sent = attack["sent"] = sent + attack["forged"]
             if attack["first_stamp"] is None:
                 raise RuntimeError(f"the third node saw no frame to forge ({name})")
             if not fault:
@@ -655,7 +663,7 @@ def hil(tmp_path_factory, request):
                 shutil.copy(path, keep)
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
-        spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom_rates"}
+        spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom"}
                                for name, a in scenario.attacks.items()}
         if "sim1_killed" in scenario.t:
             spent["command_gaps_over_timeout"] = command_gaps_over_timeout(scenario)
@@ -708,15 +716,25 @@ def test_controller_arms_the_machine_first(hil):
 
 def command_gaps_over_timeout(hil) -> list[float]:
     """The gaps (s) between the controller's ControlCommand frames while it drove the first machine that reached
-    the machine's command timeout (COMMAND_TIMEOUT_S), by the kernel's receive timestamps."""
-    frames = hil.listener.since(hil.t["ctl1_started"], "ControlCommand", hil.t["sim1_killed"])
-    return [round(b.stamp - a.stamp, 3) for a, b in zip(frames, frames[1:]) if b.stamp - a.stamp >= COMMAND_TIMEOUT_S]
+    the machine's command timeout (COMMAND_TIMEOUT_S), by the kernel's receive timestamps.  With keys a command is
+    valid for the machine once its authenticator arrived (the next ControllerAuth after it, sent in the same cycle):
+    a gap runs from a command to the authenticator of the next one, which in a guest that preempts the controller
+    between its two frames can be the longer by up to a period of the machine's."""
+    t0, t1 = hil.t["ctl1_started"], hil.t["sim1_killed"]
+    stamps = [f.stamp for f in hil.listener.since(t0, "ControlCommand", t1)]
+    if hil.key_file is None:
+        valid = stamps
+    else:
+        auths = [f.stamp for f in hil.listener.since(t0, "ControllerAuth")]
+        valid = [auths[i] for i in (bisect.bisect_left(auths, stamp) for stamp in stamps) if i < len(auths)]
+    return [round(b - a, 3) for a, b in zip(stamps, valid[1:]) if b - a >= COMMAND_TIMEOUT_S]
 
 
 def test_controller_keeps_the_machine_armed(hil):
     """The machine stopped only on its command timeout or on the controller's Mode Off after a FAULT (each one an
     operator re-arm), and each timeout is a real gap of at least COMMAND_TIMEOUT_S in the controller's commands on
-    the bus: the machine's safety stop is right whatever the load.
+    the bus (with keys, to the next command's authenticator: :func:`command_gaps_over_timeout`): the machine's
+    safety stop is right whatever the load.
 
     Whether the controller keeps every gap below the timeout is real-time behaviour of the guest on its host, not
     something a test can require of a shared machine: the gaps are in the log's HIL scenario line
@@ -728,7 +746,8 @@ def test_controller_keeps_the_machine_armed(hil):
     gaps = command_gaps_over_timeout(hil)
     assert stops.get("timeout", 0) <= len(gaps), (
         f"the machine stopped on its timeout {stops['timeout']} times, the bus shows {len(gaps)} command gaps "
-        f"that long ({gaps})\n" + "\n".join(p.tail(10) for p in (hil.sim1, hil.ctl1)))
+        f"that long ({gaps}); machine: stop times {hil.sim1.doc['stop_times']}, verifier {hil.sim1.doc['auth']}, "
+        f"last overruns {hil.sim1.doc['last_overruns']}\n" + "\n".join(p.tail(10) for p in (hil.sim1, hil.ctl1)))
 
 
 def test_injected_input_frames_rejected_and_counted(hil):
@@ -907,10 +926,22 @@ def test_the_sample_log_plays_with_canplayer():
 # --------------------------------------------------------------------------- a third node on the bus (issue 17)
 
 
-def _boom_still_after(attack: dict, settle_s: float = 1.0) -> list[float]:
-    """|BoomRate| of the machine's JointAngles from ``settle_s`` after the attack's first forged frame to its last."""
+def _boom_after(attack: dict, settle_s: float = 1.0) -> list[tuple[float, float, float]]:
+    """(stamp s, BoomAngle rad, |BoomRate| rad/s) of the machine's JointAngles from ``settle_s`` after the attack's
+    first forged frame to its last."""
     t0, t1 = attack["first_stamp"] + settle_s, attack["last_stamp"]
-    return [abs(rate) for stamp, rate in attack["boom_rates"] if t0 <= stamp <= t1]
+    return [(stamp, angle, abs(rate)) for stamp, angle, rate in attack["boom"] if t0 <= stamp <= t1]
+
+
+def _assert_boom_still(boom: list[tuple[float, float, float]]) -> None:
+    """The boom stood still over ``boom`` (:func:`_boom_after`): every rate below 0.01 rad/s, and the angle moved less
+    than 0.01 rad between its first and last frames.  The angle is the evidence over the whole span however few of
+    the machine's frames a loaded guest let the third node see (at the forged 0.4 rad/s, 25 ms of motion would move
+    it so far); at least two frames, so the span is not empty."""
+    assert len(boom) >= 2, boom
+    rates, angles = [rate for _, _, rate in boom], [angle for _, angle, _ in boom]
+    span = (boom[0][0], boom[-1][0])
+    assert max(rates) < 0.01 and max(angles) - min(angles) < 0.01, (span, max(rates), max(angles) - min(angles))
 
 
 def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
@@ -925,8 +956,7 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
     hil.need("third_node")
     attack = hil.attacks["commands"]
     assert attack["forged"] > 50 and "commands_fault" in hil.t, attack
-    still = _boom_still_after(attack)
-    assert len(still) > 50 and max(still) < 0.01, max(still, default=None)
+    _assert_boom_still(_boom_after(attack))
     sim, ctl = hil.sim2.doc, hil.ctl2.doc
     if hil.key_file is None:
         assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
@@ -937,9 +967,9 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
         stops = [reason for t, reason in sim["stop_times"] if hil.t["commands"] <= t <= hil.t["rearms"]]
         assert stops in (["bus_integrity"], ["mode_off"]), sim["stop_times"]
         assert sim["decoder"]["unverified"] >= attack["forged"], sim["decoder"]
-        moving = _boom_still_after(attack, 0.0)
+        moving = [rate for _, _, rate in _boom_after(attack, 0.0)]
         assert moving and max(moving) <= moving[0] + 0.05, (moving[0], max(moving))
-    sent = attack["forged"] + hil.attacks["rearms"]["forged"] + BAD_CRC
+    sent = sum(hil.attacks[name]["sent"] for name in ("commands", "rearms", "bad_crc"))  # each attempt's frames
     assert 0 < ctl["decoder"]["own_id"] <= sent, (sent, ctl["decoder"])
 
 
@@ -955,8 +985,7 @@ def test_a_forged_rearm_does_not_rearm_the_machine(hil):
     else:
         assert sim["counters"]["rearm_unconfirmed"] == 0, sim["counters"]  # none passed the MAC
     assert sim["counters"]["rearm"] == 2 + len(hil.third_node_rearms), sim["counters"]  # only the operator's
-    still = _boom_still_after(attack, 0.0)
-    assert still and max(still) < 0.01, max(still)
+    _assert_boom_still(_boom_after(attack, 0.0))
 
 
 def test_forged_joint_angles_fault_the_controller(hil):

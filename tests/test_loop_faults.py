@@ -442,7 +442,7 @@ def test_with_keys_forged_commands_never_drive_the_machine_which_stops_on_them()
         (t_stop, why), = r.node.stop_times
         assert why == "bus_integrity" and r.node.fault == "bus_integrity" and r.node.counters["rearm"] == 1
         assert r.node.decoder.counters["unverified"] >= 3 and r.node.counters["rearm_unconfirmed"] == 0
-        assert r.node.auth.verifier.counters["mac_failed"] == 0
+        assert r.node.status()["auth"]["mac_failed"] == 0 and r.node.status()["auth"]["verified"] > 0
     finally:
         r.close()
 
@@ -467,7 +467,7 @@ def test_with_keys_a_recorded_cycle_played_back_is_stale():
         for msg in recorded:  # played back, 1 s later
             recorder.send(msg)
         r.step()
-        counters = r.loop.io.auth.verifier.counters
+        counters = r.loop.status()["auth"]  # the process's status document reports them (JSON-ready)
         assert len(recorded) == 4 and counters["freshness_failed"] == before + 1 and counters["stale_frames"] == 3
         assert r.loop.fault == Fault.NONE and r.loop.decoder.counters["unverified"] == 0
     finally:

@@ -357,12 +357,13 @@ class LoaderNode:
 
     def status(self) -> dict:
         """Counters, stops (with their times on the node's clock, s: ``time.monotonic`` in real time), foreign frames
-        filtered and metering for logs and evaluation (JSON-ready)."""
+        filtered, the verifier's counters (``auth``, :data:`~wlctl.canbus.secoc.COUNTERS`; None without a key) and metering for logs and evaluation (JSON-ready)."""
         p = self.plant
         return {
             "time_s": self.clock.now() - self._started, "fault": self.fault, "mode": self.mode, "counters": dict(self.counters),
             "stops": {k: v for k, v in self.stops.items() if v}, "stop_times": [list(stop) for stop in self.stop_times],
             "decoder": self.decoder.counters, "filtered": self._rx.filtered,
+            "auth": dict(self.auth.verifier.counters) if self.auth is not None else None,
             "digs": [d.as_json() for d in p.digs], "totals": vars(p.totals).copy(), "payload_kg": p.payload.mass,
             "tick_max_s": self.tick_max_s, "last_overruns": list(self.late_log),
         }
