@@ -42,6 +42,7 @@ CONFIGS = config.config_dir()
 PAPER = (CONFIGS / "soils" / "paper.toml").read_text()
 TRUTH = (CONFIGS / "soils" / "truth" / "sand.toml").read_text()
 PLANNER = (CONFIGS / "planner.toml").read_text()
+CONTROLLER = (CONFIGS / "controller.toml").read_text()
 VIRTUAL = ["--interface", "virtual", "--channel", "bad-input"]  # sim/run rows never reach a real bus
 
 
@@ -126,6 +127,10 @@ def _build(d: Path) -> None:
                 "planner-eref": ("E_ref_J = 3000.0", "E_ref_J = -3000.0")}
     for name, (old, new) in planners.items():
         _toml(d / f"{name}.toml", PLANNER, old, new)
+    controllers = {"controller-wait": (None, "\n[loop]\nplan_wait_s = -5.0\n"),
+                   "controller-no-backoff": ("reopen_backoff_s = 0.25", "")}
+    for name, (old, added) in controllers.items():
+        _toml(d / f"{name}.toml", CONTROLLER + (added if old is None else ""), old, "" if old is None else added)
 
     soil, _ = config.load_soil("paper")
     ident = {"theta": soil.as_dict(), "rule": "min_n_gamma", "environment": {"w": 1.69, "b": 0.03}}
@@ -441,6 +446,13 @@ IMPOSSIBLE = [
     ("compare --plan {in}/plan-phi-deg.json --json o.json", 2, ("settings.soil.phi must lie in [0, 1] rad",)),
     ("compare --plan {in}/plan-width-mm.json --json o.json", 2, ("settings.w must lie in [0.1, 10] m",)),
     ("compare --plan {in}/plan-slope.json --json o.json", 2, ("settings.alpha must lie in [0, 1.5708) rad",)),
+    # controller configs (wlctl run --config)
+    (f"run {' '.join(VIRTUAL)} --no-worker --duration 1 --config {{in}}/controller-wait.toml", 2,
+     ("controller-wait.toml", "plan_wait", ">= 0 s, got -5.0")),
+    (f"run {' '.join(VIRTUAL)} --no-worker --duration 1 --config {{in}}/controller-no-backoff.toml", 2,
+     ("controller-no-backoff.toml", "[bus]", "reopen_backoff_s")),
+    (f"run {' '.join(VIRTUAL)} --no-worker --duration 1 --config {{in}}/missing.toml", 2,
+     ("missing.toml: cannot read",)),
     # planner configs
     ("plan --config {in}/planner-N.toml --json o.json", 2, ("planner-N.toml", "N in [2, 1000]")),
     ("plan --config {in}/planner-N-frac.toml --json o.json", 2, ("[horizon] N must be a whole number, got 2.5",)),

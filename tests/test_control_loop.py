@@ -822,6 +822,25 @@ def test_wlctl_run_subcommand_runs_for_a_duration_and_exits_zero(capsys):
     assert bad.value.code == cli.EXIT_INPUT and "--duration: must be in (0, 1e+09] s" in capsys.readouterr().err
 
 
+def test_wlctl_run_takes_the_controller_settings_of_config(tmp_path, monkeypatch, capsys):
+    """``wlctl run --config PATH``: the loop runs with that controller.toml's [loop] table (here plan_wait_s)."""
+    from wlctl import cli
+    from wlctl.config import config_dir
+
+    seen = {}
+
+    def run(self, clock, duration=None):
+        seen["plan_wait"] = self.settings.plan_wait
+        return {"stop_reason": "duration"}
+
+    monkeypatch.setattr(ControlLoop, "run", run)
+    path = tmp_path / "controller.toml"
+    path.write_text((config_dir() / "controller.toml").read_text() + "\n[loop]\nplan_wait_s = 123.0\n")
+    code = cli.main(["run", "--interface", "virtual", "--channel", f"cli-{uuid.uuid4()}", "--no-worker",
+                     "--duration", "0.3", "--config", str(path)])
+    assert code == 0 and seen == {"plan_wait": 123.0}, capsys.readouterr().err
+
+
 def test_wlctl_run_restarted_on_a_run_dir_resumes_its_soil_estimate_and_dig_numbering(tmp_path, capsys, monkeypatch):
     """A service restart: ``wlctl run --run-dir`` on a directory whose digs.jsonl holds digs 1 and 2 starts from the
     last recorded theta, and its next dig is number 3 (never a second dig 1)."""

@@ -440,12 +440,14 @@ def cmd_run(args) -> int:
     from .canbus.secoc import Authentication, KeyFileError, load_key
     from .control.loop import ControlLoop
     from .control.states import load_loop_settings
+    from .control.worker.config import load_identification
     from .timing import MonotonicClock
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     soil, env = _soil_and_env(args.soil)
-    settings = load_loop_settings()
-    bus_settings = load_supervisor_settings()
+    settings = load_loop_settings(args.config)
+    bus_settings = load_supervisor_settings(args.config)
+    identification = load_identification(args.config)
     try:
         auth = Authentication(load_key(args.key_file), "controller") if args.key_file else None
     except KeyFileError as exc:
@@ -470,7 +472,7 @@ def cmd_run(args) -> int:
         if not args.no_worker:
             from .control.worker import PlanningWorker, WorkerConfig
 
-            worker = PlanningWorker(WorkerConfig.for_environment(env)).start()  # ready in ~1 s; a job waits till then
+            worker = PlanningWorker(WorkerConfig.for_environment(env, **identification)).start()  # a job waits till ready
         loop = ControlLoop(bus, soil, env, clock=MonotonicClock(), settings=settings, worker=worker,
                            recorder=recorder, pile=pile, digs_before=digs_before, auth=auth)
         summary = loop.run(MonotonicClock(), duration=args.duration)
@@ -660,6 +662,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-dir", help="record the run here (CAN logs, dig CSVs, digs.jsonl); start from its last soil estimate")
     p.add_argument("--key-file", help="authenticate the CAN frames with this key (wlctl keygen; a file only its owner "
                                       "can read; drivers/README.md). Default: no authentication")
+    p.add_argument("--config", help="the controller's settings, a controller.toml ([loop], [bus], [identification]; "
+                                    "default: the packaged configs/controller.toml)")
     p.set_defaults(func=cmd_run, outputs={"run_dir": "dir"})
 
     p = sub.add_parser("replay", help="feed a recorded CAN log through the controller in virtual time")
