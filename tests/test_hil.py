@@ -10,8 +10,9 @@ CAN).  Run them where vcan0 exists, or in a User-Mode Linux guest that has it::
 One scenario, in real time, shared by the tests below (module fixture ``hil``; about a minute):
 
 1. the simulated loader starts and is on the bus (its JointAngles seen), then the controller
-   (``--run-dir``, the planning worker on, ``--config``: the packaged controller.toml with a longer
-   ``plan_wait_s``, PLAN_WAIT_S) starts: it arms the machine (Mode Rearm, then Auto) and digs.  Meanwhile this process injects replayed JointAngles frames (a repeated alive counter; one
+   (``--run-dir``, the planning worker on, ``--config``: the packaged controller.toml with its own
+   ``plan_wait_s``, PLAN_WAIT_S) starts: it arms the machine (Mode Rearm, then Auto) and digs.
+   Meanwhile this process injects replayed JointAngles frames (a repeated alive counter; one
    per 1.2 s, too few for a second sender) and JointAngles frames 7 bytes long, which the controller
    must drop and count, and sends the controller SIGUSR1 (the operator's re-arm), which it must
    refuse outside FAULT;
@@ -123,14 +124,15 @@ JOINTS_MISSING = 2
 RAMP_S = 1.0  # s, commands at zero after a fault within this (the ramp takes ≤ 0.4 s at 3 m/s², 10 ms cycles)
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 COMMAND_TIMEOUT_S = 0.25  # the machine's command timeout in the guest (module docstring)
-#: s the controllers wait in IDLE for the worker's result of the previous dig (``[loop] plan_wait_s``, 60 s by
-#: default): the guest has one CPU, and a loop at SCHED_FIFO that overruns leaves the worker (nice 10) only the
-#: kernel's RT throttling share (5 %), so a job of seconds can take minutes.  The second dig must be dug on the
-#: first's plan and both identified, however long that takes; how long it took is in each dig's line (identify_s,
-#: plan_s) and the scenario's timeline.
-PLAN_WAIT_S = 400.0
+#: s the first controller waits in IDLE for the worker's result of the previous dig (``[loop] plan_wait_s``, 60 s
+#: by default): the guest has one CPU and no RT throttling (tools/vcan_run.py), so while the SCHED_FIFO loop and
+#: machine overrun the worker (nice 10) gets no CPU, and a job of seconds can take minutes.  The second dig must be
+#: dug on the first's plan and both identified, however long that takes; how long it took is in each dig's line
+#: (identify_s, plan_s) and in the scenario's report line (``worker_s``).  The second controller (phases 4-5: the
+#: bus, not the planner) waits for no plan: after each operator re-arm it must drive again at once.
+PLAN_WAIT_S = {"ctl1": 400.0, "ctl2": 0.0}
 #: s, the hang guard of the digging phase: two digs of ~25 s, each followed by the worker's job (its start-up in the
-#: guest included), up to PLAN_WAIT_S for the first.
+#: guest included), up to PLAN_WAIT_S["ctl1"] for the first.
 DIGGING_S = 600.0
 
 
@@ -449,10 +451,11 @@ class Scenario:
         """``command`` with the scenario's key file, if it has one."""
         return command if self.key_file is None else [*command, "--key-file", str(self.key_file)]
 
-    def controller(self) -> list[str]:
-        """``wlctl run`` on the scenario's run directory, with the packaged controller.toml but PLAN_WAIT_S."""
-        config = self.tmp / "controller.toml"
-        config.write_text((config_dir() / "controller.toml").read_text() + f"\n[loop]\nplan_wait_s = {PLAN_WAIT_S}\n")
+    def controller(self, name: str) -> list[str]:
+        """``wlctl run`` on the scenario's run directory, with the packaged controller.toml but ``name``'s
+        PLAN_WAIT_S."""
+        config = self.tmp / f"{name}.toml"
+        config.write_text((config_dir() / "controller.toml").read_text() + f"\n[loop]\nplan_wait_s = {PLAN_WAIT_S[name]}\n")
         return self.keyed(_wlctl("run", "--run-dir", str(self.run_dir), "--duration", "1800", "--config", str(config)))
 
     def need(self, phase: str) -> None:
@@ -485,7 +488,7 @@ class Scenario:
         if up is None:
             raise RuntimeError("the simulator sent no JointAngles within 60 s")
         self.t["sim1_up"] = time.monotonic()
-        self.ctl1 = self.start("ctl1", self.controller(), "controller")
+        self.ctl1 = self.start("ctl1", self.controller("ctl1"), "controller")
         self.t["ctl1_started"] = time.monotonic()
         auto = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Auto"], self.t["ctl1_started"], 60)
         if auto is None:
@@ -542,7 +545,7 @@ class Scenario:
         # ctl1's clean stop ended in Mode Off: the machine is latched, and the operator confirms at the machine that
         # the new controller may re-arm it (again every 20 s while it starts: the confirmation lasts 30 s)
         self.sim2.popen.send_signal(signal.SIGUSR1)
-        self.ctl2 = self.start("ctl2", self.controller(), "controller")
+        self.ctl2 = self.start("ctl2", self.controller("ctl2"), "controller")
         self.t["ctl2_started"] = time.monotonic()
         moving = None
         for _ in range(3):
