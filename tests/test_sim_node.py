@@ -167,6 +167,19 @@ def test_the_operators_confirmation_expires(harness):
     assert h.node.fault is None and h.node.counters["rearm"] == 2
 
 
+def test_a_confirmation_given_while_the_machine_runs_is_void(harness):
+    """The operator confirms while the machine is armed (a controller that re-armed it sooner than the operator saw):
+    the confirmation is void (counted), so the next stop is not left open to any node's Rearm for its window."""
+    h = harness
+    h.arm()
+    h.node.confirm_rearm()
+    applied, _ = h.cycle(boom=0.2)  # taken in this cycle, the machine armed
+    assert applied == RateCommand(0.0, 0.2, 0.0) and h.node.counters["confirmations_void"] == 1
+    h.cycle(mode="Off")
+    h.arm(1)  # a Rearm within the window of that confirmation: refused
+    assert h.node.fault == "mode_off" and h.node.counters["rearm_unconfirmed"] == 1 and h.node.counters["rearm"] == 1
+
+
 # --------------------------------------------------------------------------- stale or invalid command
 
 
@@ -302,10 +315,11 @@ class _Queued:
 def test_receive_timestamps_become_arrival_times_on_the_node_clock(monkeypatch):
     """A wall-clock stamp (SocketCAN, udp_multicast) is moved by the node clock's offset to the wall clock; a
     preserved stamp (the virtual bus of a virtual-time run) is the node's time already; neither lies after the read."""
+    from wlctl import timing
     from wlctl.sim import node as node_module
 
     wall = 1.7e9
-    monkeypatch.setattr(node_module.time, "time", lambda: wall)
+    monkeypatch.setattr(timing.time, "time", lambda: wall)
     clock = VirtualClock(100.0)
     rx = node_module._ArrivalTimeBus(_Queued([wall - 0.03, wall + 5.0]), clock)
     assert [rx.recv(0).timestamp for _ in range(2)] == [pytest.approx(99.97, abs=1e-6), 100.0]

@@ -4,7 +4,8 @@ whole periods of the bus's clock (a time base)."""
 import numpy as np
 import pytest
 
-from wlctl.timing import CycleSchedule, VirtualClock
+from wlctl import timing
+from wlctl.timing import CycleSchedule, VirtualClock, wall_offset
 
 PERIOD = 0.01
 
@@ -87,3 +88,18 @@ def test_a_time_base_stepped_back_does_not_stall_the_schedule_and_one_stepped_on
     base[0] += 1.0
     starts += run(schedule, clock, [0.001] * 3)
     assert max(np.diff(starts)) == pytest.approx(PERIOD) and schedule.missed == 100
+
+
+def test_the_wall_clock_offset_is_not_aged_by_a_preemption_between_its_readings(monkeypatch):
+    """The process is preempted for 5 ms right after it reads the wall clock: a plain pair of readings would put the
+    offset 5 ms off (wall 1000.000 s against the clock's 10.005 s, where the truth is 990 s); the bracketed readings
+    see the 5 ms bracket and keep the next one, 1 µs wide, at its midpoint."""
+    class Clock:
+        reads = iter([10.0, 10.005, 10.006, 10.006001])  # s: before, after the preemption; a tight pair
+
+        def now(self):
+            return next(self.reads)
+
+    walls = iter([1000.0, 1000.0060005])  # s: the wall clock at the clock's 10.0 and 10.0060005 s (offset 990 s)
+    monkeypatch.setattr(timing.time, "time", lambda: next(walls))
+    assert wall_offset(Clock()) == pytest.approx(990.0, abs=1e-7)

@@ -70,13 +70,37 @@ class TimingStats:
     compute_max: float
 
 
+#: Readings of the wall clock bracketed by ``clock`` that :func:`bus_time_base` takes at most, and the bracket (s)
+#: that ends them early: a reading is as good as its bracket is narrow.
+OFFSET_READINGS = 3
+OFFSET_BRACKET_S = 50e-6
+
+
 def bus_time_base(clock, bus=None) -> float:
     """s from ``clock``'s times to the timestamps of the frames received on ``bus``: a real bus (SocketCAN,
-    udp_multicast) stamps them with the wall clock; a python-can ``virtual`` bus with ``preserve_timestamps`` keeps the
-    sender's stamp, in wlctl the time of the clock it shares with the receiver (0, as in a virtual-time run)."""
+    udp_multicast) stamps them with the wall clock (:func:`wall_offset`); a python-can ``virtual`` bus with
+    ``preserve_timestamps`` keeps the sender's stamp, in wlctl the time of the clock it shares with the receiver (0,
+    as in a virtual-time run)."""
     if getattr(clock, "virtual", False) or getattr(bus, "preserve_timestamps", False):
         return 0.0
-    return time.time() - clock.now()
+    return wall_offset(clock)
+
+
+def wall_offset(clock) -> float:
+    """s from ``clock``'s times to the wall clock's (``time.time``).  The wall clock is read between two readings of
+    ``clock`` and set against their midpoint, up to ``OFFSET_READINGS`` times until the bracket is narrower than
+    ``OFFSET_BRACKET_S``, the narrowest kept: a process preempted between a plain pair of readings (milliseconds in a
+    loaded guest) would be off by the preemption."""
+    best_bracket, offset = math.inf, 0.0
+    for _ in range(OFFSET_READINGS):
+        before = clock.now()
+        wall = time.time()
+        after = clock.now()
+        if after - before < best_bracket:
+            best_bracket, offset = after - before, wall - 0.5 * (before + after)
+        if best_bracket < OFFSET_BRACKET_S:
+            break
+    return offset
 
 
 class CycleSchedule:

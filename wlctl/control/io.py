@@ -119,11 +119,19 @@ class MachineIO:
         self._bus_rx: _BusRx | None = None
         self._rx: _SampledRx | None = None
         self._rx_of = None
+        self._offset: float | None = None  # s, log_offset (sync_time_base)
+
+    def sync_time_base(self) -> float:
+        """Read the offset from the loop's clock to the frames' time base (:func:`~wlctl.timing.bus_time_base`) and keep
+        it as :attr:`log_offset`; the loop reads it once a cycle, when it sends, so a slewing wall clock is followed
+        and the cycle's frames, freshness values and the schedule's decision on its end all use the one reading."""
+        self._offset = bus_time_base(self.clock, self.bus) if self.clock is not None else 0.0
+        return self._offset
 
     @property
     def log_offset(self) -> float:
-        """s from the loop's clock to the frames' time base (re-read each time: a slewing wall clock is followed)."""
-        return bus_time_base(self.clock, self.bus) if self.clock is not None else 0.0
+        """s from the loop's clock to the frames' time base: the last :meth:`sync_time_base` (read now if none yet)."""
+        return self._offset if self._offset is not None else self.sync_time_base()
 
     # ---- read
 

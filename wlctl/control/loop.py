@@ -41,7 +41,7 @@ from ..machine.filters import load_settings as load_filter_settings
 from ..machine.model import load_loader
 from ..motion.streamer import load_limits
 from ..planning import settings as planner_settings_mod
-from ..timing import CycleSchedule, MonotonicClock, VirtualClock, bus_time_base
+from ..timing import CycleSchedule, MonotonicClock, VirtualClock
 from .dig import ZERO3, DigController, FinishedDig, own_conditions
 from .io import MachineIO
 from .plans import TipPlan, template_plan
@@ -204,6 +204,7 @@ class ControlLoop:
             self.clock = clock
             self.schedule = self._schedule(clock)
         self.io.clock = clock
+        self.io.sync_time_base()
         self._stop_requested = False
         self.stop_reason = None
         try:
@@ -225,6 +226,7 @@ class ControlLoop:
         (``MachineIO.flush_stale``; a slow flush moves the start on, and the second flush takes the frames of that)."""
         period = self.settings.period
         for _ in range(2):
+            self.io.sync_time_base()
             self.schedule.start(clock.now() + period)  # the slot of the next deadline
             self.io.flush_stale(self.schedule.due - period)
         clock.sleep_until(self.schedule.deadline)
@@ -258,7 +260,7 @@ class ControlLoop:
 
     def _schedule(self, clock) -> CycleSchedule:
         """The cycle schedule on ``clock``: sampling at the deadline, its slots on whole periods of the bus's clock."""
-        base = (lambda: bus_time_base(clock, self.io.bus)) if self.sample_at_deadline else None
+        base = (lambda: self.io.log_offset) if self.sample_at_deadline else None  # read at each send (_write)
         return CycleSchedule(self.settings.period, clock, time_base=base)
 
     def _sampling_instant(self) -> float | None:
@@ -296,6 +298,7 @@ class ControlLoop:
         self._write()
 
     def _write(self) -> None:
+        self.io.sync_time_base()  # the one reading of the cycle: its frames' stamps and the schedule's end
         now = self._sent_at = self.clock.now()  # the frames are stamped when they are sent
         if self._rearm_left > 0:
             self._rearm_left -= 1
@@ -434,6 +437,7 @@ class ControlLoop:
             self.schedule.begin()
             self.io.discard(self._sampling_instant())
             self.command = self.ramp(ZERO3)
+            self.io.sync_time_base()
             sent = self.clock.now()
             self.io.write_command(self.command, mode, sent)
             self.schedule.end(sent)

@@ -61,7 +61,6 @@ import logging
 import math
 import sys
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -75,7 +74,7 @@ from .. import config
 from ..config import ConfigError
 from ..machine.model import load_loader
 from ..realtime import realtime_process
-from ..timing import MonotonicClock, VirtualClock
+from ..timing import MonotonicClock, VirtualClock, wall_offset
 from .actuators import ZERO, RateCommand
 from .plant import SimSettings, SimulatedLoader, load_settings
 
@@ -102,7 +101,8 @@ class _ArrivalTimeBus:
     the kernel's receive time), except a ``virtual`` bus with ``preserve_timestamps``, whose frames keep the
     sender's stamp: in wlctl the time of the clock the sender shares with the node (the VirtualClock of a
     virtual-time run, ``time.monotonic`` of threads in one process), taken as the arrival time as it is.  A
-    wall-clock stamp is moved by the offset between the node's clock and the wall clock at the read.  A stamp
+    wall-clock stamp is moved by the offset between the node's clock and the wall clock at the read
+    (:func:`~wlctl.timing.wall_offset`: a preemption between two plain clock readings would age it).  A stamp
     after the read (the wall clock stepped back) is taken as the read's time: a clock step never makes a command
     look younger than that.
     """
@@ -119,9 +119,8 @@ class _ArrivalTimeBus:
     def recv(self, timeout=None):
         msg = self._bus.recv(timeout)
         if msg is not None:
-            now = self._clock.now()
-            stamp = msg.timestamp + (now - time.time()) if self._wall else msg.timestamp
-            msg.timestamp = min(stamp, now)
+            stamp = msg.timestamp - wall_offset(self._clock) if self._wall else msg.timestamp
+            msg.timestamp = min(stamp, self._clock.now())
         return msg
 
 
@@ -185,7 +184,7 @@ class LoaderNode:
         self.settings = settings if settings is not None else NodeSettings()
         self._rx = _ArrivalTimeBus(bus, self.clock)
         self.auth = auth
-        self._wall = 0.0 if getattr(self.clock, "virtual", False) else time.time() - self.clock.now()
+        self._wall = 0.0 if getattr(self.clock, "virtual", False) else wall_offset(self.clock)
         if auth is not None:
             auth.verifier.on_dropped = self.decoder.unverified
             self._rx = AuthenticatedRx(self._rx, auth.verifier, lambda: self.clock.now() + self._wall)
@@ -198,7 +197,7 @@ class LoaderNode:
         self.last_valid_time: float | None = None
         self.stops = dict.fromkeys(STOP_REASONS, 0)
         self.counters = {"cycles": 0, "tx_frames": 0, "tx_failed": 0, "rx_valid": 0, "stale_commands": 0,
-                         "superseded_commands": 0, "rearm": 0, "rearm_unconfirmed": 0, "operator_confirmations": 0,
+                         "superseded_commands": 0, "rearm": 0, "rearm_unconfirmed": 0, "operator_confirmations": 0, "confirmations_void": 0,
                          "auto_refused": 0, "overruns": 0, "reanchored": 0}
         self.stop_times: list[tuple[float, str]] = []  # (time s, reason) of every stop
         self.late_log: deque[dict] = deque(maxlen=20)  # real time: the last late cycles (when, how late, last tick)
@@ -229,7 +228,10 @@ class LoaderNode:
         if self._confirm_requested.is_set():
             self._confirm_requested.clear()
             self.counters["operator_confirmations"] += 1
-            self._confirmed_until = now + self.settings.rearm_confirm_window
+            if self.fault is not None:  # it confirms a re-arm of the stopped machine; given while it runs: void
+                self._confirmed_until = now + self.settings.rearm_confirm_window
+            else:
+                self.counters["confirmations_void"] += 1
         frames = drain(self._rx, self.decoder)
         counters = self.decoder.counters
         rejected = [r for r in INVALID_REASONS if counters[r] > self._seen[r]]
