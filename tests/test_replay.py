@@ -237,6 +237,41 @@ def test_a_bus_recording_is_cut_at_each_cycles_deadline_by_the_frames_times(tmp_
     assert (tmp_path / "bus-cmds.log").read_bytes() == (tmp_path / "own-cmds.log").read_bytes()
 
 
+def test_in_the_controllers_own_log_a_frame_logged_after_a_command_was_read_by_a_later_cycle(tmp_path):
+    """The kernel stamps a frame on receipt but may queue it to the socket later (a loaded system: the network
+    softirq waits behind the real-time tasks).  The sample run, the machine's frames 1 ms after each deadline; in a
+    few cycles the next cycle's frames come 1 ms *before* their deadline yet reached the socket after that cycle's
+    command, so its own log holds them after it.  That cycle read them one cycle late, as if they had been stamped
+    just after the deadline: the replay of this log equals the replay of that one (independent of the stamp rule),
+    and differs from reading them by their stamps (the commands change)."""
+    LATE = {600, 601, 900}  # cycles whose machine frames reached the socket only after the next cycle's command
+    cycles = _cycles_in_real_time(SAND_LOG.read_text().splitlines(), 0.001, 0.003, late={}, skipped=set())
+
+    def write(path, shift, flags=True):
+        rows = []
+        for k, (machine, controller) in enumerate(cycles):
+            if k in LATE:
+                continue  # written after the command of cycle k (below)
+            rows += controller + machine
+            if k + 1 in LATE:  # cycle k+1: its controller frames, then the machine frames of k+1 it did not read
+                late_machine, late_controller = cycles[k + 1]
+                rows += late_controller + [(t + shift, i, f, d) for t, i, f, d in late_machine]
+        _write_log(path, rows if flags else sorted(rows, key=lambda row: row[0]), flags=flags)
+
+    assert 601 in LATE and 602 not in LATE
+    late, after = tmp_path / "late.log", tmp_path / "after.log"
+    write(late, -0.002)  # 1 ms before their deadline (they were 1 ms after it)
+    write(after, -0.001 + 1e-6)  # 1 us after their deadline: the stamp rule alone puts them in the next cycle
+    soil, env = config.load_soil("sand")
+    from_late = replay(late, soil, env, worker=None, commands_path=tmp_path / "late-cmds.log")
+    from_after = replay(after, soil, env, worker=None, commands_path=tmp_path / "after-cmds.log")
+    assert from_late["log"]["cycles"] == from_after["log"]["cycles"] and from_late["digs_found"] == 1
+    assert (tmp_path / "late-cmds.log").read_bytes() == (tmp_path / "after-cmds.log").read_bytes()
+    write(tmp_path / "stamps.log", -0.002, flags=False)  # as a bus recording lists them: the stamps decide
+    replay(tmp_path / "stamps.log", soil, env, worker=None, commands_path=tmp_path / "stamps-cmds.log")
+    assert (tmp_path / "stamps-cmds.log").read_bytes() != (tmp_path / "late-cmds.log").read_bytes()
+
+
 def test_with_keys_a_frame_is_read_at_its_authenticators_time_and_never_if_its_cycle_cannot_verify():
     """The sample run (keys): each machine frame's sampling time is its cycle's MachineAuth's (the verifier releases it
     then); with one frame of a cycle gone, that authenticator's MAC covers a frame no one has: the cycle's other

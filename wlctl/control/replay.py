@@ -13,8 +13,9 @@ controller's identifiers in a controller's own log (the live controller received
   or ``candump -L`` on the bus of a live run: no direction flags, the frames as they arrived) is cut at the recorded
   cycles' deadlines by the frames' timestamps: the live controller read the frames stamped up to its cycle's
   deadline (with keys: whose authenticator was), and the deadlines follow from the commands' times
-  (docs/control.md "Input sampling"), so each group is exactly what the live controller read in that cycle.  The
-  controller's frames are told by their CAN identifiers, not by the log's R/T flag (:func:`_recorded_cycles`);
+  (docs/control.md "Input sampling"), so each group is exactly what the live controller read in that cycle; its
+  own log also shows a frame it read a cycle late (logged after that cycle's command, stamped before its deadline).
+  The controller's frames are told by their CAN identifiers, not by the log's R/T flag (:func:`_recorded_cycles`);
 * any other log (a machine recorded by candump) is cut on a grid of the loop period from its first
   input frame: each group is the input frames with a timestamp in [t_k, t_k + period) (to 1 ns).
 
@@ -124,6 +125,11 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     a valid checksum, due at the deadline :class:`~wlctl.timing.CycleSchedule` gave it, each reading the input frames
     sampled after the previous cycle's deadline and up to its own (:func:`sampling_times`).
 
+    In a controller's own log (direction flags) the received frames are logged in the order the process read them,
+    between its commands: a frame logged after a cycle's command was read by a later cycle, whatever its stamp (the
+    kernel stamps a frame on receipt, and a loaded system may queue it to the socket after the cycle read: the first
+    cycle due at or after its sampling time whose command follows it reads it).
+
     The deadlines follow from the commands' times, in slots of one period on the frames' clock: a process's first
     cycle (the log's first; after a gap of more than ``RESTART_GAP_S`` a command with Mode = Rearm) is due at the last
     deadline before its command; a later one at the next deadline after the previous cycle's, or, if the previous
@@ -138,7 +144,9 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     cycles: list[Cycle] = []
     slot = 0
     fed = []
+    read_in: dict[int, int] = {}  # id(frame): the cycle whose command follows it in the log (its read, in an own log)
     for m in frames:
+        read_in[id(m)] = len(cycles)
         foreign = flagged and m.is_rx and m.arbitration_id in (command, status)
         if m.arbitration_id in inputs or foreign:
             fed.append(m)
@@ -159,12 +167,15 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
         return []
     deadlines = [cycle.due for cycle in cycles]
     late = Cycle()
-    times = sampling_times(frames)
+    released = releases(frames)
     for m in fed:
-        at = times.get(id(m))
-        if at is None:
+        by = released.get(id(m))
+        if by is None:
             continue
+        at = by.timestamp
         k = bisect.bisect_left(deadlines, at - SAME_TIME_S)  # the first cycle due at or after the frame's time
+        if flagged:  # the controller's own log: a frame logged after a cycle's command was read by a later cycle
+            k = max(k, read_in[id(by)])
         if k < len(cycles) and cycles[k].first and at <= deadlines[k] - period:
             continue
         (cycles[k] if k < len(cycles) else late).frames.append(m)
@@ -173,16 +184,22 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
 
 def sampling_times(frames: list[can.Message]) -> dict[int, float]:
     """{id(frame): s} the time at which the live controller could read each frame (docs/control.md "Input
-    sampling"): its timestamp; in a run with keys (the log holds MachineAuth frames) a frame of a covered message
-    at the first MachineAuth after it that covers its message, which let the verifier release it.  Of the frames of
-    one message waiting for one authenticator the newest is released (the verifier tries the newest first; the
-    replay has no key to try them), the others, and frames no authenticator followed, get no time (never read); so do
-    the frames of an authenticator that covers a message none of whose frames waited (its MAC cannot verify: the
-    verifier drops the others, ``unverified``; e.g. a frame of the cycle flushed as stale at the process's start)."""
+    sampling"): the timestamp of the frame that released it (:func:`releases`)."""
+    return {key: released_by.timestamp for key, released_by in releases(frames).items()}
+
+
+def releases(frames: list[can.Message]) -> dict[int, can.Message]:
+    """{id(frame): the frame that let the live controller read it}: itself; in a run with keys (the log holds
+    MachineAuth frames) for a frame of a covered message the first MachineAuth after it that covers its message, which
+    let the verifier release it.  Of the frames of one message waiting for one authenticator the newest is released
+    (the verifier tries the newest first; the replay has no key to try them), the others, and frames no authenticator
+    followed, are left out (never read); so are the frames of an authenticator that covers a message none of whose
+    frames waited (its MAC cannot verify: the verifier drops the others, ``unverified``; e.g. a frame of the cycle
+    flushed as stale at the process's start)."""
     auth_id = frame_id(SENDERS["machine"][0])
     covered = [frame_id(name) for name in SENDERS["machine"][1]]  # bit order of the Covered signal
     keyed = any(m.arbitration_id == auth_id for m in frames)
-    times: dict[int, float] = {}
+    released: dict[int, can.Message] = {}
     waiting: dict[int, can.Message] = {}
     for m in frames:
         if keyed and m.arbitration_id in covered:
@@ -191,10 +208,10 @@ def sampling_times(frames: list[can.Message]) -> dict[int, float]:
             idents = [ident for bit, ident in enumerate(covered) if m.data[0] >> bit & 1]
             held = [waiting.pop(ident) for ident in idents if ident in waiting]
             if len(held) == len(idents):  # its MAC covers a frame of each: with one missing none verifies
-                times.update((id(frame), m.timestamp) for frame in held)
+                released.update((id(frame), m) for frame in held)
         else:
-            times[id(m)] = m.timestamp
-    return times
+            released[id(m)] = m
+    return released
 
 
 def recorded_events(cycles: list[Cycle]) -> tuple[dict[int, State], set[int]]:
