@@ -511,8 +511,11 @@ class Scenario:
                 time.sleep(RAMP_S)  # re-arm needs the commands at zero
                 self.recoveries.append({"t": round(fault.t - self.t["ctl1_started"], 2), "digs": len(self.digs),
                                         "fault_code": int(fault.values["FaultCode"])})
+                rearmed = time.monotonic()
                 self.operator_rearm(self.sim1, self.ctl1)
-                since = time.monotonic() + 0.5
+                # a new FAULT is one after the controller left this one (a lagging listener still shows this one)
+                left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
+                since = left.t if left is not None else time.monotonic()
                 deadline += 40.0
             time.sleep(0.25)
         if len(self.digs) < DIGS:
@@ -681,6 +684,7 @@ def hil(tmp_path_factory, request):
                                for name, a in scenario.attacks.items()}
         if "sim1_killed" in scenario.t:
             spent["command_gaps_over_timeout"] = command_gaps_over_timeout(scenario)
+            spent["command_gaps_over_timeout_received"] = command_gaps_over_timeout(scenario, received=True)
         spent["replay_theta_rel_diff"] = scenario.replays
         spent["worker_s"] = [[d.get("identify_s"), d.get("plan_s")] for d in scenario.digs]  # per dig (wall)
         reporter = request.config.pluginmanager.get_plugin("terminalreporter")
@@ -729,27 +733,32 @@ def test_controller_arms_the_machine_first(hil):
     assert hil.sim1.doc["counters"]["rearm"] >= 1, hil.sim1.doc["counters"]
 
 
-def command_gaps_over_timeout(hil) -> list[float]:
+def command_gaps_over_timeout(hil, received: bool = False) -> list[float]:
     """The gaps (s) between the controller's ControlCommand frames while it drove the first machine that reached
-    the machine's command timeout (COMMAND_TIMEOUT_S), by the kernel's receive timestamps.  With keys a command is
-    valid for the machine once its authenticator arrived (the next ControllerAuth after it, sent in the same cycle):
-    a gap runs from a command to the authenticator of the next one, which in a guest that preempts the controller
-    between its two frames can be the longer by up to a period of the machine's."""
+    the machine's command timeout (COMMAND_TIMEOUT_S), by the kernel's receive timestamps, or with ``received`` by
+    when the listening node received them.  The two differ in the guest: the kernel stamps a frame on receipt but
+    hands it to the sockets in the network softirq, which waits behind the real-time machine and controller, and the
+    machine's socket and the listener's get it in the same pass (the listener's own lag can only add gaps).  With
+    keys a command is valid for the machine once its authenticator arrived (the next ControllerAuth after it, sent in
+    the same cycle): a gap runs from a command to the authenticator of the next one, which in a guest that preempts
+    the controller between its two frames can be the longer by up to a period of the machine's."""
     t0, t1 = hil.t["ctl1_started"], hil.t["sim1_killed"]
-    stamps = [f.stamp for f in hil.listener.since(t0, "ControlCommand", t1)]
+    when = (lambda f: f.t) if received else (lambda f: f.stamp)
+    times = [when(f) for f in hil.listener.since(t0, "ControlCommand", t1)]
     if hil.key_file is None:
-        valid = stamps
+        valid = times
     else:
-        auths = [f.stamp for f in hil.listener.since(t0, "ControllerAuth")]
-        valid = [auths[i] for i in (bisect.bisect_left(auths, stamp) for stamp in stamps) if i < len(auths)]
-    return [round(b - a, 3) for a, b in zip(stamps, valid[1:]) if b - a >= COMMAND_TIMEOUT_S]
+        auths = [when(f) for f in hil.listener.since(t0, "ControllerAuth")]
+        valid = [auths[i] for i in (bisect.bisect_left(auths, t) for t in times) if i < len(auths)]
+    return [round(b - a, 3) for a, b in zip(times, valid[1:]) if b - a >= COMMAND_TIMEOUT_S]
 
 
 def test_controller_keeps_the_machine_armed(hil):
     """The machine stopped only on its command timeout or on the controller's Mode Off after a FAULT (each one an
-    operator re-arm), and each timeout is a real gap of at least COMMAND_TIMEOUT_S in the controller's commands on
-    the bus (with keys, to the next command's authenticator: :func:`command_gaps_over_timeout`): the machine's
-    safety stop is right whatever the load.
+    operator re-arm), and each timeout is a real gap of at least COMMAND_TIMEOUT_S in the controller's commands as
+    the nodes on the bus got them: by the kernel's stamps or, where the kernel handed them to the sockets late, by a
+    listening node's receipt (with keys, to the next command's authenticator: :func:`command_gaps_over_timeout`):
+    the machine's safety stop is right whatever the load.
 
     Whether the controller keeps every gap below the timeout is real-time behaviour of the guest on its host, not
     something a test can require of a shared machine: the gaps are in the log's HIL scenario line
@@ -758,7 +767,7 @@ def test_controller_keeps_the_machine_armed(hil):
     assert hil.sim1.doc is not None, hil.sim1.tail()
     stops = dict(hil.sim1.doc["stops"])
     assert set(stops) <= {"timeout", "mode_off"} and stops.get("mode_off", 0) <= len(hil.recoveries), stops
-    gaps = command_gaps_over_timeout(hil)
+    gaps = max(command_gaps_over_timeout(hil), command_gaps_over_timeout(hil, received=True), key=len)
     assert stops.get("timeout", 0) <= len(gaps), (
         f"the machine stopped on its timeout {stops['timeout']} times, the bus shows {len(gaps)} command gaps "
         f"that long ({gaps}); machine: stop times {hil.sim1.doc['stop_times']}, verifier {hil.sim1.doc['auth']}, "
