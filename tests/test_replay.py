@@ -248,17 +248,12 @@ def test_in_the_controllers_own_log_a_frame_logged_after_a_command_was_read_by_a
     cycles = _cycles_in_real_time(SAND_LOG.read_text().splitlines(), 0.001, 0.003, late={}, skipped=set())
 
     def write(path, shift, flags=True):
-        rows = []
-        for k, (machine, controller) in enumerate(cycles):
-            if k in LATE:
-                continue  # written after the command of cycle k (below)
-            rows += controller + machine
-            if k + 1 in LATE:  # cycle k+1: its controller frames, then the machine frames of k+1 it did not read
-                late_machine, late_controller = cycles[k + 1]
-                rows += late_controller + [(t + shift, i, f, d) for t, i, f, d in late_machine]
+        """Each cycle's controller frames, then the machine frames read by the next cycle; in LATE those stamped
+        ``shift`` from where they were."""
+        rows = [row for k, (machine, controller) in enumerate(cycles)
+                for row in controller + ([(t + shift, i, f, d) for t, i, f, d in machine] if k in LATE else machine)]
         _write_log(path, rows if flags else sorted(rows, key=lambda row: row[0]), flags=flags)
 
-    assert 601 in LATE and 602 not in LATE
     late, after = tmp_path / "late.log", tmp_path / "after.log"
     write(late, -0.002)  # 1 ms before their deadline (they were 1 ms after it)
     write(after, -0.001 + 1e-6)  # 1 us after their deadline: the stamp rule alone puts them in the next cycle

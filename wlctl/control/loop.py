@@ -173,7 +173,8 @@ class ControlLoop:
                 "last_fault": self.last_fault.name,
                 "second_sender": self.io.second_sender, "digs": self.dig_count, "plan": self.dig.plan.source, "counters": self.counters,
                 "decoder": self.decoder.counters,
-                "auth": dict(self.io.auth.verifier.counters) if self.io.auth is not None else None, "worker": self.worker.counters if self.worker is not None else None,
+                "auth": dict(self.io.auth.verifier.counters) if self.io.auth is not None else None,
+                "worker": self.worker.counters if self.worker is not None else None,
                 "bus": bus.status() if hasattr(bus, "status") else None,
                 "loop": {"cycles": st.cycles, "overruns": st.overruns, "missed": st.missed, "period_p50_s": st.period_p50,
                          "period_p99_s": st.period_p99, "compute_p99_s": st.compute_p99, "compute_max_s": st.compute_max,
@@ -204,7 +205,6 @@ class ControlLoop:
             self.clock = clock
             self.schedule = self._schedule(clock)
         self.io.clock = clock
-        self.io.sync_time_base()
         self._stop_requested = False
         self.stop_reason = None
         try:

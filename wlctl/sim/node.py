@@ -197,8 +197,8 @@ class LoaderNode:
         self.last_valid_time: float | None = None
         self.stops = dict.fromkeys(STOP_REASONS, 0)
         self.counters = {"cycles": 0, "tx_frames": 0, "tx_failed": 0, "rx_valid": 0, "stale_commands": 0,
-                         "superseded_commands": 0, "rearm": 0, "rearm_unconfirmed": 0, "operator_confirmations": 0, "confirmations_void": 0,
-                         "auto_refused": 0, "overruns": 0, "reanchored": 0}
+                         "superseded_commands": 0, "rearm": 0, "rearm_unconfirmed": 0, "operator_confirmations": 0,
+                         "confirmations_void": 0, "auto_refused": 0, "overruns": 0, "reanchored": 0}
         self.stop_times: list[tuple[float, str]] = []  # (time s, reason) of every stop
         self.late_log: deque[dict] = deque(maxlen=20)  # real time: the last late cycles (when, how late, last tick)
         self.tick_max_s = 0.0  # real time: the longest tick (its compute)
@@ -359,7 +359,8 @@ class LoaderNode:
 
     def status(self) -> dict:
         """Counters, stops (with their times on the node's clock, s: ``time.monotonic`` in real time), foreign frames
-        filtered, the verifier's counters (``auth``, :data:`~wlctl.canbus.secoc.COUNTERS`; None without a key) and metering for logs and evaluation (JSON-ready)."""
+        filtered, the verifier's counters (``auth``, :data:`~wlctl.canbus.secoc.COUNTERS`; None without a key) and
+        metering for logs and evaluation (JSON-ready)."""
         p = self.plant
         return {
             "time_s": self.clock.now() - self._started, "fault": self.fault, "mode": self.mode, "counters": dict(self.counters),
