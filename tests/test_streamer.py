@@ -100,3 +100,38 @@ def test_commands_reproduce_the_setpoint_rates_through_the_kinematics(waypoints)
     rates = kinematics.tip_rates(model, joints[1], joints[2], *corrected)
     assert rates[0] == pytest.approx(sp.velocity[0] + LIMITS.position_gain[0] * 0.01)
     assert np.isfinite(pose).all()
+
+
+HEX_INPUTS = {  # (position, velocity, acceleration, target, target velocity, time left): exact doubles
+    "due in 0.2 s, fastest 0.1995 s": (
+        ["0x1.200e6bf839225p-1", "0x1.07c64e8c50789p-2", "0x1.fabe3b6fc5955p-3"],
+        ["0x1.7980714c29a0dp-2", "0x1.c859e4d4bc032p-3", "0x1.9e62af91493a5p-3"],
+        ["0x0.0p+0", "-0x1.24fb5f5299e49p+0", "-0x1.e15d447819d1ep+0"],
+        ["0x1.3f2eb9ece36ccp-1", "0x1.1c5a86aa638abp-2", "0x1.03233340ad251p-2"],
+        ["0x1.c0a3634cc0e47p-3", "0x1.38a7dac3cd59cp-7", "-0x1.5d8ba374e582fp-4"], "0x1.9999999999988p-3"),
+    "due in less than the slowest axis's 0.275 s": (
+        ["0x1.1b1a9620d8fd8p-1", "0x1.cbf8862071b98p-3", "0x1.c4f55135ed749p-3"],
+        ["0x1.aa6e31172659fp-2", "0x1.70f7554b268aap-2", "0x1.de240dd2ce820p-2"],
+        ["0x1.cd3d6bb933d7dp-1", "-0x1.999999999999cp-3", "-0x1.99b786ecfb3fep+0"],
+        ["0x1.507d048e8703cp-1", "0x1.32eaa3a726df5p-2", "0x1.29c05b0c6026cp-2"],
+        ["0x1.11b7e87607feep-2", "0x1.0b57a10c4a6b6p-3", "0x1.731f99abc4b81p-4"], "0x1.999999999999ap-3"),
+}
+
+
+@pytest.mark.parametrize("case", HEX_INPUTS)
+def test_a_cycle_ruckig_cannot_time_synchronise_heads_for_the_waypoint_unsynchronised(case):
+    """Inputs recorded in closed-loop digs (dirt, seeds 4 and 1): Ruckig 0.19 raises "error in step 2 in dof: 2 for t
+    sync" on them.  The streamer then moves every axis towards the waypoint as fast as its limits allow for that
+    cycle (counted), instead of failing the dig, and the next cycle is computed as before."""
+    position, velocity, acceleration, target, target_velocity = ([float.fromhex(v) for v in values]
+                                                                 for values in HEX_INPUTS[case][:5])
+    due = float.fromhex(HEX_INPUTS[case][5])  # s: the first waypoint is the one within the 0.2 s lookahead
+    s = TipStreamer(LIMITS, DT)
+    s.start([due, due + 0.1], [target, target], [target_velocity, [0.0] * 3], position, velocity)
+    s._inp.current_acceleration = acceleration  # mid-dig: start() begins at rest in acceleration
+    sp = s.step()
+    assert sp.ok and s.errors == 0 and s.retimed == 1
+    assert np.all(np.abs(sp.velocity) <= np.array(LIMITS.max_velocity))
+    assert np.all(np.abs(sp.acceleration) <= np.array(LIMITS.max_acceleration) + 1e-9)
+    assert np.array(sp.position) == pytest.approx(np.array(position) + DT * np.array(velocity), abs=1e-3)
+    assert s.step().ok and s.retimed == 1  # the next cycle is synchronised again

@@ -53,7 +53,8 @@ def test_a_dig_of_the_simulated_loader_is_weighed_to_its_truth():
         assert entry["density_weighed_kg_per_m3"] == pytest.approx(truth.soil["gamma"], rel=0.08)
         weighed = [e for e in events if e["event"] == "weighed"]
         assert weighed == [{"event": "weighed", "dig": 1, "payload_kg": entry["payload_weighed_kg"],
-                            "area_m2": rig.loop.dig.area, "density_kg_per_m3": entry["density_weighed_kg_per_m3"]}]
+                            "area_m2": rig.loop.dig.area, "density_kg_per_m3": entry["density_weighed_kg_per_m3"],
+                            "placed_payload_kg": entry["placed_payload_kg"], "fill_factor": entry["fill_factor"]}]
         assert rig.loop.dig.soil == entry["soil"]
     finally:
         rig.close()

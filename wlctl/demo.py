@@ -14,10 +14,12 @@ dig, back in IDLE, the demo waits (``PlanningWorker.settle``, at most ``wait_s``
 steps once to hand it over, whether the worker was still busy or not: the run is the same however long the
 worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
 Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
-before the dig against what it measured, and the payload (kg), excavation energy (J) and J/kg the
-simulator metered for the bucket's fill (the plant dig that started between APPROACH and CARRY with
-the most payload), the payload the controller weighed at the end of CARRY (``payload_weighed_kg``,
-:mod:`wlctl.control.weighing`), the worker's identify and plan times (s, wall) and the cost its plan was made with
+before the dig against what it measured, and the payload (kg), excavation energy (J), J/kg and spill
+(``spilled_kg``, over the bucket's lip while in the pile) the simulator metered for the bucket's fill (the plant
+digs that started between APPROACH and CARRY), the payload the controller weighed at the end of CARRY (``payload_weighed_kg``,
+:mod:`wlctl.control.weighing`), the payload feedback's figures (:mod:`wlctl.control.filling`: the target
+``payload_target_kg``, the plan's model payload ``plan_payload_kg``, the payload it swept on the map where it was
+placed ``placed_payload_kg``, their fill factor ``fill_factor``), the worker's identify and plan times (s, wall) and the cost its plan was made with
 (``plan_cost``: ``cost``, configs/planner.toml ``[cost] kind`` unless given, docs/planner.md "The two costs").
 With ``run_dir`` a :class:`~wlctl.control.recorder.Recorder` records the run (CAN frames, dig CSVs,
 digs.jsonl) and the last soil estimate found there is the starting estimate.
@@ -46,7 +48,7 @@ import numpy as np
 from .canbus.secoc import KEY_BYTES
 from .control.recorder import Recorder
 from .control.rundir import last_soil_estimate
-from .control.states import State
+from .control.states import State, load_loop_settings
 from .planning import settings as planner_settings
 from .rig import SoilSetup, VirtualRig, soil_setup
 from .soil.params import BOUNDS, UNITS
@@ -62,8 +64,8 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
-JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "nrmse_F_T", "nrmse_F_N", "payload_kg", "payload_weighed_kg", "energy_J",
-                 "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
+JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
+                 "payload_weighed_kg", "plan_payload_kg", "placed_payload_kg", "fill_factor", "spilled_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
 #: period in s (virtual time: exactly the period); cycle_compute_p99_s the wall time of loop.cycle(), s
@@ -75,7 +77,8 @@ KEY_PARAMS = {"k_phi": (10, ".4g"), "n": (6, ".3f"), "delta": (6, ".3f"), "C": (
 def metered(rig: VirtualRig, index: int) -> dict:
     """The simulator's metering of controller dig ``index`` (1-based), over the plant digs that started between the
     dig's APPROACH and CARRY (the approach may scrape the floor a previous dig left, which the plant meters as a
-    dig of its own): the payload in the bucket at the last one's end (kg), their excavation energy summed (J)."""
+    dig of its own): the payload in the bucket at the last one's end (kg), their excavation energy summed (J), and
+    the soil they spilled over the bucket's lip while in the pile (kg)."""
     log = rig.loop.dig.state_log
     approaches = [i for i, (_, s) in enumerate(log) if s == State.APPROACH]
     if len(approaches) < index:
@@ -85,10 +88,11 @@ def metered(rig: VirtualRig, index: int) -> dict:
     t1 = next((t for t, s in log[i0:] if s == State.CARRY), math.inf)
     digs = [d for d in rig.plant.digs if t0 <= d.t_start < t1]
     if not digs:
-        return {"payload_kg": 0.0, "energy_J": 0.0, "energy_per_kg": None}
+        return {"payload_kg": 0.0, "energy_J": 0.0, "energy_per_kg": None, "spilled_kg": 0.0}
     payload = float(digs[-1].payload_kg)
     energy = float(sum(d.excavation_energy_J for d in digs))
-    return {"payload_kg": payload, "energy_J": energy, "energy_per_kg": energy / payload if payload > 0 else None}
+    return {"payload_kg": payload, "energy_J": energy, "energy_per_kg": energy / payload if payload > 0 else None,
+            "spilled_kg": float(sum(d.spilled_kg for d in digs))}
 
 
 class _MeteredRecorder(Recorder):
@@ -157,7 +161,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             if not worker.wait_ready(60.0):  # the loop runs on (template plan, refusals counted); say why
                 log.warning("planning worker not ready after 60 s: %s", worker.last_error)
         rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder, planner_settings=planner,
-                         key=os.urandom(KEY_BYTES))
+                         settings=load_loop_settings(), key=os.urandom(KEY_BYTES))
     except BaseException:
         if worker is not None:
             worker.stop()
@@ -189,8 +193,9 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             row = {"index": k, "theta": theta.as_dict() if theta is not None else None,
                    "stderr": ident.get("stderr"), "flags": ident.get("flags"),
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
-                   **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, **metered(rig, k)},
-                   "payload_weighed_kg": entry.get("payload_weighed_kg"),
+                   **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, "spilled_kg": None, **metered(rig, k)},
+                   **{key: entry.get(key) for key in ("payload_target_kg", "payload_weighed_kg", "plan_payload_kg",
+                                                      "placed_payload_kg", "fill_factor")},
                    "identify_s": res.identify_s if res is not None else None,
                    "plan_s": res.plan_s if res is not None else None,
                    "path": _dug_path(rig.loop.results, entry.get("plan")),

@@ -31,8 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..motion.streamer import TipStreamer, joint_rate_command
+from ..planning.variables import PlanState
 from ..soil.identify import predict  # here, not in the cycle: its first import loads scipy (~100 ms)
 from ..soil.params import G
+from .filling import FillModel
 from .pilemap import PileMap
 from .plans import TipPlan
 from .states import DigSampler, Fault, LoopSettings, State
@@ -45,7 +47,8 @@ ZERO3 = (0.0, 0.0, 0.0)
 NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
         State.CARRY: State.DUMP, State.DUMP: State.IDLE}
 COUNTERS = ("plans_used", "plans_kept", "digs_without_new_plan", "record_too_short", "moves_timed_out",
-            "moves_off_target", "dig_off_track", "setpoint_failed", "pile_cuts", "prediction_failed")
+            "moves_off_target", "dig_off_track", "setpoint_failed", "setpoints_retimed", "pile_cuts",
+            "prediction_failed")
 
 
 def own_conditions(target: State, ready: bool) -> bool:
@@ -91,7 +94,10 @@ class DigController:
         self.weighing = Weighing(settings.weigh_cycles)
         self.records: list = []  # DigRecord of every finished dig
         self.dig_log: list[dict] = []  # per dig: soil used, plan, pile_x0, predicted-vs-measured nRMSE
-        self.pile_x0 = self.map.place(plan)
+        self.fill = FillModel(settings.fill_memory)  # payload feedback (wlctl.control.filling)
+        self.pile_x0 = self.pile_z0 = 0.0  # m, where the plan's linear pile is placed on the map (PileMap.place)
+        self.placed_payload = 0.0  # kg, what the plan sweeps on the map there
+        self._place()
         self.pile_log: list[float] = [self.pile_x0]  # pile_x0 of dig 1, 2, ...
         self._dig_soil = soil
         self._pending = None  # a worker result waiting for the next APPROACH
@@ -115,9 +121,9 @@ class DigController:
 
     @property
     def plan_start(self) -> tuple[float, float, float]:
-        """The start of the current plan on the pile map (pile frame: shifted by ``pile_x0``)."""
+        """The start of the current plan on the pile map (pile frame: shifted by ``pile_x0``, ``pile_z0``)."""
         x, z, phi = self.plan.start
-        return (x + self.pile_x0, z, phi)
+        return (x + self.pile_x0, z + self.pile_z0, phi)
 
     def offer(self, result) -> None:
         """A worker result (soil estimate, plan) to take at the next APPROACH."""
@@ -207,7 +213,8 @@ class DigController:
             self._start_dig()
         elif target == State.EXIT:
             x, z, phi = sp.position
-            self._start_move(sp.position, sp.velocity, (x, z + s.exit_lift, max(phi, s.exit_tilt)), now, speed=0.4)
+            self._start_move(sp.position, sp.velocity, (x - s.exit_back, z + s.exit_lift, max(phi, s.exit_tilt)), now,
+                             speed=0.4)
         elif target == State.CARRY:
             self._finish_dig(now)
             self.weighing.start()
@@ -246,6 +253,7 @@ class DigController:
     def _streamer_step(self, now: float):
         """The next setpoint, or None (and FAULT MOTION) if Ruckig could not compute one."""
         sp = self.streamer.step()
+        self.counters["setpoints_retimed"] = self.streamer.retimed
         if not sp.ok:
             self._motion_fault("setpoint_failed", now)
             return None
@@ -275,7 +283,7 @@ class DigController:
 
     def _start_dig(self) -> None:
         plan, sp = self.plan, self._sp
-        self.streamer.start(*plan.waypoints(self.pile_x0), sp.position, sp.velocity)
+        self.streamer.start(*plan.waypoints(self.pile_x0, self.pile_z0), sp.position, sp.velocity)
         self.sampler.reset()
         self.map.start_dig(sp.position[0], sp.position[1])
         self._dig_soil = self.soil
@@ -294,14 +302,16 @@ class DigController:
     def _finish_dig(self, now: float) -> None:
         self.dig_count += 1
         record = self.sampler.record()
-        pile_x0 = self.pile_x0
+        pile_x0, pile_z0 = self.pile_x0, self.pile_z0
         self._cut_pile(complete=True)
         if record is None:
             self.counters["record_too_short"] += 1
             return
         self.records.append(record)
         entry = {"index": self.dig_count, "soil": self._dig_soil, "plan": self.plan.source, "pile_x0_m": pile_x0,
-                 "payload_estimate_kg": self.m_p}
+                 "pile_z0_m": pile_z0, "payload_estimate_kg": self.m_p,
+                 "payload_target_kg": self.settings.payload_target,
+                 "plan_payload_kg": float(self.plan.x[-1, PlanState.M_P]), "placed_payload_kg": self.placed_payload}
         try:
             entry.update(prediction_error(record, self._dig_soil, self.env))
         except ValueError as exc:  # a record the FEE cannot evaluate: logged and counted, the dig goes on to the worker
@@ -320,10 +330,12 @@ class DigController:
             return
         area = self.area
         weight, rho = self.weighing.finish(area, self.env.w)
-        entry.update(payload_weighed_kg=weight, density_weighed_kg_per_m3=rho)
+        kappa = self.fill.add(weight, entry["placed_payload_kg"])
+        entry.update(payload_weighed_kg=weight, density_weighed_kg_per_m3=rho, fill_factor=kappa)
         if weight is not None:
             self.journal({"event": "weighed", "dig": self.dig_count, "payload_kg": weight, "area_m2": area,
-                          "density_kg_per_m3": rho})
+                          "density_kg_per_m3": rho, "placed_payload_kg": entry["placed_payload_kg"],
+                          "fill_factor": kappa})
 
     def _cut_pile(self, complete: bool) -> None:
         """Cut the pile map along the current dig's estimated tip path, and journal the cut (a restart rebuilds the
@@ -345,8 +357,14 @@ class DigController:
         result, self._pending = self._pending, None
         self._take_result(result)
         if self.dig_count > self._digs_before or self.counters["pile_cuts"] > 0:  # this process has cut its map
-            self.pile_x0 = self.map.place(self.plan)
+            self._place()
             self.pile_log.append(self.pile_x0)
+
+    def _place(self) -> None:
+        """Place the plan on the map (PileMap.place): ``pile_x0``, ``pile_z0``, and the payload it sweeps there,
+        γ·w·A_map (kg)."""
+        self.pile_x0, self.pile_z0 = self.map.place(self.plan)
+        self.placed_payload = self.soil.gamma * self.env.w * self.map.swept_area(self.plan, self.pile_x0, self.pile_z0)
 
     def _take_result(self, result) -> None:
         if result is None:

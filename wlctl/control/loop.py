@@ -388,7 +388,7 @@ class ControlLoop:
             self._counters["no_worker"] += 1
             why = "no_worker"
         elif self.worker.submit(dig.index, dig.record, self.dig.soil, information=self.dig.information,
-                                alpha=self.env.alpha):
+                                alpha=self.env.alpha, m_min=self.dig.fill.plan_payload(self.settings.payload_target)):
             self._job_dig, self._job_t = dig.index, dig.t_end
             return
         else:

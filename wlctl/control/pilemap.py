@@ -15,9 +15,8 @@ cycle of DIG and EXIT (the record has rows only where the tip is in the soil), u
 as CARRY begins.
 
 Placing a plan.  The planner plans on the linear pile with its toe at 0.  :meth:`PileMap.place` gives the
-shift x0 (m) at which a plan's tip path sweeps as much soil on the map as on the planner's pile, moved
-back if needed so the plan's start and the final, horizontal leg of the approach lie clear of the map's
-soil.
+shift (x0, z0) (m) at which a plan's tip path sweeps as much soil on the map as on the planner's pile, its start
+and the final, horizontal leg of the approach clear of the map's soil: the entry rule of its docstring.
 """
 
 from __future__ import annotations
@@ -73,26 +72,42 @@ class PileMap:
         self._swept = None
         return self.path_x, self.path_z, self.pile.cut(self.path_x, self.path_z)
 
-    def place(self, plan: TipPlan, tolerance: float = 1e-3, floor: float = 0.02) -> float:
-        """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: x0, m.
+    def swept_area(self, plan: TipPlan, x0: float, z0: float = 0.0) -> float:
+        """m² that ``plan``'s tip path, shifted by (``x0``, ``z0``) m, sweeps below the map."""
+        return self.pile.swept_area(plan.x_b + x0, plan.z_b + z0)
 
-        The plan's tip path shifted by x0 sweeps on the map the area it sweeps on the linear pile (so it
-        collects the payload it was planned for): bisection to ``tolerance`` m, the swept area growing as
-        the path moves into the pile.  But no further in than a clear approach allows: the plan's start
-        (x_s, z_s) no further than the first x where the map rises above z_s + ``floor`` (m; the floor a
-        previous dig left at the start's height, to within its tracking error, may be scraped).  0 on the
-        untouched pile.
+    def place(self, plan: TipPlan, tolerance: float = 1e-3, floor: float = 0.02, entry_step: float = 0.05,
+              entry_max: float = 0.5) -> tuple[float, float]:
+        """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: (x0, z0), m.
+
+        The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map the area it sweeps on the
+        linear pile (so it collects the payload it was planned for), its start (x_s + x0, z_s + z0) no further in
+        than the first x where the map rises above z_s + z0 + ``floor`` (m; the floor a previous dig left at the
+        start's height, to within its tracking error, may be scraped), so that the approach's last, horizontal leg
+        meets the face and not soil in front of it.  The entry height z0 is the lowest of 0, ``entry_step``, …,
+        ``entry_max`` from which that is possible: on a bench a previous dig left, the plan starts on the bench
+        instead of at its foot, where the approach's clearance would hold it back before the soil.  x0 is then
+        found by bisection to ``tolerance`` m (the swept area grows as the path moves into the pile).  If no entry
+        height lets the plan sweep its area, the one that sweeps the most, as far in as its clearance allows (at
+        most out to the map's left end).  (0, 0) on the untouched pile.
         """
         pile = self.pile
         px, pz = plan.x_b, plan.z_b
         want = Pile.from_heights(pile.x, geometry.pile_height(pile.x, self.alpha)).swept_area(px, pz)
         x_s, z_s, _ = plan.start
-        lo, hi = pile.x[0] - px.min(), min(pile.x[-1] - px.max(), pile.first_above(z_s + floor) - x_s)
-        if hi <= lo or pile.swept_area(px + hi, pz) <= want:
-            return float(hi)
-        if lo <= 0.0 <= hi and abs(pile.swept_area(px, pz) - want) <= 1e-9 * want:
-            return 0.0  # the map is the planner's pile where the plan digs
-        while hi - lo > tolerance:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if pile.swept_area(px + mid, pz) < want else (lo, mid)
-        return float(hi)
+        lo = pile.x[0] - px.min()
+        if abs(pile.swept_area(px, pz) - want) <= 1e-9 * want and pile.first_above(z_s + floor) >= x_s:
+            return 0.0, 0.0  # the map is the planner's pile where the plan digs
+        best = None  # (area, z0, x0 at the clearance limit)
+        for k in range(int(round(entry_max / entry_step)) + 1):
+            z0 = k * entry_step
+            hi = max(min(pile.x[-1] - px.max(), pile.first_above(z_s + z0 + floor) - x_s), lo)
+            area = pile.swept_area(px + hi, pz + z0)
+            if area > want:
+                while hi - lo > tolerance:
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if pile.swept_area(px + mid, pz + z0) < want else (lo, mid)
+                return float(hi), z0
+            if best is None or area > best[0]:
+                best = (area, z0, float(hi))
+        return best[2], best[1]

@@ -3,7 +3,7 @@
 The planner's states x = [m_p, v_b, ω_b, Φ, x_b, z_b] (kg, m/s, rad/s, rad, m, m; docs/model.md) become
 positions (x_b, z_b, Φ) and velocities (ẋ_b, ż_b, Φ̇) of the tip (eqs. 15–16: ``tip_velocity``), the
 targets the Ruckig streamer follows.  Times start at 0; the plan lies on the planner's linear pile
-(toe at 0) and is placed on the controller's pile map by :meth:`wlctl.control.pilemap.PileMap.place`.
+(toe at 0) and is placed on the controller's pile map, shifted in x and z, by :meth:`wlctl.control.pilemap.PileMap.place`.
 """
 
 from __future__ import annotations
@@ -43,11 +43,12 @@ class TipPlan:
         """The tip path's z (m, pile frame)."""
         return self.positions[:, 1]
 
-    def waypoints(self, shift_x: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(times, positions, velocities) after the start, the path moved by ``shift_x`` m along x: what the
-        streamer follows from the start."""
+    def waypoints(self, shift_x: float, shift_z: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, positions, velocities) after the start, the path moved by ``shift_x`` m along x and ``shift_z`` m
+        along z: what the streamer follows from the start."""
         positions = self.positions[1:].copy()
         positions[:, 0] += shift_x
+        positions[:, 1] += shift_z
         return self.t[1:], positions, self.velocities[1:]
 
     @classmethod

@@ -351,7 +351,7 @@ def _digs(loop: ControlLoop, worker) -> list[dict]:
     for entry, record in zip(loop.dig.dig_log, loop.dig.records):  # both appended for every dig with a record
         res = results.get(entry["index"])
         rows.append({"index": entry["index"], "plan": entry["plan"], "pile_x0_m": entry["pile_x0_m"],
-                     "nrmse_F_T": entry["nrmse_F_T"], "nrmse_F_N": entry["nrmse_F_N"],
+                     "pile_z0_m": entry["pile_z0_m"], "nrmse_F_T": entry["nrmse_F_T"], "nrmse_F_N": entry["nrmse_F_N"],
                      "payload_estimate_kg": entry["payload_estimate_kg"], "samples": len(record),
                      "soil": entry["soil"].as_dict(),
                      "theta": res.theta.as_dict() if res is not None and res.theta is not None else None,

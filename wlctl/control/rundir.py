@@ -52,7 +52,9 @@ line, one JSON object per line):
                    along (pile frame, m), ``timestamp``
 ``weighed``        ``dig``, ``payload_kg``: the bucket weighed at the end of CARRY, ``area_m2``: the
                    area the dig swept below the map, ``density_kg_per_m3``: their bulk density or
-                   null (:mod:`wlctl.control.weighing`), ``timestamp``; a record, not read on a restart
+                   null (:mod:`wlctl.control.weighing`), ``placed_payload_kg``, ``fill_factor``: the
+                   payload the plan swept on the map where it was placed and their ratio κ or null
+                   (:mod:`wlctl.control.filling`), ``timestamp``; a record, not read on a restart
 =================  ==========================================================================
 
 A torn or unreadable line (a crash during the append) is skipped and logged, as in ``digs.jsonl``.

@@ -57,9 +57,9 @@ _TOML_KEYS = {
     "approach_tolerance": "approach_tolerance", "tracking_limit": "tracking_limit",
     "approach_standoff_m": "approach_standoff",
     "slope_span_m": "slope_span", "slope_max_rad": "slope_max", "settle_time_s": "settle_time", "move_timeout_s": "move_timeout",
-    "exit_lift_m": "exit_lift", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose", "dump_pose": "dump_pose",
+    "exit_lift_m": "exit_lift", "exit_back_m": "exit_back", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose", "dump_pose": "dump_pose",
     "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples", "plan_wait_s": "plan_wait",
-    "weigh_cycles": "weigh_cycles",
+    "weigh_cycles": "weigh_cycles", "payload_target_kg": "payload_target", "fill_memory_digs": "fill_memory",
 }
 
 
@@ -84,6 +84,8 @@ class LoopSettings:
     #                           tracking_limit, else FAULT MOTION (the machine did not follow)
     move_timeout: float = 15.0  # s, any one move (approach, exit, carry, dump): longer → FAULT MOTION
     exit_lift: float = 0.35  # m, EXIT: lift the tip this far above the dig's end point
+    exit_back: float = 0.1  # m, EXIT: and back it this far out of the pile (the machine's forward drift while it lifts
+    #                          out of a tall face cut 20-80 kg more without it: docs/control.md, "Payload feedback")
     exit_tilt: float = 0.6  # rad, EXIT: curl to at least this tilt
     carry_pose: tuple[float, float, float] = (-0.9, 0.9, 0.6)  # x_b, z_b (m), Φ (rad): backed out, bucket rolled back
     dump_pose: tuple[float, float, float] = (-0.9, 1.2, -0.6)  # Φ below the sim's −0.40 rad dump tilt
@@ -92,6 +94,9 @@ class LoopSettings:
     plan_wait: float = 60.0  # s in IDLE waiting for the worker's result of the previous dig (its soil estimate and
     #                          plan) before the next dig starts without it (the worker's kill_after_s: 60 s)
     weigh_cycles: int = 20  # the bucket is weighed over the last this many cycles of CARRY (wlctl.control.weighing)
+    payload_target: float = 150.0  # kg, m_target: what every dig should lift (the planner's m_min is set from it)
+    fill_memory: int = 3  # digs whose fill factors the next plan's payload is corrected by (wlctl.control.filling;
+    #                       0: no payload feedback, every plan is made for payload_target)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -114,6 +119,11 @@ class LoopSettings:
             raise ValueError("tracking_limit must be >= approach_tolerance in every axis")
         if not (math.isfinite(self.approach_standoff) and self.approach_standoff >= 0):
             raise ValueError(f"approach_standoff must be finite and >= 0 m, got {self.approach_standoff}")
+        if not (math.isfinite(self.exit_back) and self.exit_back >= 0):
+            raise ValueError(f"exit_back must be finite and >= 0 m, got {self.exit_back}")
+        if not (math.isfinite(self.payload_target) and self.payload_target > 0) or self.fill_memory < 0:
+            raise ValueError(f"need payload_target > 0 kg and fill_memory >= 0 digs, got {self.payload_target}, "
+                             f"{self.fill_memory}")
         if not (math.isfinite(self.plan_wait) and self.plan_wait >= 0):
             raise ValueError(f"plan_wait must be finite and >= 0 s, got {self.plan_wait}")
         if not (self.slope_span > 0 and 0 < self.slope_max < math.pi / 2):

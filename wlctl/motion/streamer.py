@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
 
 from .. import config
 
@@ -79,6 +79,7 @@ class TipStreamer:
         self._clock = 0.0
         self._vmax = np.asarray(limits.max_velocity)
         self.errors = 0  # Ruckig failures (invalid input or no solution): the setpoint then holds, at rest
+        self.retimed = 0  # cycles Ruckig could not time-synchronise, its axes then unsynchronised (step)
 
     def start(self, t, positions, velocities, current_position, current_velocity=(0.0, 0.0, 0.0)) -> None:
         """Follow waypoints ``positions`` [K, 3] with ``velocities`` [K, 3] due at times ``t`` [K] (s, from now)."""
@@ -99,6 +100,12 @@ class TipStreamer:
         self._positions = np.array([self._inp.current_position])
         self._velocities = np.zeros((1, 3))
 
+    def _update(self) -> Result:
+        try:
+            return self._otg.update(self._inp, self._out)
+        except RuckigError:  # input validation (a non-finite or out-of-limit target), or no profile found
+            return Result.ErrorInvalidInput
+
     def step(self) -> Setpoint:
         """Advance one period and return the new setpoint."""
         inp = self._inp
@@ -112,10 +119,16 @@ class TipStreamer:
         inp.target_acceleration = [0.0, 0.0, 0.0]
         remaining = self._t[k] - self._clock
         inp.minimum_duration = float(remaining) if (not last and np.isfinite(remaining)) else None
-        try:
-            result = self._otg.update(inp, self._out)
-        except RuckigError:  # input validation (a non-finite or out-of-limit target)
-            result = Result.ErrorInvalidInput
+        result = self._update()
+        if result not in (Result.Working, Result.Finished):
+            # Ruckig 0.19 can fail to time-synchronise an axis ("error in step 2 in dof ... for t sync") at the edge
+            # of feasibility: seen in closed-loop digs, once synchronising to a waypoint due in 0.2 s whose fastest
+            # profile took 0.1995 s, once to the slowest axis's own 0.275 s.  This cycle every axis then heads for
+            # the waypoint as fast as its limits allow, unsynchronised (the next cycle re-targets as before).
+            self.retimed += 1
+            inp.minimum_duration, inp.synchronization = None, Synchronization.No
+            result = self._update()
+            inp.synchronization = Synchronization.Time
         if result not in (Result.Working, Result.Finished):
             self.errors += 1
             inp.current_velocity = [0.0, 0.0, 0.0]

@@ -1,0 +1,124 @@
+"""Payload feedback (wlctl.control.filling, docs/control.md "Payload feedback").
+
+The unit tests check eqs. (1)-(2), the median and the spread by hand.  The closed-loop test digs twice on the
+simulated loader and checks that the second dig's planning job asks for m_target over the first dig's fill factor,
+the placed payload recomputed here from the template plan on an untouched linear pile (x0 = 0 there), and that the
+exit move backs out of the face.  The entry rule (PileMap.place) is checked on maps made by hand.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rigs import ENV, LOOP, PLAN, PLANNER, SOIL, Rig
+from wlctl.control.filling import FillModel
+from wlctl.control.pilemap import PileMap
+from wlctl.control.states import LoopSettings, State
+from wlctl.soil.surface import Pile
+
+
+def test_the_next_plan_is_made_for_the_target_over_the_median_fill_factor_eqs_1_2():
+    fill = FillModel(memory=3)
+    assert fill.factor == 1.0 and fill.spread is None and fill.plan_payload(150.0) == 150.0  # no dig weighed yet
+    assert fill.add(180.0, 150.0) == pytest.approx(1.2)
+    assert fill.spread is None  # one dig
+    fill.add(75.0, 150.0)  # 0.5: a dig whose placement was cut short
+    fill.add(165.0, 150.0)  # 1.1
+    assert fill.factor == pytest.approx(1.1)  # the median of 1.2, 0.5, 1.1: the short dig does not move it
+    assert fill.plan_payload(150.0) == pytest.approx(150.0 / 1.1)
+    fill.add(150.0, 150.0)  # 1.0 pushes 1.2 out of the 3-dig memory
+    assert fill.factor == pytest.approx(1.0)  # median of 0.5, 1.1, 1.0
+
+
+def test_the_spread_is_the_scaled_median_absolute_deviation_of_ln_kappa():
+    fill = FillModel(memory=5)
+    for kappa in (math.exp(0.1), 1.0, math.exp(-0.1)):
+        fill.add(kappa * 100.0, 100.0)
+    assert fill.factor == pytest.approx(1.0)
+    assert fill.spread == pytest.approx(1.4826 * 0.1)  # |ln κ − 0| = 0.1, 0, 0.1: median 0.1
+
+
+def test_no_feedback_with_no_memory_and_no_factor_from_a_dig_not_weighed():
+    off = FillModel(memory=0)
+    assert off.add(300.0, 150.0) == pytest.approx(2.0)  # still reported for the dig's log
+    assert off.factor == 1.0 and off.plan_payload(150.0) == 150.0
+    fill = FillModel(memory=3)
+    for weighed, placed in ((None, 150.0), (150.0, None), (0.0, 150.0), (150.0, 0.0), (math.nan, 150.0),
+                            (150.0, math.inf), (-5.0, 150.0)):
+        assert fill.add(weighed, placed) is None
+    assert not fill.factors
+    with pytest.raises(ValueError, match="fill memory"):
+        FillModel(memory=-1)
+    with pytest.raises(ValueError, match="payload_target"):
+        LoopSettings(payload_target=0.0)
+    with pytest.raises(ValueError, match="exit_back"):
+        LoopSettings(exit_back=-0.1)
+
+
+class RefusingWorker:
+    """Refuses every job (the loop goes on with its plan), keeping the m_min each job asked for."""
+
+    def __init__(self):
+        self.m_min: list[float | None] = []
+        self.counters = {}
+
+    def submit(self, job_id, record, prior, *, m_min=None, **kwargs):
+        self.m_min.append(m_min)
+        return False
+
+    def poll(self):
+        return None
+
+    def stop(self, timeout=None):
+        return 0
+
+
+def test_the_second_dig_s_job_asks_for_the_target_over_the_first_dig_s_fill():
+    rig = Rig(digs=2)
+    worker = rig.loop.worker = RefusingWorker()
+    try:
+        assert rig.run_until(lambda: rig.loop.dig.state == State.EXIT, 3000)
+        dig = rig.loop.dig
+        x_end, z_end, _ = dig._sp.position  # the EXIT move starts at the dig's last setpoint
+        assert dig._move_goal[:2] == pytest.approx((x_end - LOOP.exit_back, z_end + LOOP.exit_lift))  # lift, back out
+        assert rig.run_until(lambda: rig.loop.dig_count == 2, 6000), rig.loop.status()
+        first = dig.dig_log[0]
+        placed = SOIL.gamma * ENV.w * Pile(alpha=ENV.alpha).swept_area(PLAN.x_b, PLAN.z_b)  # x0 = 0: untouched pile
+        assert first["placed_payload_kg"] == pytest.approx(placed, rel=1e-9)
+        assert first["fill_factor"] == pytest.approx(first["payload_weighed_kg"] / placed)
+        assert worker.m_min[0] == LOOP.payload_target  # dig 1 ended before it was weighed
+        assert worker.m_min[1] == pytest.approx(LOOP.payload_target * placed / first["payload_weighed_kg"])
+    finally:
+        rig.close()
+
+
+def _pile_map(heights) -> PileMap:
+    grid = Pile(alpha=ENV.alpha)
+    return PileMap(ENV.alpha, PLANNER.bucket, LOOP.slope_span, LOOP.slope_max, Pile.from_heights(grid.x, heights(grid.x)))
+
+
+def test_on_a_raised_floor_the_plan_enters_higher_and_sweeps_its_planned_area():
+    """The linear pile raised by 0.15 m and moved 0.3 m in (a bench a previous dig left, flat in front): at the
+    planner's own start height the start would lie under the bench's surface, so the lowest entry from which the
+    approach clears the bench (start height 0.15 m, within the 2 cm floor) is z0 = 0.05 m; there the plan sweeps
+    the area it sweeps on the linear pile."""
+    slope = math.tan(ENV.alpha)
+    pile_map = _pile_map(lambda x: 0.15 + slope * np.maximum(x - 0.3, 0.0))
+    x0, z0 = pile_map.place(PLAN)
+    want = Pile(alpha=ENV.alpha).swept_area(PLAN.x_b, PLAN.z_b)
+    assert z0 == pytest.approx(0.05)
+    assert pile_map.swept_area(PLAN, x0, z0) == pytest.approx(want, rel=0.01)
+    x_s, z_s, _ = PLAN.start
+    assert pile_map.pile.height(x_s + x0) <= z_s + z0 + 0.02  # the approach's last leg meets no soil
+    assert _pile_map(lambda x: slope * np.maximum(x, 0.0)).place(PLAN) == (0.0, 0.0)  # the untouched pile
+
+
+def test_a_map_with_no_clear_entry_still_gives_a_finite_placement():
+    """A floor 0.8 m high over the whole grid lies above every entry height (0 … 0.5 m): no start clears it, and the
+    plan goes as far out as the map reaches (its left end), not to −inf."""
+    pile_map = _pile_map(lambda x: np.full_like(x, 0.8))
+    x0, z0 = pile_map.place(PLAN)
+    assert x0 == pytest.approx(pile_map.pile.x[0] - PLAN.x_b.min()) and 0.0 <= z0 <= 0.5
