@@ -272,23 +272,23 @@ def test_with_keys_a_frame_is_read_at_its_authenticators_time_and_never_if_its_c
     then); with one frame of a cycle gone, that authenticator's MAC covers a frame no one has: the cycle's other
     frames get no time (the verifier drops them, as live)."""
     from wlctl.control.logread import read_log
-    from wlctl.control.replay import sampling_times
+    from wlctl.control.replay import releases
 
     frames, _ = read_log([SAND_LOG])
     auth, pressures = frame_id("MachineAuth"), frame_id("HydraulicPressures")
-    times = sampling_times(frames)
+    released = releases(frames)
     k = next(i for i, m in enumerate(frames) if m.arbitration_id == auth and i > 5000)  # a cycle mid-run
     cycle = [m for m in frames[k - 6:k] if m.arbitration_id in {frame_id(n) for n in ("HydraulicPressures",
                                                                                      "JointAngles", "MachineMotion")}]
     cycle = cycle[-3:]  # its three frames, just before its authenticator
     assert {m.arbitration_id for m in cycle} == {frame_id(n) for n in ("HydraulicPressures", "JointAngles",
                                                                        "MachineMotion")}
-    assert all(times[id(m)] == frames[k].timestamp for m in cycle)
+    assert all(released[id(m)].timestamp == frames[k].timestamp for m in cycle)
     gone = next(m for m in cycle if m.arbitration_id == pressures)
     without = [m for m in frames if m is not gone]
-    after = sampling_times(without)
+    after = releases(without)
     assert all(id(m) not in after for m in cycle if m is not gone)
-    assert len(after) == len(times) - 3  # that cycle's three frames, and nothing else
+    assert len(after) == len(released) - 3  # that cycle's three frames, and nothing else
 
 
 def test_a_log_whose_recorded_digs_the_replay_cannot_follow_exits_3_with_the_reason(tmp_path, capsys):

@@ -34,7 +34,7 @@ class FillModel:
         if memory < 0:
             raise ValueError(f"fill memory must be >= 0 digs, got {memory}")
         self.memory = int(memory)
-        self.factors: deque[float] = deque(maxlen=max(self.memory, 1))
+        self.factors: deque[float] = deque(maxlen=self.memory)  # maxlen 0 keeps none
 
     def add(self, weighed_kg: float | None, placed_kg: float | None) -> float | None:
         """One weighed dig: its fill factor κ (eq. 1), kept if both masses are finite and > 0; None otherwise."""
@@ -43,8 +43,7 @@ class FillModel:
         if not (math.isfinite(weighed_kg) and math.isfinite(placed_kg) and weighed_kg > 0 and placed_kg > 0):
             return None
         kappa = weighed_kg / placed_kg
-        if self.memory > 0:
-            self.factors.append(kappa)
+        self.factors.append(kappa)
         return kappa
 
     @property

@@ -123,7 +123,7 @@ def _slot(stamp: float, period: float) -> int:
 def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int]) -> list[Cycle]:
     """The cycles of a log holding the controller's commands (module docstring, "Cycles"): one per ControlCommand with
     a valid checksum, due at the deadline :class:`~wlctl.timing.CycleSchedule` gave it, each reading the input frames
-    sampled after the previous cycle's deadline and up to its own (:func:`sampling_times`).
+    sampled after the previous cycle's deadline and up to its own (the timestamp of the frame that released each, :func:`releases`).
 
     In a controller's own log (direction flags) the received frames are logged in the order the process read them,
     between its commands: a frame logged after a cycle's command was read by a later cycle, whatever its stamp (the
@@ -180,12 +180,6 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
             continue
         (cycles[k] if k < len(cycles) else late).frames.append(m)
     return cycles + ([late] if late.frames else [])
-
-
-def sampling_times(frames: list[can.Message]) -> dict[int, float]:
-    """{id(frame): s} the time at which the live controller could read each frame (docs/control.md "Input
-    sampling"): the timestamp of the frame that released it (:func:`releases`)."""
-    return {key: released_by.timestamp for key, released_by in releases(frames).items()}
 
 
 def releases(frames: list[can.Message]) -> dict[int, can.Message]:

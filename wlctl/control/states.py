@@ -57,7 +57,8 @@ _TOML_KEYS = {
     "approach_tolerance": "approach_tolerance", "tracking_limit": "tracking_limit",
     "approach_standoff_m": "approach_standoff",
     "slope_span_m": "slope_span", "slope_max_rad": "slope_max", "settle_time_s": "settle_time", "move_timeout_s": "move_timeout",
-    "exit_lift_m": "exit_lift", "exit_back_m": "exit_back", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose", "dump_pose": "dump_pose",
+    "exit_lift_m": "exit_lift", "exit_back_m": "exit_back", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose",
+    "dump_pose": "dump_pose",
     "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples", "plan_wait_s": "plan_wait",
     "weigh_cycles": "weigh_cycles", "payload_target_kg": "payload_target", "fill_memory_digs": "fill_memory",
 }
