@@ -161,8 +161,12 @@ def _lower_this_process() -> None:
         os.nice(10 - os.nice(0))
 
 
+def _wlctl_local(*args: str) -> list[str]:
+    return [sys.executable, "-m", "wlctl.cli", *args]
+
+
 def _wlctl(*args: str) -> list[str]:
-    return [sys.executable, "-m", "wlctl.cli", *args, "--interface", "socketcan", "--channel", CHANNEL]
+    return [*_wlctl_local(*args), "--interface", "socketcan", "--channel", CHANNEL]
 
 
 def _sim() -> list[str]:
@@ -429,11 +433,12 @@ class Scenario:
     injected: dict = field(default_factory=dict)
     attacks: dict[str, dict] = field(default_factory=dict)  # the third node's, by name (_third_node's record)
     third_node_rearms: list[str] = field(default_factory=list)  # the operator's re-arms in phase 5, why
-    recoveries: list[dict] = field(default_factory=list)  # operator re-arms while digging: when, after which FAULT
+    recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl1 (digging): when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     replays: dict[str, list[float]] = field(default_factory=dict)  # the replays' largest relative θ difference per dig
     errors: dict[str, str] = field(default_factory=dict)
     candump: subprocess.Popen | None = None
+    _fault_since: float = 0.0  # s (monotonic): a FAULT of ctl1 after this one is not yet cleared
     sim1: Proc | None = None
     sim2: Proc | None = None
     ctl1: Proc | None = None
@@ -508,14 +513,7 @@ class Scenario:
             if fault is not None and len(self.recoveries) < RECOVERIES:
                 # The machine stopped driving (e.g. its command timeout): re-arm as an operator would, go on digging;
                 # test_controller_keeps_the_machine_armed reports it.
-                time.sleep(RAMP_S)  # re-arm needs the commands at zero
-                self.recoveries.append({"t": round(fault.t - self.t["ctl1_started"], 2), "digs": len(self.digs),
-                                        "fault_code": int(fault.values["FaultCode"])})
-                rearmed = time.monotonic()
-                self.operator_rearm(self.sim1, self.ctl1)
-                # a new FAULT is one after the controller left this one (a lagging listener still shows this one)
-                left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
-                since = left.t if left is not None else time.monotonic()
+                since = self._clear_fault(fault)
                 deadline += 40.0
             time.sleep(0.25)
         if len(self.digs) < DIGS:
@@ -523,8 +521,26 @@ class Scenario:
                       if f.values["State"] == STATE_FAULT][:1]
             raise RuntimeError(f"{len(self.digs)} of {DIGS} digs recorded in {DIGGING_S:g} s (first FAULT status: {faults})")
         self.t["digs_done"] = time.monotonic()
+        self._fault_since = since
+
+    def _clear_fault(self, fault) -> float:
+        """Re-arm ctl1 as an operator would after ``fault`` (its FAULT ControllerStatus), recorded in ``recoveries``;
+        the time it left that FAULT (a new FAULT is one after it: a lagging listener still shows this one)."""
+        time.sleep(RAMP_S)  # re-arm needs the commands at zero
+        self.recoveries.append({"t": round(fault.t - self.t["ctl1_started"], 2), "digs": len(self.digs),
+                                "fault_code": int(fault.values["FaultCode"])})
+        rearmed = time.monotonic()
+        self.operator_rearm(self.sim1, self.ctl1)
+        left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
+        return left.t if left is not None else time.monotonic()
 
     def machine_lost(self) -> None:
+        # A controller already in FAULT (a stall of the guest faulted it at the end of the digging phase, after the
+        # re-arms that phase may use: ciY, stop 25) latches that fault's code: cleared first, so that what it faults
+        # on next is the machine's loss.
+        fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self._fault_since, 0)
+        if fault is not None:
+            self._clear_fault(fault)
         self.t["sim1_killed"] = time.monotonic()
         self.sim1.stop()
         fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self.t["sim1_killed"], 5)
@@ -658,8 +674,27 @@ class Scenario:
             self.listener.close()
 
 
+@pytest.fixture(scope="module")
+def warm_file_cache(tmp_path_factory) -> float:
+    """s to plan once (``wlctl plan``) and import the worker's job, in a process of its own, before the first scenario.
+
+    The guest reads the virtualenv from the host through hostfs, and its kernel (UML, not preemptible) does that
+    reading for a process's page faults with every other task waiting, the SCHED_FIFO controller and machine
+    included.  The first planning worker's start-up (CasADi, fatrop, scipy: 390 MB of packages on disk) faulted
+    them in while the first scenario's controller ran; every HIL failure on a stalled guest so far was in that
+    scenario, the one with keys (ciP, ciS, ciW, ciY, stops 23–25), the second one finding them in the guest's page
+    cache.  A real gateway has its files on local storage and a preemptible kernel; the cache is warmed here so both
+    scenarios start alike."""
+    t0 = time.monotonic()
+    out = tmp_path_factory.mktemp("warm") / "plan.json"
+    for command in (_wlctl_local("plan", "--json", str(out)),
+                    [sys.executable, "-c", "import wlctl.control.worker.job, wlctl.canbus.secoc"]):
+        subprocess.run(command, check=True, capture_output=True, timeout=600)
+    return time.monotonic() - t0
+
+
 @pytest.fixture(scope="module", params=["keys", "no_keys"])
-def hil(tmp_path_factory, request):
+def hil(tmp_path_factory, request, warm_file_cache):
     """The scenario twice: with authenticated frames (a key file, mode 0600, for both processes) and without."""
     tmp = tmp_path_factory.mktemp(f"hil-{request.param}")
     key_file = None
@@ -687,6 +722,7 @@ def hil(tmp_path_factory, request):
             spent["command_gaps_over_timeout_received"] = command_gaps_over_timeout(scenario, received=True)
         spent["replay_theta_rel_diff"] = scenario.replays
         spent["worker_s"] = [[d.get("identify_s"), d.get("plan_s")] for d in scenario.digs]  # per dig (wall)
+        spent["warm_file_cache_s"] = round(warm_file_cache, 1)
         reporter = request.config.pluginmanager.get_plugin("terminalreporter")
         capture = request.config.pluginmanager.get_plugin("capturemanager")
         if reporter is not None and capture is not None:  # in the log when the tests pass too (CI: they ran, how long)
@@ -878,17 +914,17 @@ def test_restarted_controller_rearms_and_digs_on(hil):
     assert hil.ctl2.code == 0 and hil.ctl2.doc is not None and hil.ctl2.doc["stop_reason"] == "SIGTERM", hil.ctl2.tail()
 
 
-def _replayed_like_the_live_digs(hil, summary: dict, source: str) -> None:
-    """The replay of ``source`` found the first two live digs, with the plans the live controller dug, and identified
-    a soil from each; how far its estimates are from the live worker's (the largest relative difference per dig) is
+def _replayed_like_the_live_digs(hil, summary: dict, source: str, digs: int = DIGS) -> None:
+    """The replay of ``source`` found the first ``digs`` (two) live digs, with the plans the live controller dug, and
+    identified a soil from each; how far its estimates are from the live worker's (the largest relative difference per dig) is
     in the scenario's report line (``replay_theta_rel_diff``), not asserted: the guest stalls the live controller
     (its first cycle 20–40 ms, seconds at times), and a log does not show everything such a stall did (a first
     cycle sent after a later deadline, authenticators gone stale on a stall of more than their 1 s window), while in
     virtual time, and on a bus recording built with late frames, late commands and skipped deadlines, the replay
     reproduces its run exactly (tests/test_replay.py, tests/test_demo.py)."""
-    assert len(summary["digs"]) >= DIGS and len(hil.digs) >= DIGS, (summary["controller"], summary["digs"])
+    assert len(summary["digs"]) >= digs and len(hil.digs) >= DIGS, (summary["controller"], summary["digs"])
     diffs = []
-    for replayed, live in zip(summary["digs"][:DIGS], hil.digs[:DIGS]):
+    for replayed, live in zip(summary["digs"][:digs], hil.digs[:digs]):
         assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)
         assert live["identification"] == "identified", live  # test_two_digs_identified_and_planned says why not
         assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed
@@ -916,7 +952,14 @@ def test_a_candump_recording_of_the_scenario_replays_to_the_live_digs(hil, tmp_p
     the authenticators among them): ``wlctl replay`` of it finds the first two digs again, with the plans the live
     controller dug (_replayed_like_the_live_digs).  The live controller read the frames stamped up to each cycle's
     deadline, which the recording tells by its commands' times (docs/control.md "Input sampling"), so the replay
-    cuts the recording where the controller did, frames that arrived while it computed included."""
+    cuts the recording where the controller did, frames that arrived while it computed included.
+
+    What a bus recording cannot show: when a stalled controller read its frames (the kernel stamps them on receipt;
+    with keys, a stall longer than the authenticators' window makes the live controller drop a backlog the
+    recording shows as fresh), and the operator's re-arm, a local input.  The digs the live controller made before
+    the first FAULT an operator cleared in the digging phase (a stall of the guest: ``operator_rearms_while_digging``
+    in the scenario's line) are compared, all of them when there was none; the run directory, which records the
+    reads and the re-arms, is held to every dig (test_the_hil_log_replays_to_the_live_digs)."""
     hil.need("third_node")
     log = hil.tmp / "candump.log"
     out = tmp_path / "replay.json"
@@ -925,7 +968,7 @@ def test_a_candump_recording_of_the_scenario_replays_to_the_live_digs(hil, tmp_p
     summary = json.loads(out.read_text()) if out.exists() else None
     assert summary is not None, done.stderr[-3000:]
     assert summary["log"]["cycles_from"] == "recorded" and summary["controller"]["restarts"] >= 1, summary["log"]
-    _replayed_like_the_live_digs(hil, summary, "candump")
+    _replayed_like_the_live_digs(hil, summary, "candump", min([DIGS] + [r["digs"] for r in hil.recoveries]))
 
 
 def test_the_sample_log_plays_with_canplayer():
