@@ -2,8 +2,8 @@
 
 The unit tests check eqs. (1)-(2), the median and the spread by hand.  The closed-loop test digs twice on the
 simulated loader and checks that the second dig's planning job asks for m_target over the first dig's fill factor,
-the placed payload recomputed here from the template plan on an untouched linear pile (x0 = 0 there), and that the
-exit move backs out of the face.  The entry rule (PileMap.place) is checked on maps made by hand.
+the placed payload recomputed here from the template plan on an untouched linear pile (x0 = 0 there), that the second
+dig is placed to sweep m_target over that factor (eq. 3), and that the exit move backs out of the face.  The entry rule (PileMap.place) is checked on maps made by hand.
 """
 
 from __future__ import annotations
@@ -91,6 +91,11 @@ def test_the_second_dig_s_job_asks_for_the_target_over_the_first_dig_s_fill():
         assert first["fill_factor"] == pytest.approx(first["payload_weighed_kg"] / placed)
         assert worker.m_min[0] == LOOP.payload_target  # dig 1 ended before it was weighed
         assert worker.m_min[1] == pytest.approx(LOOP.payload_target * placed / first["payload_weighed_kg"])
+        # Dig 2 was placed after dig 1 was weighed: to sweep m_target/κ1 (eq. 3).  The bisection ends on the side at
+        # or above it; the map's swept area steps as the plan's end, below the cut map's surface, crosses a 5 mm grid
+        # node (there by 0.0017 m², 4 %), so within 5 % above.
+        want = LOOP.payload_target / first["fill_factor"]
+        assert want <= dig.dig_log[1]["placed_payload_kg"] <= 1.05 * want
     finally:
         rig.close()
 
@@ -114,6 +119,23 @@ def test_on_a_raised_floor_the_plan_enters_higher_and_sweeps_its_planned_area():
     x_s, z_s, _ = PLAN.start
     assert pile_map.pile.height(x_s + x0) <= z_s + z0 + 0.02  # the approach's last leg meets no soil
     assert _pile_map(lambda x: slope * np.maximum(x, 0.0)).place(PLAN) == (0.0, 0.0)  # the untouched pile
+
+
+def test_asked_for_another_area_the_plan_moves_in_or_out_on_the_untouched_pile():
+    """Eq. (3) on the linear pile: a plan placed to sweep 10 % more than its own area moves into the pile (its start
+    still within the 2 cm floor of the face), 10 % less out of it, both at the planner's own entry height; the area
+    swept is the one asked for, the bisection ending on the side at or above it (within the grid's 5 mm steps, 1 %
+    here); asked for its own area it stays at (0, 0)."""
+    slope = math.tan(ENV.alpha)
+    pile_map = _pile_map(lambda x: slope * np.maximum(x, 0.0))
+    own = Pile(alpha=ENV.alpha).swept_area(PLAN.x_b, PLAN.z_b)
+    x_s, z_s, _ = PLAN.start
+    for factor, inward in ((1.1, True), (0.9, False)):
+        x0, z0 = pile_map.place(PLAN, factor * own)
+        assert (x0 > 0.0) == inward and z0 == 0.0
+        assert factor * own <= pile_map.swept_area(PLAN, x0, z0) <= 1.02 * factor * own
+        assert pile_map.pile.height(x_s + x0) <= z_s + 0.02
+    assert pile_map.place(PLAN, own) == (0.0, 0.0)
 
 
 def test_a_map_with_no_clear_entry_still_gives_a_finite_placement():

@@ -362,8 +362,12 @@ class DigController:
 
     def _place(self) -> None:
         """Place the plan on the map (PileMap.place): ``pile_x0``, ``pile_z0``, and the payload it sweeps there,
-        γ·w·A_map (kg)."""
-        self.pile_x0, self.pile_z0 = self.map.place(self.plan)
+        γ·w·A_map (kg).  Once a dig was weighed, the plan is placed to sweep m_target/κ̂ with the fill factor known
+        now (eq. 3 of wlctl.control.filling); before, the area it sweeps on the linear pile."""
+        area = None
+        if self.fill.factors:
+            area = self.fill.plan_payload(self.settings.payload_target) / (self.soil.gamma * self.env.w)
+        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area)
         self.placed_payload = self.soil.gamma * self.env.w * self.map.swept_area(self.plan, self.pile_x0, self.pile_z0)
 
     def _take_result(self, result) -> None:

@@ -15,6 +15,13 @@ cut short, or whose tip surged into a wall, does not move it), and the next plan
     m_min = m_target / κ̂                                                           (2)
 
 so that the dig it is placed for lifts m_target if it fills as the last ones did.  With no weighed dig yet κ̂ = 1.
+The job of dig k is sent when dig k ends, before it is weighed, so eq. (2) knows the digs up to k − 1; the plan is
+placed when dig k+1's approach begins, after dig k was weighed, and from the first weighed dig on it is placed to
+sweep
+
+    m_placed = γ·w·A_map = m_target / κ̂                                          (3)
+
+with κ̂ of every dig weighed so far (not the plan's own area: the shift absorbs the last dig's factor).
 The spread s = 1.4826·median(|ln κ − ln κ̂|) (the MAD of ln κ scaled to a standard deviation; None with fewer than two
 digs) is the estimate's uncertainty as a relative error of one dig's fill.
 """

@@ -76,12 +76,12 @@ class PileMap:
         """m² that ``plan``'s tip path, shifted by (``x0``, ``z0``) m, sweeps below the map."""
         return self.pile.swept_area(plan.x_b + x0, plan.z_b + z0)
 
-    def place(self, plan: TipPlan, tolerance: float = 1e-3, floor: float = 0.02, entry_step: float = 0.05,
-              entry_max: float = 0.5) -> tuple[float, float]:
+    def place(self, plan: TipPlan, area: float | None = None, tolerance: float = 1e-3, floor: float = 0.02,
+              entry_step: float = 0.05, entry_max: float = 0.5) -> tuple[float, float]:
         """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: (x0, z0), m.
 
-        The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map the area it sweeps on the
-        linear pile (so it collects the payload it was planned for), its start (x_s + x0, z_s + z0) no further in
+        The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map ``area`` (m²; by default the
+        area it sweeps on the linear pile, so that it collects the payload it was planned for), its start (x_s + x0, z_s + z0) no further in
         than the first x where the map rises above z_s + z0 + ``floor`` (m; the floor a previous dig left at the
         start's height, to within its tracking error, may be scraped), so that the approach's last, horizontal leg
         meets the face and not soil in front of it.  The entry height z0 is the lowest of 0, ``entry_step``, …,
@@ -93,7 +93,8 @@ class PileMap:
         """
         pile = self.pile
         px, pz = plan.x_b, plan.z_b
-        want = Pile.from_heights(pile.x, geometry.pile_height(pile.x, self.alpha)).swept_area(px, pz)
+        want = area if area is not None else (
+            Pile.from_heights(pile.x, geometry.pile_height(pile.x, self.alpha)).swept_area(px, pz))
         x_s, z_s, _ = plan.start
         lo = pile.x[0] - px.min()
         if abs(pile.swept_area(px, pz) - want) <= 1e-9 * want and pile.first_above(z_s + floor) >= x_s:
