@@ -33,6 +33,14 @@ def test_the_next_plan_is_made_for_the_target_over_the_median_fill_factor_eqs_1_
     assert fill.factor == pytest.approx(1.0)  # median of 0.5, 1.1, 1.0
 
 
+def test_a_restarted_fill_model_goes_on_from_the_factors_it_is_given():
+    """A restart's factors (wlctl.control.rundir.fill_factors, in the order they were weighed): the last ``memory``
+    of them are kept, so κ̂ is the median of 0.9 and 1.1 = 1.0, as for the process that weighed them."""
+    fill = FillModel(memory=2, factors=(1.2, 0.9, 1.1))
+    assert list(fill.factors) == [0.9, 1.1] and fill.factor == pytest.approx(1.0)
+    assert fill.plan_payload(150.0) == pytest.approx(150.0)
+
+
 def test_the_spread_is_the_scaled_median_absolute_deviation_of_ln_kappa():
     fill = FillModel(memory=5)
     for kappa in (math.exp(0.1), 1.0, math.exp(-0.1)):

@@ -17,9 +17,12 @@ from wlctl.rig import VirtualRig
 from wlctl.control.loop import IDENTIFICATION, ControlLoop
 from wlctl.control.recorder import Recorder
 from wlctl.control.rundir import PILE_JSONL, read_digs
-from wlctl.control.states import State
+from wlctl.control.states import LoopSettings, State
 
 SOIL, ENV = config.load_soil("sand")
+#: The payload feedback off in the restart runs: what a restart rebuilds of the pile map is under test, and with the
+#: feedback on, each dig's size follows the last fill factors.  The weighed lines hold the factors all the same.
+SETTINGS = LoopSettings(fill_memory=0)
 
 
 def _dig(rig, k: int, max_cycles: int = 5000) -> None:
@@ -45,7 +48,9 @@ def _restart(rig, run_dir, pile_from_journal: bool) -> tuple[ControlLoop, Record
     recorder = Recorder(run_dir, background=False)
     resumed = rundir.resume(run_dir, recorder, ENV.alpha)
     loop = ControlLoop(rig.ctl_bus, resumed.soil or SOIL, ENV, clock=rig.clock, recorder=recorder, digs=0,
-                       pile=resumed.pile if pile_from_journal else None, digs_before=resumed.digs_before)
+                       settings=SETTINGS, pile=resumed.pile if pile_from_journal else None,
+                       digs_before=resumed.digs_before,
+                       fill_factors=resumed.fill_factors if pile_from_journal else ())
     rig.loop = loop
     return loop, recorder, resumed
 
@@ -57,11 +62,11 @@ def two_digs_then_restart(tmp_path_factory):
     out = {}
     for variant in ("uninterrupted", "rebuilt", "linear"):
         run_dir = tmp_path_factory.mktemp("run")
-        rig = VirtualRig("sand", seed=3, digs=0, recorder=Recorder(run_dir, background=False))
+        rig = VirtualRig("sand", seed=3, digs=0, recorder=Recorder(run_dir, background=False), settings=SETTINGS)
         try:
             _dig(rig, 1)
             _dig(rig, 2)
-            run = {"run_dir": run_dir, "first_map": rig.loop.dig.pile.copy()}
+            run = {"run_dir": run_dir, "first_map": rig.loop.dig.pile.copy(), "first_log": list(rig.loop.dig.dig_log)}
             if variant != "uninterrupted":
                 _, recorder, run["resumed"] = _restart(rig, run_dir, variant == "rebuilt")
                 run["resumed_map"] = run["resumed"].pile.copy()  # the loop cuts its map (this object) in dig 3
@@ -80,6 +85,14 @@ def test_the_journal_rebuilds_the_map_the_previous_process_cut(two_digs_then_res
     resumed = run["resumed"]
     assert resumed.cuts == 2 and resumed.digs_before == 2 and resumed.lost is None
     np.testing.assert_array_equal(run["resumed_map"].z, run["first_map"].z)  # the same cuts, in order, on the same grid
+
+
+def test_the_journal_restores_the_fill_factors_the_previous_process_weighed(two_digs_then_restart):
+    """The ``weighed`` lines give the restarted process the fill factors κ = m_w/m_placed of digs 1 and 2, in order,
+    as the first process's dig log has them (wlctl.control.filling)."""
+    run = two_digs_then_restart["rebuilt"]
+    assert len(run["resumed"].fill_factors) == 2
+    assert list(run["resumed"].fill_factors) == [d["fill_factor"] for d in run["first_log"][:2]]
 
 
 def test_the_first_dig_after_a_restart_starts_where_the_pile_is(two_digs_then_restart):

@@ -461,7 +461,7 @@ def cmd_run(args) -> int:
         return 1
     worker = recorder = None
     try:
-        pile, digs_before = None, 0
+        pile, digs_before, fill_factors = None, 0, ()
         if args.run_dir:  # a restart resumes from what the previous process recorded there (wlctl.control.rundir)
             from .control import rundir
             from .control.recorder import Recorder
@@ -469,12 +469,13 @@ def cmd_run(args) -> int:
             recorder = Recorder(args.run_dir, channel=args.channel)
             resumed = rundir.resume(args.run_dir, recorder, env.alpha)
             soil, pile, digs_before = resumed.soil or soil, resumed.pile, resumed.digs_before
+            fill_factors = resumed.fill_factors
         if not args.no_worker:
             from .control.worker import PlanningWorker, WorkerConfig
 
             worker = PlanningWorker(WorkerConfig.for_environment(env, **identification)).start()  # a job waits till ready
         loop = ControlLoop(bus, soil, env, clock=MonotonicClock(), settings=settings, worker=worker,
-                           recorder=recorder, pile=pile, digs_before=digs_before, auth=auth)
+                           recorder=recorder, pile=pile, digs_before=digs_before, fill_factors=fill_factors, auth=auth)
         summary = loop.run(MonotonicClock(), duration=args.duration)
     finally:
         if worker is not None:

@@ -77,7 +77,8 @@ class DigController:
     pile map's events and the weighings (:mod:`wlctl.control.rundir`); ``policy`` the transition policy."""
 
     def __init__(self, model, soil, env, settings: LoopSettings, limits, bucket, plan: TipPlan, *, pile=None,
-                 digs_before: int = 0, journal=lambda event: None, policy=own_conditions, clock_now: float = 0.0):
+                 digs_before: int = 0, fill_factors=(), journal=lambda event: None, policy=own_conditions,
+                 clock_now: float = 0.0):
         self.model, self.soil, self.env, self.settings, self.limits = model, soil, env, settings, limits
         self.policy = policy
         self.journal = journal
@@ -94,7 +95,7 @@ class DigController:
         self.weighing = Weighing(settings.weigh_cycles)
         self.records: list = []  # DigRecord of every finished dig
         self.dig_log: list[dict] = []  # per dig: soil used, plan, pile_x0, predicted-vs-measured nRMSE
-        self.fill = FillModel(settings.fill_memory)  # payload feedback (wlctl.control.filling)
+        self.fill = FillModel(settings.fill_memory, fill_factors)  # payload feedback (wlctl.control.filling)
         self.pile_x0 = self.pile_z0 = 0.0  # m, where the plan's linear pile is placed on the map (PileMap.place)
         self.placed_payload = 0.0  # kg, what the plan sweeps on the map there
         self._place()

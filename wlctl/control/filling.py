@@ -34,14 +34,15 @@ from collections import deque
 
 
 class FillModel:
-    """The fill factors of the last ``memory`` weighed digs (module docstring); ``memory`` 0 turns the feedback off
+    """The fill factors of the last ``memory`` weighed digs (module docstring), starting from ``factors`` (a
+    restarted process's, :func:`wlctl.control.rundir.fill_factors`); ``memory`` 0 turns the feedback off
     (:meth:`plan_payload` is then m_target itself)."""
 
-    def __init__(self, memory: int):
+    def __init__(self, memory: int, factors=()):
         if memory < 0:
             raise ValueError(f"fill memory must be >= 0 digs, got {memory}")
         self.memory = int(memory)
-        self.factors: deque[float] = deque(maxlen=self.memory)  # maxlen 0 keeps none
+        self.factors: deque[float] = deque(factors, maxlen=self.memory)  # maxlen 0 keeps none; a restart's (rundir)
 
     def add(self, weighed_kg: float | None, placed_kg: float | None) -> float | None:
         """One weighed dig: its fill factor κ (eq. 1), kept if both masses are finite and > 0; None otherwise."""

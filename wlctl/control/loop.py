@@ -82,7 +82,8 @@ class ControlLoop:
     def __init__(self, bus, soil, env, *, clock=None, model=None, settings: LoopSettings | None = None,
                  limits=None, filter_settings=None, planner_settings=None, plan: TipPlan | None = None,
                  worker=None, recorder=None, digs: int | None = None, decoder=None, encoder=None, pile=None,
-                 digs_before: int = 0, policy=own_conditions, auth=None, sample_at_deadline: bool = True):
+                 digs_before: int = 0, fill_factors=(), policy=own_conditions, auth=None,
+                 sample_at_deadline: bool = True):
         self.env = env
         self.clock = clock if clock is not None else VirtualClock()
         self.model = model if model is not None else load_loader()
@@ -93,7 +94,7 @@ class ControlLoop:
         plan = plan if plan is not None else template_plan(soil, env, self.planner_settings)
         self.dig = DigController(self.model, soil, env, self.settings, limits if limits is not None else load_limits(),
                                  self.planner_settings.bucket, plan, pile=pile, digs_before=digs_before,
-                                 journal=self._journal,
+                                 fill_factors=fill_factors, journal=self._journal,
                                  policy=policy, clock_now=self.clock.now())
         self.ramp = CommandRamp(self.settings.command_limit, self.settings.command_ramp, self.settings.period)
         self.worker = worker

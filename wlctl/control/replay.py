@@ -286,9 +286,9 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     # a recorded run: the dig cycle's transitions where the recorded controller took them
     policy = RecordedTransitions() if entered else own_conditions
 
-    def start(estimate, digs_before: int = 0, pile=None) -> ControlLoop:
+    def start(estimate, digs_before: int = 0, pile=None, fill_factors=()) -> ControlLoop:
         return ControlLoop(bus, estimate, env, clock=clock, settings=settings, worker=worker, digs_before=digs_before,
-                           pile=pile, policy=policy, sample_at_deadline=False)
+                           pile=pile, fill_factors=fill_factors, policy=policy, sample_at_deadline=False)
 
     loops = [start(soil)]
     rearms = 0
@@ -296,11 +296,12 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
         for k, cycle in enumerate(cycles):
             loop = loops[-1]
             if k in restarts:  # a restarted `wlctl run` (cli.cmd_run, wlctl.control.rundir): from the last soil
-                loop.flush_records()  # estimate, digs numbered on, the pile map the previous process cut
+                loop.flush_records()  # estimate, digs numbered on, the pile map the previous process cut, its fill
                 clock.t = max(cycle.due, clock.t)  # the new process's first deadline, before its schedule starts
                 last = next((r.theta for r in reversed(loop.results) if r.theta is not None), loop.dig.soil)
                 dig_log = loop.dig.dig_log
-                loop = start(last, dig_log[-1]["index"] if dig_log else loop.dig_count, loop.dig.pile.copy())
+                loop = start(last, dig_log[-1]["index"] if dig_log else loop.dig_count, loop.dig.pile.copy(),
+                             tuple(loop.dig.fill.factors))
                 loops.append(loop)
             elif cycle.due is not None and cycle.due > clock.t + 0.5 * settings.period:
                 clock.t = cycle.due  # deadlines the live loop skipped after an overrun are skipped here too

@@ -36,6 +36,9 @@ Restart
 * the **pile map**: the linear pile of slope α with every cut of ``pile.jsonl`` applied again, in
   order (:func:`rebuild_pile`), so the first dig after the restart meets the pile as the previous
   process left it, not the untouched pile;
+* the **fill factors**: the ``fill_factor`` of every ``weighed`` line, in order
+  (:func:`fill_factors`), so that the payload feedback (:mod:`wlctl.control.filling`) goes on as the previous
+  process left it;
 * a **lost dig**: a dig the previous process started but never recorded (it stopped during the dig,
   or before the dig's result line was written) gets a ``digs.jsonl`` line with ``"identification":
   "lost"``, ``theta`` null, ``csv`` null and ``lost`` saying why, and the next dig is numbered after it.
@@ -54,7 +57,7 @@ line, one JSON object per line):
                    area the dig swept below the map, ``density_kg_per_m3``: their bulk density or
                    null (:mod:`wlctl.control.weighing`), ``placed_payload_kg``, ``fill_factor``: the
                    payload the plan swept on the map where it was placed and their ratio κ or null
-                   (:mod:`wlctl.control.filling`), ``timestamp``; a record, not read on a restart
+                   (:mod:`wlctl.control.filling`), ``timestamp``; a restart reads the fill factors
 =================  ==========================================================================
 
 A torn or unreadable line (a crash during the append) is skipped and logged, as in ``digs.jsonl``.
@@ -68,6 +71,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import math
 import os
 import re
 from collections.abc import Mapping
@@ -226,6 +230,7 @@ class Resume:
     pile: Pile  # the pile map as the previous process left it
     cuts: int  # cuts replayed onto the map
     lost: int | None  # the dig marked lost, if any
+    fill_factors: tuple[float, ...] = ()  # the weighed digs' fill factors κ, in order (fill_factors)
 
 
 def read_pile_journal(directory: str | Path) -> list[dict]:
@@ -247,6 +252,12 @@ def rebuild_pile(events: list[dict], alpha: float) -> tuple[Pile, int]:
             pile.cut(event["x_m"], event["z_m"])
             cuts += 1
     return pile, cuts
+
+
+def fill_factors(events: list[dict]) -> tuple[float, ...]:
+    """The ``fill_factor`` of every ``weighed`` event, in order: finite and > 0 (a dig not weighed has null)."""
+    factors = (event.get("fill_factor") for event in events if event["event"] == "weighed")
+    return tuple(float(k) for k in factors if isinstance(k, (int, float)) and math.isfinite(k) and k > 0)
 
 
 def _unrecorded_dig(events: list[dict], last_recorded: int) -> int | None:
@@ -271,4 +282,4 @@ def resume(directory: str | Path, recorder: Recorder, alpha: float) -> Resume:
     if lost is not None:
         recorder.write_lost_dig(lost, "the controller process stopped during this dig or before its record was written")
         log.warning("dig %d of the previous process was not recorded: marked lost in %s", lost, directory)
-    return Resume(last_soil_estimate(directory), recorder.next_index - 1, pile, cuts, lost)
+    return Resume(last_soil_estimate(directory), recorder.next_index - 1, pile, cuts, lost, fill_factors(events))
