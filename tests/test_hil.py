@@ -433,6 +433,7 @@ class Scenario:
     injected: dict = field(default_factory=dict)
     attacks: dict[str, dict] = field(default_factory=dict)  # the third node's, by name (_third_node's record)
     third_node_rearms: list[str] = field(default_factory=list)  # the operator's re-arms in phase 5, why
+    restart_recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl2 as it started (phase 4)
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl1 (digging): when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     replays: dict[str, list[float]] = field(default_factory=dict)  # the replays' largest relative θ difference per dig
@@ -483,6 +484,10 @@ class Scenario:
                 self.errors[phase.__name__] = f"{type(exc).__name__}: {exc}"
                 break
         self.t["end"] = time.monotonic()
+        if self.errors:  # a phase did not finish: its processes stop now, not at the module's end (a simulator left
+            for proc in self.procs:  # sending on vcan0 put 6928 frames into the canplayer test's recording, ciA3)
+                if proc.popen.poll() is None:
+                    proc.stop()
         _mark(self.tmp / "candump.log", 255)  # everything until here is in the recording
         self.candump.send_signal(signal.SIGINT)
         self.candump.wait(10)
@@ -566,13 +571,25 @@ class Scenario:
         self.sim2.popen.send_signal(signal.SIGUSR1)
         self.ctl2 = self.start("ctl2", self.controller("ctl2"), "controller")
         self.t["ctl2_started"] = time.monotonic()
-        moving = None
+        moving, since = None, self.t["ctl2_started"]
         for _ in range(3):
             moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
                                             self.t["ctl2_started"], 20)
             if moving is not None:
                 break
-            self.sim2.popen.send_signal(signal.SIGUSR1)
+            fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, since, 0)
+            if fault is None:
+                self.sim2.popen.send_signal(signal.SIGUSR1)
+                continue
+            # A stall of the guest faulted it while it started (ciA3: 3 s without a frame on the bus, then
+            # BOTH_MISSING in IDLE): the operator re-arms both, as in the digging phase (counted, reported).
+            time.sleep(RAMP_S)
+            self.restart_recoveries.append({"t": round(fault.t - self.t["ctl2_started"], 2),
+                                            "fault_code": int(fault.values["FaultCode"])})
+            rearmed = time.monotonic()
+            self.operator_rearm(self.sim2, self.ctl2)
+            left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
+            since = left.t if left is not None else time.monotonic()
         if moving is None:
             raise RuntimeError("the restarted controller did not leave IDLE within 60 s")
         self.t["ctl2_moving"] = moving.t
@@ -715,6 +732,7 @@ def hil(tmp_path_factory, request, warm_file_cache):
                 shutil.copy(path, keep)
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
+        spent["operator_rearms_of_the_restarted_controller"] = scenario.restart_recoveries
         spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom"}
                                for name, a in scenario.attacks.items()}
         if "sim1_killed" in scenario.t:
@@ -909,8 +927,10 @@ def test_restarted_controller_rearms_and_digs_on(hil):
     sim = hil.sim2.doc
     assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
     # latched at start, cleared by ctl1's re-arm; latched again (Mode Off) when ctl1 stopped, cleared by ctl2 after
-    # the operator's confirmation; then the operator re-arms of the third node's phase
-    assert sim["counters"]["rearm"] == 2 + len(hil.third_node_rearms), (sim["counters"], hil.third_node_rearms)
+    # the operator's confirmation; then the operator's re-arms of ctl2 if a stall faulted it as it started, and of the
+    # third node's phase
+    assert sim["counters"]["rearm"] == 2 + len(hil.restart_recoveries) + len(hil.third_node_rearms), (
+        sim["counters"], hil.restart_recoveries, hil.third_node_rearms)
     assert hil.ctl2.code == 0 and hil.ctl2.doc is not None and hil.ctl2.doc["stop_reason"] == "SIGTERM", hil.ctl2.tail()
 
 
@@ -1053,7 +1073,8 @@ def test_a_forged_rearm_does_not_rearm_the_machine(hil):
         assert sim["counters"]["rearm_unconfirmed"] >= 1, sim["counters"]  # forged Rearms that decoded: refused
     else:
         assert sim["counters"]["rearm_unconfirmed"] == 0, sim["counters"]  # none passed the MAC
-    assert sim["counters"]["rearm"] == 2 + len(hil.third_node_rearms), sim["counters"]  # only the operator's
+    # only the operator's
+    assert sim["counters"]["rearm"] == 2 + len(hil.restart_recoveries) + len(hil.third_node_rearms), sim["counters"]
     _assert_boom_still(_boom_after(attack, 0.0))
 
 
