@@ -518,7 +518,7 @@ class Scenario:
             if fault is not None and len(self.recoveries) < RECOVERIES:
                 # The machine stopped driving (e.g. its command timeout): re-arm as an operator would, go on digging;
                 # test_controller_keeps_the_machine_armed reports it.
-                since = self._clear_fault(fault)
+                since = self._clear_fault(fault, self.sim1, self.ctl1, self.recoveries, digs=len(self.digs))
                 deadline += 40.0
             time.sleep(0.25)
         if len(self.digs) < DIGS:
@@ -528,14 +528,15 @@ class Scenario:
         self.t["digs_done"] = time.monotonic()
         self._fault_since = since
 
-    def _clear_fault(self, fault) -> float:
-        """Re-arm ctl1 as an operator would after ``fault`` (its FAULT ControllerStatus), recorded in ``recoveries``;
-        the time it left that FAULT (a new FAULT is one after it: a lagging listener still shows this one)."""
+    def _clear_fault(self, fault, sim: Proc, ctl: Proc, log: list[dict], **noted) -> float:
+        """Re-arm ``ctl`` (and ``sim``) as an operator would after ``fault`` (its FAULT ControllerStatus), recorded in
+        ``log`` with ``noted``; the time it left that FAULT (a new FAULT is one after it: a lagging listener still shows
+        this one)."""
         time.sleep(RAMP_S)  # re-arm needs the commands at zero
-        self.recoveries.append({"t": round(fault.t - self.t["ctl1_started"], 2), "digs": len(self.digs),
-                                "fault_code": int(fault.values["FaultCode"])})
+        log.append({"t": round(fault.t - self.t[f"{ctl.name}_started"], 2), **noted,
+                    "fault_code": int(fault.values["FaultCode"])})
         rearmed = time.monotonic()
-        self.operator_rearm(self.sim1, self.ctl1)
+        self.operator_rearm(sim, ctl)
         left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
         return left.t if left is not None else time.monotonic()
 
@@ -545,7 +546,7 @@ class Scenario:
         # on next is the machine's loss.
         fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self._fault_since, 0)
         if fault is not None:
-            self._clear_fault(fault)
+            self._clear_fault(fault, self.sim1, self.ctl1, self.recoveries, digs=len(self.digs))
         self.t["sim1_killed"] = time.monotonic()
         self.sim1.stop()
         fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self.t["sim1_killed"], 5)
@@ -583,13 +584,7 @@ class Scenario:
                 continue
             # A stall of the guest faulted it while it started (ciA3: 3 s without a frame on the bus, then
             # BOTH_MISSING in IDLE): the operator re-arms both, as in the digging phase (counted, reported).
-            time.sleep(RAMP_S)
-            self.restart_recoveries.append({"t": round(fault.t - self.t["ctl2_started"], 2),
-                                            "fault_code": int(fault.values["FaultCode"])})
-            rearmed = time.monotonic()
-            self.operator_rearm(self.sim2, self.ctl2)
-            left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
-            since = left.t if left is not None else time.monotonic()
+            since = self._clear_fault(fault, self.sim2, self.ctl2, self.restart_recoveries)
         if moving is None:
             raise RuntimeError("the restarted controller did not leave IDLE within 60 s")
         self.t["ctl2_moving"] = moving.t

@@ -81,10 +81,10 @@ class PileMap:
         """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: (x0, z0), m.
 
         The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map ``area`` (m²; by default the
-        area it sweeps on the linear pile, so that it collects the payload it was planned for), its start (x_s + x0, z_s + z0) no further in
-        than the first x where the map rises above z_s + z0 + ``floor`` (m; the floor a previous dig left at the
-        start's height, to within its tracking error, may be scraped), so that the approach's last, horizontal leg
-        meets the face and not soil in front of it.  The entry height z0 is the lowest of 0, ``entry_step``, …,
+        area it sweeps on the linear pile, so that it collects the payload it was planned for), its start
+        (x_s + x0, z_s + z0) no further in than the first x where the map rises above z_s + z0 + ``floor`` (m; the
+        floor a previous dig left at the start's height, to within its tracking error, may be scraped), so that the
+        approach's last, horizontal leg meets the face and not soil in front of it.  The entry height z0 is the lowest of 0, ``entry_step``, …,
         ``entry_max`` from which that is possible: on a bench a previous dig left, the plan starts on the bench
         instead of at its foot, where the approach's clearance would hold it back before the soil.  x0 is then
         found by bisection to ``tolerance`` m (the swept area grows as the path moves into the pile).  If no entry
