@@ -146,6 +146,25 @@ def test_asked_for_another_area_the_plan_moves_in_or_out_on_the_untouched_pile()
     assert pile_map.place(PLAN, own) == (0.0, 0.0)
 
 
+def test_behind_a_wall_the_plan_moves_up_the_face_to_end_on_its_surface():
+    """A previous dig left a floor at 0 and a 0.6 m wall at x = 0.6 m, the untouched 45° face above it.  Pushed in
+    at the floor, the plan sweeps its area but ends ~0.3 m inside the face; moved up the face, it ends on the surface
+    (within 2 cm), and where it then lies (right of the wall, on the 45° face) the map is the planner's pile shifted
+    by (s, s): so x0 = z0 (the curve z0 = h(x_e + x0) − z_e with h(x) = x and z_e = x_e there), and it sweeps its
+    own area.  With no lift allowed (a machine that cannot reach higher) the push at the floor stands."""
+    pile_map = _pile_map(lambda x: np.where(x < 0.6, 0.0, x))
+    own = Pile(alpha=ENV.alpha).swept_area(PLAN.x_b, PLAN.z_b)
+    x_e, z_e = PLAN.x_b[-1], PLAN.z_b[-1]
+    x0, z0 = pile_map.place(PLAN, lift_max=0.0)
+    assert z0 == 0.0 and pile_map.pile.height(x_e + x0) - z_e > 0.2  # ends deep inside the face
+    x0, z0 = pile_map.place(PLAN, lift_max=2.0)
+    assert z0 > 0.2 and abs(pile_map.pile.height(x_e + x0) - (z_e + z0)) <= 0.02
+    assert x0 == pytest.approx(z0, abs=0.01)
+    assert own <= pile_map.swept_area(PLAN, x0, z0) <= 1.02 * own
+    x_s, z_s, _ = PLAN.start
+    assert pile_map.pile.first_above(z_s + z0 + 0.02) >= x_s + x0  # the approach's last leg meets no soil
+
+
 def test_a_map_with_no_clear_entry_still_gives_a_finite_placement():
     """A floor 0.8 m high over the whole grid lies above every entry height (0 … 0.5 m): no start clears it, and the
     plan goes as far out as the map reaches (its left end), not to −inf."""

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..machine import inverse
 from ..motion.streamer import TipStreamer, joint_rate_command
 from ..planning.variables import PlanState
 from ..soil.identify import predict  # here, not in the cycle: its first import loads scipy (~100 ms)
@@ -43,6 +44,7 @@ from .weighing import Weighing
 log = logging.getLogger(__name__)
 
 ZERO3 = (0.0, 0.0, 0.0)
+LIFT_SEARCH_M = 4.0  # m, the highest lift _lift_max looks for: the map (wlctl.soil.surface grid) ends at x = 4 m
 #: The dig cycle: the state each state leads to.
 NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
         State.CARRY: State.DUMP, State.DUMP: State.IDLE}
@@ -368,8 +370,33 @@ class DigController:
         area = None
         if self.fill.factors:
             area = self.fill.plan_payload(self.settings.payload_target) / (self.soil.gamma * self.env.w)
-        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area)
+        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area, lift_max=self._lift_max())
         self.placed_payload = self.soil.gamma * self.env.w * self.map.swept_area(self.plan, self.pile_x0, self.pile_z0)
+
+    def _lift_max(self, top: float = LIFT_SEARCH_M, tolerance: float = 0.01) -> float:
+        """m, how far the plan may be lifted on the map with every pose of it, and the EXIT move's goal after it,
+        within the machine's reach (the boom's, the cylinders' strokes, the bucket stops: wlctl.machine.inverse), by
+        bisection on [0, ``top``] to ``tolerance``; 0 if it is not reachable lifted at all."""
+        s = self.settings
+        x_e, z_e, phi_e = self.plan.positions[-1]  # and the EXIT move's goal from the plan's end (_advance)
+        x, z, phi = np.vstack([self.plan.positions, (x_e - s.exit_back, z_e + s.exit_lift, max(phi_e, s.exit_tilt))]).T
+
+        def reachable(lift: float) -> bool:
+            try:
+                inverse(self.model, x, z + lift, phi)
+            except ValueError:
+                return False
+            return True
+
+        if reachable(top):
+            return top
+        lo, hi = 0.0, top
+        if not reachable(lo):
+            return 0.0
+        while hi - lo > tolerance:
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if reachable(mid) else (lo, mid)
+        return lo
 
     def _take_result(self, result) -> None:
         if result is None:

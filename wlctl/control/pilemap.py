@@ -15,8 +15,9 @@ cycle of DIG and EXIT (the record has rows only where the tip is in the soil), u
 as CARRY begins.
 
 Placing a plan.  The planner plans on the linear pile with its toe at 0.  :meth:`PileMap.place` gives the
-shift (x0, z0) (m) at which a plan's tip path sweeps as much soil on the map as on the planner's pile, its start
-and the final, horizontal leg of the approach clear of the map's soil: the entry rule of its docstring.
+shift (x0, z0) (m) at which a plan's tip path sweeps the area asked of it on the map, its start and the final,
+horizontal leg of the approach clear of the map's soil, and its end on the map's surface where the machine can reach
+it: the entry rule and the exit of its docstring (docs/control.md, "The pile map").
 """
 
 from __future__ import annotations
@@ -76,8 +77,9 @@ class PileMap:
         """m² that ``plan``'s tip path, shifted by (``x0``, ``z0``) m, sweeps below the map."""
         return self.pile.swept_area(plan.x_b + x0, plan.z_b + z0)
 
-    def place(self, plan: TipPlan, area: float | None = None, tolerance: float = 1e-3, floor: float = 0.02,
-              entry_step: float = 0.05, entry_max: float = 0.5) -> tuple[float, float]:
+    def place(self, plan: TipPlan, area: float | None = None, lift_max: float = 0.0, tolerance: float = 1e-3,
+              floor: float = 0.02, entry_step: float = 0.05, entry_max: float = 0.5,
+              exit_tol: float = 0.02) -> tuple[float, float]:
         """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: (x0, z0), m.
 
         The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map ``area`` (m²; by default the
@@ -90,6 +92,16 @@ class PileMap:
         found by bisection to ``tolerance`` m (the swept area grows as the path moves into the pile).  If no entry
         height lets the plan sweep its area, the one that sweeps the most, as far in as its clearance allows (at
         most out to the map's left end).  (0, 0) on the untouched pile.
+
+        The exit.  The planner's plan ends on its pile's surface (its exit constraint).  Placed as above on a map the
+        previous digs cut, it ends inside the face (as far below the surface as it was moved in, on a 45° face), and
+        the EXIT move then lifts the bucket through that soil, metering energy and payload no plan foresaw.  If it
+        ends more than ``exit_tol`` m below the surface, the plan is moved up the face instead: along the curve of
+        shifts x ≥ x0 at which its end lies on the surface, z0(x) = h(x_e + x) − z_e (at least the entry height
+        found above, at most ``lift_max`` m: the machine's reach), stepping 0.1 m in x to the first shift that sweeps
+        the area, then by bisection; on a face the plan met on the planner's pile (45°, nothing cut) that shift
+        reproduces the plan's own geometry.  If no shift on the curve sweeps the area, or its start would not be
+        clear of the map, the placement above stands.
         """
         pile = self.pile
         px, pz = plan.x_b, plan.z_b
@@ -108,7 +120,51 @@ class PileMap:
                 while hi - lo > tolerance:
                     mid = 0.5 * (lo + hi)
                     lo, hi = (mid, hi) if pile.swept_area(px + mid, pz + z0) < want else (lo, mid)
-                return float(hi), z0
+                return self._exit_on_surface(plan, want, float(hi), z0, tolerance, floor, lift_max, exit_tol)
             if best is None or area > best[0]:
                 best = (area, z0, float(hi))
         return best[2], best[1]
+
+    def _exit_on_surface(self, plan: TipPlan, want: float, x0: float, z0: float, tolerance: float, floor: float,
+                         lift_max: float, exit_tol: float, step: float = 0.1) -> tuple[float, float]:
+        """From the placement (x0, z0) of :meth:`place`'s first step, the one up the face at which the plan ends on
+        the map's surface (its docstring, "The exit"); (x0, z0) itself if it ends there already or none is clear."""
+        pile = self.pile
+        px, pz = plan.x_b, plan.z_b
+        x_e, z_e = float(px[-1]), float(pz[-1])
+        x_s, z_s, _ = plan.start
+        if float(pile.height(x_e + x0)) - (z_e + z0) <= exit_tol or lift_max <= z0:
+            return x0, z0
+
+        def lift(x: float) -> float:  # z0 that puts the plan's end on the surface at shift x
+            return min(max(float(pile.height(x_e + x)) - z_e, z0), lift_max)
+
+        def bisect(lo: float, hi: float, z_of) -> float:  # the shift in (lo, hi] at which the area reaches want
+            while hi - lo > tolerance:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if pile.swept_area(px + mid, pz + z_of(mid)) < want else (lo, mid)
+            return hi
+
+        end = min(pile.first_above(z_e + lift_max) - x_e, pile.x[-1] - px.max())
+        best, x = (-1.0, x0), x0  # (area, shift) of the step along the curve that sweeps the most (the lowest such)
+        while True:
+            area = pile.swept_area(px + x, pz + lift(x))
+            if area >= want:
+                x = bisect(max(x - step, x0), x, lift) if x > x0 else x
+                z = lift(x)
+                break
+            grew = area > best[0] + 1e-3 * want
+            if grew:
+                best = (area, x)
+            if x >= end or not grew:  # no higher shift sweeps it (or more, 0.1 %): from the lowest that sweeps the most
+                # so far, push in at its height
+                z = lift(best[1])
+                far = pile.x[-1] - px.max()
+                if pile.swept_area(px + far, pz + z) < want:
+                    return x0, z0
+                x = bisect(best[1], far, lambda _: z)
+                break
+            x = min(x + step, end)
+        if pile.first_above(z_s + z + floor) < x_s + x:  # the approach would cut the face below the start
+            return x0, z0
+        return float(x), z
