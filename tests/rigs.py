@@ -8,7 +8,10 @@ import numpy as np
 
 from wlctl import config
 from wlctl.control.plans import template_plan
-from wlctl.control.states import LoopSettings
+from wlctl.control import rundir
+from wlctl.control.loop import ControlLoop
+from wlctl.control.recorder import Recorder
+from wlctl.control.states import LoopSettings, State
 from wlctl.machine import load_loader
 from wlctl.planning import settings as planner_settings
 from wlctl.rig import VirtualRig
@@ -58,3 +61,34 @@ def assert_within_limits(commands):
     assert np.all(np.abs(cmd) <= limit + 1e-12)
     step = np.abs(np.diff(np.vstack([np.zeros(3), cmd]), axis=0))
     assert np.all(step <= np.array(LOOP.command_ramp) * PERIOD + 1e-12)
+
+
+def dig_until(rig, k: int, max_cycles: int = 5000) -> None:
+    """Run ``rig`` until its loop has dug ``k`` digs and is back in IDLE."""
+    rig.loop.digs_wanted = k
+    for _ in range(max_cycles):
+        rig.step()
+        if rig.loop.dig_count >= k and rig.loop.state == State.IDLE:
+            return
+    raise AssertionError(f"dig {k} not done: {rig.loop.status()}")
+
+
+def restart(rig, run_dir, *, resume_map: bool = True, settings: LoopSettings | None = None, worker=None):
+    """``wlctl run`` restarted on ``run_dir`` (cli.cmd_run): the first loop stops (its recorder closed); the machine
+    runs on alone for 1 s and latches on its command timeout; the operator confirms at the machine, and a new loop
+    on the same bus resumes from the run directory: the soil estimate, the dig numbering, and (``resume_map``; else
+    the untouched linear pile, a control case) the pile map and the fill factors.  (new loop, its recorder, Resume)."""
+    rig.loop.flush_records()
+    rig.loop.recorder.close()
+    for _ in range(100):
+        rig.node.tick()
+        rig.clock.advance(0.01)
+    assert rig.node.fault == "timeout"
+    rig.node.confirm_rearm()
+    recorder = Recorder(run_dir, background=False)
+    resumed = rundir.resume(run_dir, recorder, ENV.alpha)
+    loop = ControlLoop(rig.ctl_bus, resumed.soil or SOIL, ENV, clock=rig.clock, recorder=recorder, digs=0,
+                       settings=settings, worker=worker, pile=resumed.pile if resume_map else None,
+                       digs_before=resumed.digs_before, fill_factors=resumed.fill_factors if resume_map else ())
+    rig.loop = loop
+    return loop, recorder, resumed

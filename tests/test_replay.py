@@ -10,8 +10,11 @@ from wlctl import demo
 from wlctl.canbus import frame_id
 from wlctl.control.rundir import read_digs
 from wlctl.control.logread import recorded_start_estimate
+from wlctl.control.recorder import Recorder
 from wlctl.control.replay import replay
+from wlctl.rig import VirtualRig
 from wlctl.soil.params import PARAM_NAMES
+from rigs import dig_until, restart
 
 DATA = Path(__file__).parent / "data"
 SAND_LOG = DATA / "sand-1dig.log"
@@ -142,27 +145,32 @@ def test_a_command_sent_late_in_its_period_stays_in_its_slot(tmp_path, shift):
 
 
 def test_a_run_directory_spanning_a_controller_restart_replays_both_processes(tmp_path, worker):
-    """The sand sample twice, the second copy 5 s after the first (a new `wlctl run` on the same run directory, which
-    starts by re-arming the machine): two controller processes, two digs numbered 1 and 2, the second started
-    from the soil estimate identified from the first, as `wlctl run` restarts."""
-    lines = SAND_LOG.read_text().splitlines()
-    end = float(lines[-1][1:].split(")", 1)[0])
-    again = []
-    for line in lines:
-        stamp, rest = line[1:].split(")", 1)
-        again.append(f"({float(stamp) + end + 5.0:.6f}){rest}")
-    restarted = tmp_path / "restarted.log"
-    restarted.write_text("\n".join(lines + again) + "\n")
-    soil, env = config.load_soil("sand")
-    summary = replay(restarted, soil, env, worker=worker)
+    """A `wlctl run` stopped after its first dig and restarted on the same run directory (rigs.restart: the machine
+    latches on its command timeout, the operator confirms, the new process resumes from the run directory), each
+    process with a planning worker: the replay finds two controller processes and two digs numbered 1 and 2, the
+    second started from the soil estimate identified from the first and dug on the start template, as `wlctl run`
+    restarts, and without a fault: its restarted process placed the dig where the live one did."""
+    run_dir = tmp_path / "run"
+    rig = VirtualRig("sand", seed=1, digs=0, worker=worker, recorder=Recorder(run_dir, background=False))
+    try:
+        dig_until(rig, 1)
+        restart(rig, run_dir, worker=worker)
+        dig_until(rig, 2)
+        rig.loop.flush_records()
+        rig.loop.recorder.close()
+    finally:
+        rig.close()
+    live = read_digs(run_dir).entries
+    _, env = config.load_soil("sand")
+    start = recorded_start_estimate(run_dir)
+    summary = replay(run_dir, start, env, worker=worker)
     assert summary["controller"]["restarts"] == 1 and summary["controller"]["faults"] == 0, summary["controller"]
     assert summary["controller"]["overruns"] == 0 and summary["controller"]["missed_deadlines"] == 0  # on time
-    assert summary["digs_found"] == 2 and [d["index"] for d in summary["digs"]] == [1, 2]
+    assert summary["digs_found"] == 2 and [d["index"] for d in summary["digs"]] == [1, 2] == [e["index"] for e in live]
     first, second = summary["digs"]
-    assert first["soil"] == soil.as_dict() and first["theta"] is not None
+    assert first["soil"] == start.as_dict() and first["theta"] is not None
     assert second["soil"] == first["theta"]  # the restart started from the last estimate, as cmd_run does
-    assert second["plan"] == "template"  # a new process digs its first dig on the start template
-    assert second["samples"] == first["samples"]  # the same traffic, the same dig record
+    assert second["plan"] == "template" == live[1]["plan"]  # a new process digs its first dig on the start template
 
 
 def test_a_log_without_the_controllers_frames_is_cut_on_the_period_grid(tmp_path):

@@ -14,45 +14,16 @@ import pytest
 from wlctl import config
 from wlctl.control import rundir
 from wlctl.rig import VirtualRig
-from wlctl.control.loop import IDENTIFICATION, ControlLoop
+from wlctl.control.loop import IDENTIFICATION
 from wlctl.control.recorder import Recorder
 from wlctl.control.rundir import PILE_JSONL, read_digs
-from wlctl.control.states import LoopSettings, State
+from wlctl.control.states import LoopSettings
+from rigs import dig_until, restart
 
 SOIL, ENV = config.load_soil("sand")
 #: The payload feedback off in the restart runs: what a restart rebuilds of the pile map is under test, and with the
 #: feedback on, each dig's size follows the last fill factors.  The weighed lines hold the factors all the same.
 SETTINGS = LoopSettings(fill_memory=0)
-
-
-def _dig(rig, k: int, max_cycles: int = 5000) -> None:
-    rig.loop.digs_wanted = k
-    for _ in range(max_cycles):
-        rig.step()
-        if rig.loop.dig_count >= k and rig.loop.state == State.IDLE:
-            return
-    raise AssertionError(f"dig {k} not done: {rig.loop.status()}")
-
-
-def _restart(rig, run_dir, pile_from_journal: bool) -> tuple[ControlLoop, Recorder, rundir.Resume]:
-    """The first loop stops (its recorder closed); the machine runs on alone for 1 s and latches on its command
-    timeout; the operator confirms at the machine, and a new loop on the same bus resumes from the run directory
-    (or, for the control case, from the untouched linear pile)."""
-    rig.loop.flush_records()
-    rig.loop.recorder.close()
-    for _ in range(100):
-        rig.node.tick()
-        rig.clock.advance(0.01)
-    assert rig.node.fault == "timeout"
-    rig.node.confirm_rearm()
-    recorder = Recorder(run_dir, background=False)
-    resumed = rundir.resume(run_dir, recorder, ENV.alpha)
-    loop = ControlLoop(rig.ctl_bus, resumed.soil or SOIL, ENV, clock=rig.clock, recorder=recorder, digs=0,
-                       settings=SETTINGS, pile=resumed.pile if pile_from_journal else None,
-                       digs_before=resumed.digs_before,
-                       fill_factors=resumed.fill_factors if pile_from_journal else ())
-    rig.loop = loop
-    return loop, recorder, resumed
 
 
 @pytest.fixture(scope="module")
@@ -64,13 +35,13 @@ def two_digs_then_restart(tmp_path_factory):
         run_dir = tmp_path_factory.mktemp("run")
         rig = VirtualRig("sand", seed=3, digs=0, recorder=Recorder(run_dir, background=False), settings=SETTINGS)
         try:
-            _dig(rig, 1)
-            _dig(rig, 2)
+            dig_until(rig, 1)
+            dig_until(rig, 2)
             run = {"run_dir": run_dir, "first_map": rig.loop.dig.pile.copy(), "first_log": list(rig.loop.dig.dig_log)}
             if variant != "uninterrupted":
-                _, recorder, run["resumed"] = _restart(rig, run_dir, variant == "rebuilt")
+                _, recorder, run["resumed"] = restart(rig, run_dir, resume_map=variant == "rebuilt", settings=SETTINGS)
                 run["resumed_map"] = run["resumed"].pile.copy()  # the loop cuts its map (this object) in dig 3
-            _dig(rig, 3)
+            dig_until(rig, 3)
             rig.loop.flush_records()
             rig.loop.recorder.close()
             run.update(dig3=rig.loop.dig.dig_log[-1], payload=float(rig.plant.digs[-1].payload_kg))
