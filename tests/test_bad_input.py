@@ -38,6 +38,7 @@ from wlctl.soil import synthetic
 
 HANG_GUARD_S = 300.0
 DATA = Path(__file__).parent / "data"
+BLF_BYTES = (DATA / "gravel-2digs.blf").stat().st_size  # the sample's size, as its header records it
 CONFIGS = config.config_dir()
 PAPER = (CONFIGS / "soils" / "paper.toml").read_text()
 TRUTH = (CONFIGS / "soils" / "truth" / "sand.toml").read_text()
@@ -532,10 +533,10 @@ def test_a_meaningless_fit_is_not_reported_as_a_success(server, inputs, tmp_path
 
 REPLAY = [
     ("replay {in}/zero.log --no-worker --json r.json", 3, ("zero.log: 0 bytes", "no input frame could be fed"), ("r.json",)),
-    ("replay {in}/trunc.blf --no-worker --json r.json", 0, ("truncated", "trunc.blf: 84847 of the 254542 bytes"),
-     ("r.json",)),
-    ("replay {in}/head.blf --no-worker --json r.json", 3, ("head.blf: 200 of the 254542 bytes", "no input frame"),
-     ("r.json",)),
+    ("replay {in}/trunc.blf --no-worker --json r.json", 0,
+     ("truncated", f"trunc.blf: {BLF_BYTES // 3} of the {BLF_BYTES} bytes"), ("r.json",)),
+    ("replay {in}/head.blf --no-worker --json r.json", 3,
+     (f"head.blf: 200 of the {BLF_BYTES} bytes", "no input frame"), ("r.json",)),
     ("replay {in}/trunc.asc --no-worker --json r.json", 0, ("truncated", "trunc.asc: no 'End TriggerBlock' at its end"),
      ("r.json",)),
     ("replay {in}/whole.asc --no-worker --json r.json", 0, (), ("r.json",)),

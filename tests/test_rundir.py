@@ -44,7 +44,7 @@ def two_digs_then_restart(tmp_path_factory):
             dig_until(rig, 3)
             rig.loop.flush_records()
             rig.loop.recorder.close()
-            run.update(dig3=rig.loop.dig.dig_log[-1], payload=float(rig.plant.digs[-1].payload_kg))
+            run.update(dig3=rig.loop.dig.dig_log[-1], removed_m2=float(rig.plant.digs[-1].removed_area_m2))
             out[variant] = run
         finally:
             rig.close()
@@ -68,13 +68,16 @@ def test_the_journal_restores_the_fill_factors_the_previous_process_weighed(two_
 
 def test_the_first_dig_after_a_restart_starts_where_the_pile_is(two_digs_then_restart):
     """After a restart that rebuilt the map, dig 3 is placed where the uninterrupted controller places it, and its
-    record measures the soil the machine really cut: the payload the controller estimates from its map agrees with
-    the plant's metered payload as well as without the restart.  From the untouched linear pile the plan is placed
-    in front of the face the first two digs left, and the record measures soil where there is air."""
+    record measures the soil the machine really cut: the area the controller sweeps below its map along its
+    estimated tip path (its payload estimate over γ·w) agrees with the area the plant cut from its truth pile as well
+    as without the restart.  Areas, not masses: the plant re-samples its soil's density for every dig (sand, seed 3,
+    dig 3: 1485 kg/m³ against the controller's 1600), which no map can know.  From the untouched linear pile the plan
+    is placed in front of the face the first two digs left, and the record measures soil where there is air."""
     same, rebuilt, linear = (two_digs_then_restart[v] for v in ("uninterrupted", "rebuilt", "linear"))
 
     def estimate_error(run):
-        return abs(run["dig3"]["payload_estimate_kg"] / run["payload"] - 1.0)
+        swept = run["dig3"]["payload_estimate_kg"] / (run["dig3"]["soil"].gamma * ENV.w)
+        return abs(swept / run["removed_m2"] - 1.0)
 
     assert rebuilt["dig3"]["index"] == 3 and rebuilt["dig3"]["pile_x0_m"] == same["dig3"]["pile_x0_m"] > 0.1
     assert estimate_error(rebuilt) < 0.05 and estimate_error(same) < 0.05, (rebuilt["dig3"], same["dig3"])
