@@ -13,10 +13,12 @@ import math
 import numpy as np
 import pytest
 
-from rigs import ENV, LOOP, PLAN, PLANNER, SOIL, Rig
+from rigs import ENV, LOOP, MODEL, PLAN, PLANNER, SOIL, Rig
+from wlctl.control.dig import LIFT_STEP_M
 from wlctl.control.filling import FillModel
 from wlctl.control.pilemap import PileMap
 from wlctl.control.states import LoopSettings, State
+from wlctl.machine import inverse
 from wlctl.soil.surface import Pile
 
 
@@ -163,6 +165,25 @@ def test_behind_a_wall_the_plan_moves_up_the_face_to_end_on_its_surface():
     assert own <= pile_map.swept_area(PLAN, x0, z0) <= 1.02 * own
     x_s, z_s, _ = PLAN.start
     assert pile_map.pile.first_above(z_s + z0 + 0.02) >= x_s + x0  # the approach's last leg meets no soil
+
+
+def test_the_plan_may_be_lifted_as_far_as_the_machine_reaches_its_poses_and_its_exit():
+    """DigController.plan_lift_max (what PileMap.place may lift the plan by): at that lift inverse kinematics reach
+    every pose of the plan and the EXIT move's goal after it (its end backed out by exit_back, lifted by exit_lift,
+    tilted to at least exit_tilt); one step higher, one of them is out of the machine's reach."""
+    rig = Rig(seed=1, digs=0)
+    try:
+        dig = rig.loop.dig
+        lift = dig.plan_lift_max
+        x_e, z_e, phi_e = PLAN.positions[-1]
+        goal = (x_e - LOOP.exit_back, z_e + LOOP.exit_lift, max(phi_e, LOOP.exit_tilt))
+        x, z, phi = np.vstack([PLAN.positions, goal]).T
+        assert 0.5 < lift < 4.0  # within the search: a limit, not its end
+        inverse(MODEL, x, z + lift, phi)  # raises if not reachable
+        with pytest.raises(ValueError, match="unreachable"):
+            inverse(MODEL, x, z + lift + LIFT_STEP_M, phi)
+    finally:
+        rig.close()
 
 
 def test_a_map_with_no_clear_entry_still_gives_a_finite_placement():

@@ -258,6 +258,27 @@ def test_unreachable_poses_raise_clear_errors(pose, message):
         kin.inverse(MODEL, *pose)
 
 
+def test_tip_reachable_says_of_every_pose_whether_inverse_returns_for_it():
+    """The elementwise mask against :func:`inverse` pose by pose, on a grid of tip poses around and beyond the reach
+    (hinge out of the boom's reach, cylinder strokes, bucket stops), with a NaN pose among them."""
+    x, z, phi = (a.ravel() for a in np.meshgrid(np.linspace(-1.0, 3.0, 9), np.linspace(-1.0, 4.5, 12),
+                                                 np.linspace(-1.5, 1.5, 7), indexing="ij"))
+    x[5] = np.nan
+
+    def returns(*pose) -> bool:
+        try:
+            kin.inverse(MODEL, *pose)
+        except ValueError:
+            return False
+        return True
+
+    expected = np.array([returns(*pose) for pose in zip(x, z, phi)])
+    assert 0 < expected.sum() < expected.size  # the grid has both
+    np.testing.assert_array_equal(kin.tip_reachable(MODEL, x, z, phi), expected)
+    lifts = np.array([0.0, 10.0])[:, None]  # and broadcast: every pose lifted by 0 m and by 10 m (out of reach)
+    np.testing.assert_array_equal(kin.tip_reachable(MODEL, x, z + lifts, phi), [expected, np.zeros_like(expected)])
+
+
 def test_unreachable_joints_raise_clear_errors():
     with pytest.raises(ValueError, match="lift-cylinder length"):
         kin.check_reachable(MODEL, BOOM_HI + 0.01, -1.0)

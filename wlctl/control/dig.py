@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..machine import inverse
+from ..machine import tip_reachable
 from ..motion.streamer import TipStreamer, joint_rate_command
 from ..planning.variables import PlanState
 from ..soil.identify import predict  # here, not in the cycle: its first import loads scipy (~100 ms)
@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 
 ZERO3 = (0.0, 0.0, 0.0)
 LIFT_SEARCH_M = 4.0  # m, the highest lift _lift_max looks for: the map (wlctl.soil.surface grid) ends at x = 4 m
+LIFT_STEP_M = 0.01  # m, the lifts _lift_max tries: 0, LIFT_STEP_M, …, LIFT_SEARCH_M
 #: The dig cycle: the state each state leads to.
 NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
         State.CARRY: State.DUMP, State.DUMP: State.IDLE}
@@ -88,6 +89,7 @@ class DigController:
         self.sampler = DigSampler(settings.max_dig_samples)
         self.map = PileMap(env.alpha, bucket, settings.slope_span, settings.slope_max, pile)
         self.plan = plan
+        self.plan_lift_max = self._lift_max()  # m, how far the plan may be lifted within the machine's reach
         self.information = None  # the information matrix of ``soil`` (8×8 SI, wlctl.soil.identify); None: unknown
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.state = State.IDLE
@@ -370,33 +372,29 @@ class DigController:
         area = None
         if self.fill.factors:
             area = self.fill.plan_payload(self.settings.payload_target) / (self.soil.gamma * self.env.w)
-        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area, lift_max=self._lift_max())
+        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area, lift_max=self.plan_lift_max)
         self.placed_payload = self.soil.gamma * self.env.w * self.map.swept_area(self.plan, self.pile_x0, self.pile_z0)
 
-    def _lift_max(self, top: float = LIFT_SEARCH_M, tolerance: float = 0.01) -> float:
+    def _lift_max(self) -> float:
         """m, how far the plan may be lifted on the map with every pose of it, and the EXIT move's goal after it,
-        within the machine's reach (the boom's, the cylinders' strokes, the bucket stops: wlctl.machine.inverse), by
-        bisection on [0, ``top``] to ``tolerance``; 0 if it is not reachable lifted at all."""
+        within the machine's reach (the boom's, the cylinders' strokes, the bucket stops: wlctl.machine.tip_reachable):
+        the highest lift of 0, LIFT_STEP_M, …, LIFT_SEARCH_M below the first one that is not reachable; 0 if the plan
+        is not reachable at all.  Once per plan, in two vectorised evaluations: every 10th lift, then the lifts between
+        the last reachable and the first unreachable of those (the reach is taken to end once, as the boom's does)."""
         s = self.settings
         x_e, z_e, phi_e = self.plan.positions[-1]  # and the EXIT move's goal from the plan's end (_advance)
         x, z, phi = np.vstack([self.plan.positions, (x_e - s.exit_back, z_e + s.exit_lift, max(phi_e, s.exit_tilt))]).T
 
-        def reachable(lift: float) -> bool:
-            try:
-                inverse(self.model, x, z + lift, phi)
-            except ValueError:
-                return False
-            return True
+        def reachable(lifts: np.ndarray) -> int:  # how many of the lifts, from the first, are reachable
+            ok = tip_reachable(self.model, x, z + lifts[:, None], phi).all(axis=1)
+            return ok.size if ok.all() else int(np.argmin(ok))
 
-        if reachable(top):
-            return top
-        lo, hi = 0.0, top
-        if not reachable(lo):
-            return 0.0
-        while hi - lo > tolerance:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if reachable(mid) else (lo, mid)
-        return lo
+        coarse = np.arange(0.0, LIFT_SEARCH_M + 0.5 * LIFT_STEP_M, 10 * LIFT_STEP_M)
+        k = reachable(coarse)
+        if k in (0, coarse.size):
+            return float(coarse[k - 1]) if k else 0.0
+        fine = coarse[k - 1] + LIFT_STEP_M * np.arange(1, 10)
+        return float(np.concatenate([[coarse[k - 1]], fine])[reachable(fine)])
 
     def _take_result(self, result) -> None:
         if result is None:
@@ -411,6 +409,7 @@ class DigController:
         if result.ok and result.t is not None:
             try:
                 self.plan = TipPlan.from_states(result.t, result.x, self.map.bucket, f"worker:{result.job_id}")
+                self.plan_lift_max = self._lift_max()
                 self.counters["plans_used"] += 1
                 return
             except ValueError as exc:

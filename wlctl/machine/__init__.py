@@ -22,6 +22,7 @@ from .kinematics import (
     joint_rates_from_bucket_rates,
     linkage,
     tip_rates,
+    tip_reachable,
 )
 from .model import Cylinder, LoaderModel, load_loader, model_from_dict
 from .statics import (
@@ -47,5 +48,5 @@ __all__ = [
     "cylinder_forces_for_tip_force", "cylinder_lengths", "estimate_payload", "estimate_payload_from_pressures",
     "forward", "inverse", "is_reachable", "jacobian", "joint_rates", "joint_rates_from_bucket_rates", "linkage",
     "load_loader", "model_from_dict", "potential_energy", "pressures_for_tip_force", "soil_force_vector", "tip_force",
-    "tip_force_from_hinge_forces", "tip_force_from_pressures", "tip_rates",
+    "tip_force_from_hinge_forces", "tip_force_from_pressures", "tip_rates", "tip_reachable",
 ]

@@ -276,6 +276,32 @@ def forward(model: LoaderModel, s, theta1, theta2):
     return x_b, z_b, psi + model.floor_angle
 
 
+def _joints(model: LoaderModel, x_b, z_b, Phi, m):
+    """(s, sin θ1, θ1 or None, θ2 or None) of the inverse (module docstring) in namespace ``m``; θ1 and θ2 only where
+    |sin θ1| ≤ 1 (for arrays θ1 is taken at the clipped sine, and the caller masks the rest)."""
+    psi = Phi - model.floor_angle
+    cp, sp = m.cos(psi), m.sin(psi)
+    ex, ez = model.tip
+    hx = x_b - (cp * ex - sp * ez)
+    hz = z_b - (sp * ex + cp * ez)
+    ax, az = model.boom_pivot
+    L = model.boom_length
+    sin1 = (hz - az) / L
+    if m is _MATH and abs(sin1) > 1.0:
+        return None, sin1, None, None
+    theta1 = m.asin(np.clip(sin1, -1.0, 1.0) if m is _NUMPY else sin1)
+    s = hx - ax - L * m.cos(theta1) - model.start_x
+    t2 = psi - theta1
+    if m is _NUMPY:
+        theta2 = t2 - 2.0 * math.pi * np.floor((t2 + math.pi) / (2.0 * math.pi))
+        theta2 = np.where(theta2 <= -math.pi, theta2 + 2.0 * math.pi, theta2)
+    else:
+        theta2 = t2 - 2.0 * math.pi * math.floor((t2 + math.pi) / (2.0 * math.pi))
+        if theta2 <= -math.pi:
+            theta2 += 2.0 * math.pi
+    return s, sin1, theta1, theta2
+
+
 def inverse(model: LoaderModel, x_b, z_b, Phi, check: bool = True):
     """Joints (s, θ1, θ2) in (m, rad, rad) that put the tip at (x_b, z_b) with tilt Φ (pile frame).
 
@@ -286,30 +312,25 @@ def inverse(model: LoaderModel, x_b, z_b, Phi, check: bool = True):
     if not (math.isfinite(x_b) and math.isfinite(z_b) and math.isfinite(Phi) if m is _MATH
             else np.all(np.isfinite(x_b) & np.isfinite(z_b) & np.isfinite(Phi))):
         raise ValueError("tip pose must be finite")
-    psi = Phi - model.floor_angle
-    cp, sp = m.cos(psi), m.sin(psi)
-    ex, ez = model.tip
-    hx = x_b - (cp * ex - sp * ez)
-    hz = z_b - (sp * ex + cp * ez)
-    ax, az = model.boom_pivot
-    L = model.boom_length
-    sin1 = (hz - az) / L
+    s, sin1, theta1, theta2 = _joints(model, x_b, z_b, Phi, m)
     bad = abs(sin1) > 1.0
     if bad if m is _MATH else np.any(bad):
-        raise ValueError(f"unreachable: hinge height {_at(hz, bad):.6g} m is more than the boom length {L} m from "
-                         f"the boom pivot height {az} m{_first(bad)}")
-    theta1 = m.asin(sin1)
-    s = hx - ax - L * m.cos(theta1) - model.start_x
-    t2 = psi - theta1
-    theta2 = t2 - 2.0 * math.pi * (np.floor((t2 + math.pi) / (2.0 * math.pi)) if m is _NUMPY
-                                   else math.floor((t2 + math.pi) / (2.0 * math.pi)))
-    if m is _NUMPY:
-        theta2 = np.where(theta2 <= -math.pi, theta2 + 2.0 * math.pi, theta2)
-    elif theta2 <= -math.pi:
-        theta2 += 2.0 * math.pi
+        hz = model.boom_pivot[1] + model.boom_length * sin1
+        raise ValueError(f"unreachable: hinge height {_at(hz, bad):.6g} m is more than the boom length "
+                         f"{model.boom_length} m from the boom pivot height {model.boom_pivot[1]} m{_first(bad)}")
     if check:
         check_reachable(model, theta1, theta2)
     return s, theta1, theta2
+
+
+def tip_reachable(model: LoaderModel, x_b, z_b, Phi) -> np.ndarray:
+    """Elementwise (arrays of any shape, broadcast): the tip pose is finite and reachable, i.e. :func:`inverse`
+    would return for it without raising."""
+    x_b, z_b, Phi = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x_b, z_b, Phi)))
+    with np.errstate(invalid="ignore"):
+        _, sin1, theta1, theta2 = _joints(model, x_b, z_b, Phi, _NUMPY)
+        ok = np.isfinite(sin1) & (np.abs(sin1) <= 1.0)
+    return ok & np.asarray(is_reachable(model, theta1, theta2), dtype=bool)
 
 
 def _tip_arm(m, model: LoaderModel, theta1, theta2):
