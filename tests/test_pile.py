@@ -27,7 +27,9 @@ def brute_lowest(grid, px, pz):
     for k in range(len(px) - 1):
         x0, x1, z0, z1 = px[k], px[k + 1], pz[k], pz[k + 1]
         inside = (grid >= min(x0, x1)) & (grid <= max(x0, x1))
-        z = np.full(grid.shape, min(z0, z1)) if x0 == x1 else z0 + (grid - x0) / (x1 - x0) * (z1 - z0)
+        # on a segment hypothesis made ~1e-300 m long, the division overflows only at nodes outside it (discarded)
+        with np.errstate(over="ignore", invalid="ignore"):
+            z = np.full(grid.shape, min(z0, z1)) if x0 == x1 else z0 + (grid - x0) / (x1 - x0) * (z1 - z0)
         low = np.where(inside, np.minimum(low, z), low)
     return low
 

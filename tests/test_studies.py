@@ -71,6 +71,7 @@ def test_energy_reports_the_optimal_path_for_every_soil(quick_all):
     assert set(optimal) == set(dig_cases.SOILS)
     for row in optimal.values():
         assert 0 < float(row["energy_per_kg"]) < 1e4 and float(row["payload_mean_kg"]) > 10
+        assert 0 <= float(row["payload_error_median_pct"]) < 100  # every dig row has its payload target
     baselines = [r for r in rows if r["path"] != "optimal"]
     assert {r["path"] for r in baselines} == {"bezier", "linear", "stepwise"}
     compared = [r for r in baselines if int(r["digs"]) > 0]  # a baseline the worker could not make has none
@@ -156,18 +157,26 @@ def test_piles_and_truth_records():
 
 
 def test_energy_rows_leave_out_the_template_and_kept_plans():
+    """Kept: digs 2 on, dug on the run's path.  By hand: linear keeps dig 2 (100 kg, 6000 J: 60 J/kg, on its 100 kg
+    target), optimal its dig 2 (120 kg, 6000 J: 50 J/kg, 20 % over a 100 kg target), so linear's excess is
+    60/50 − 1 = 20 % and the saving 1 − 50/60 = 1/6."""
+    target = {"payload_target_kg": 100.0}
     run = {"soil": "sand", "path": "linear", "seed": 1, "digs": [
-        {"index": 1, "path": "template", "payload_kg": 100.0, "energy_J": 5000.0, "error": None},
-        {"index": 2, "path": "linear", "payload_kg": 100.0, "energy_J": 6000.0, "error": None},
-        {"index": 3, "path": "optimal", "payload_kg": 100.0, "energy_J": 1.0, "error": None}]}
+        {"index": 1, "path": "template", "payload_kg": 100.0, "energy_J": 5000.0, "error": None, **target},
+        {"index": 2, "path": "linear", "payload_kg": 100.0, "energy_J": 6000.0, "error": None, **target},
+        {"index": 3, "path": "optimal", "payload_kg": 100.0, "energy_J": 1.0, "error": None, **target}]}
     opt = {"soil": "sand", "path": "optimal", "seed": 1, "digs": [
-        {"index": 2, "path": "optimal", "payload_kg": 120.0, "energy_J": 6000.0, "error": None}]}
+        {"index": 2, "path": "optimal", "payload_kg": 120.0, "energy_J": 6000.0, "error": None, **target}]}
     rows = energy_study.dig_rows([run, opt])
     assert [r["kept"] for r in rows] == [False, True, False, True]
     summary = {r["path"]: r for r in energy_study.summarise(rows)}
     assert summary["linear"]["energy_per_kg"] == pytest.approx(60.0)
     assert summary["linear"]["excess_pct"] == pytest.approx(20.0)
     assert summary["linear"]["saving_pct"] == pytest.approx(100 / 6)
+    assert summary["linear"]["payload_error_median_pct"] == pytest.approx(0.0) and summary["linear"]["digs_on_target"] == 1
+    assert summary["optimal"]["payload_error_median_pct"] == pytest.approx(20.0)
+    assert summary["optimal"]["payload_error_mean_pct"] == pytest.approx(20.0)
+    assert summary["optimal"]["digs_on_target"] == 0  # 20 % is outside the ±7.5 % band
 
 
 def _boom():

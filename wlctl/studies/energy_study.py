@@ -14,7 +14,11 @@ Per (soil, path): mean payload (kg) and excavation energy (J) the simulator mete
 starts from the same pile (cut by the same template dig 1) with the same soil estimate (identified from
 dig 1), so only the path differs; from dig 3 on, the piles the runs left differ too.  Per soil and
 baseline: the baseline's *excess* over the optimal path, J/kg_base / J/kg_opt − 1 (the paper's
-"+15–40 %"), and the *saving* of the optimal path, 1 − J/kg_opt / J/kg_base, both in percent.
+"+15–40 %"), and the *saving* of the optimal path, 1 − J/kg_opt / J/kg_base, both in percent.  The savings
+compare equal fills only as far as the paths' payloads are equal: every path gets the same payload target
+(``payload_target_kg``) and the same feedback (each plan, optimal or comparison, is placed on the pile map to sweep
+m_target/κ̂ of its own run's fill factors: wlctl.control.filling), and the summary gives each path's payload error
+|m/m_target − 1| (median, %) and how many of its digs are within ±7.5 % of the target (issue 14's band).
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ class EnergyGrid:
 
 QUICK = EnergyGrid(digs=2, seeds=(1,), runs=(*((s, "optimal") for s in SOILS), ("gravel", "bezier"),
                                               ("sand", "linear"), ("dirt", "stepwise")))
-FULL = EnergyGrid(digs=3, seeds=(1, 2, 3, 4), runs=tuple((s, p) for s in SOILS for p in PATHS))
+FULL = EnergyGrid(digs=10, seeds=(1, 2, 3, 4), runs=tuple((s, p) for s in SOILS for p in PATHS))
 
 
 def closed_loop_run(soil: str, path: str, seed: int, digs: int) -> dict:
@@ -83,6 +87,7 @@ def dig_rows(runs: list[dict]) -> list[dict]:
                     and d.get("payload_kg") and d.get("energy_J") is not None)
             rows.append({"soil": run["soil"], "path": run["path"], "seed": run["seed"], "dig": d["index"],
                          "dug": dug, "kept": bool(kept), "payload_kg": d.get("payload_kg"),
+                         "payload_target_kg": d.get("payload_target_kg"),
                          "energy_J": d.get("energy_J"), "energy_per_kg": d.get("energy_per_kg"),
                          "identify_s": d.get("identify_s"), "plan_s": d.get("plan_s"),
                          "plan_status": d.get("plan_status"), "error": d.get("error")})
@@ -95,6 +100,19 @@ def _per_kg(sel: list[dict]) -> dict:
     return {"digs": len(sel), "payload_mean_kg": payload / len(sel) if sel else None,
             "energy_mean_J": energy / len(sel) if sel else None,
             "energy_per_kg": energy / payload if payload > 0 else None}
+
+
+#: Issue 14's payload band: a dig is on target within ±7.5 % of m_target.
+PAYLOAD_BAND = 0.075
+
+
+def _payload_error(sel: list[dict]) -> dict:
+    """The payload errors e = m/m_target − 1 of the dig rows ``sel`` that have a target: median |e| and mean e (%),
+    and how many are within ±PAYLOAD_BAND."""
+    errors = [r["payload_kg"] / r["payload_target_kg"] - 1.0 for r in sel if r.get("payload_target_kg")]
+    return {"payload_error_median_pct": 100.0 * median(abs(e) for e in errors) if errors else None,
+            "payload_error_mean_pct": 100.0 * sum(errors) / len(errors) if errors else None,
+            "digs_on_target": sum(abs(e) <= PAYLOAD_BAND for e in errors)}
 
 
 def _against(value, optimal) -> tuple[float | None, float | None]:
@@ -114,7 +132,7 @@ def summarise(rows: list[dict]) -> list[dict]:
             if not mine:
                 continue
             kept = [r for r in mine if r["kept"]]
-            entry = {"soil": soil, "path": path, **_per_kg(kept),
+            entry = {"soil": soil, "path": path, **_per_kg(kept), **_payload_error(kept),
                      "median_dig_energy_per_kg": median(r["energy_per_kg"] for r in kept)}
             entry.update({f"dig2_{k}": v for k, v in _per_kg([r for r in kept if r["dig"] == 2]).items()})
             left_out = [r for r in mine if r["dig"] > 1 and not r["kept"]]
@@ -196,6 +214,8 @@ def section(s: dict) -> str:
         paper_excess = "–" if excess is None else (f"+{excess[0]:g}" if excess[0] == excess[1]
                                                    else f"+{excess[0]:g}–{excess[1]:g}")
         table.append([r["soil"], r["path"], str(r["digs"]), fmt(r["payload_mean_kg"], ".0f"),
+                      fmt(r["payload_error_median_pct"], ".1f"), fmt(r["payload_error_mean_pct"], "+.1f"),
+                      f"{r['digs_on_target']}/{r['digs']}",
                       fmt(r["energy_per_kg"], ".1f"), fmt(r["excess_pct"], "+.1f"), fmt(r["saving_pct"], "+.1f"),
                       str(r["dig2_digs"]), fmt(r["dig2_energy_per_kg"], ".1f"), fmt(r["dig2_excess_pct"], "+.1f"),
                       fmt(r["dig2_saving_pct"], "+.1f"), paper_jkg, paper_excess])
@@ -211,11 +231,13 @@ def section(s: dict) -> str:
         "from dig 2 on.  *Dig 2*: the paired comparison (every run's dig 2 starts from the same pile and the "
         "same soil estimate, like the paper's identical start conditions).  Excess = J/kg_path / J/kg_optimal "
         "− 1 (the paper's +15–40 %); saving = 1 − J/kg_optimal / J/kg_path; negative: the comparison path "
-        "needed less per kg.",
+        "needed less per kg.  Every path digs for the same payload target with the same feedback (each plan placed "
+        "to sweep m_target over its run's fill factor); the payload error columns say how equal the fills were.",
         "",
         "![Energy per kg](energy.png)",
         "",
-        markdown_table(table, ["soil", "path", "digs", "payload [kg]", "J/kg", "excess [%]", "saving [%]",
+        markdown_table(table, ["soil", "path", "digs", "payload [kg]", "median |payload error| [%]",
+                               "mean payload error [%]", f"digs within ±{100 * PAYLOAD_BAND:g} %", "J/kg", "excess [%]", "saving [%]",
                                "dig-2 digs", "dig-2 J/kg", "dig-2 excess [%]", "dig-2 saving [%]", "paper J/kg",
                                "paper excess [%]"]),
         "",

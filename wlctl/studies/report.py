@@ -40,7 +40,9 @@ def _headline(summaries: dict) -> list[list[str]]:
         summary = summaries["energy"]["summary"]
         for r in summary:
             if r["path"] == "optimal":
-                rows.append([f"energy, optimal path, {r['soil']}", f"{fmt(r['energy_per_kg'], '.1f')} J/kg",
+                rows.append([f"energy, optimal path, {r['soil']}",
+                             f"{fmt(r['energy_per_kg'], '.1f')} J/kg at {fmt(r['payload_mean_kg'], '.0f')} kg "
+                             f"(median payload error {fmt(r['payload_error_median_pct'], '.1f')} %)",
                              f"≈ {paper.ENERGY_OPTIMAL_J_PER_KG:g} J/kg"])
         paper_span = f"{paper.ENERGY_SAVINGS_PCT[0]:g}–{paper.ENERGY_SAVINGS_PCT[1]:g} %"
         for key, what in (("dig2_saving_pct", "dig 2, paired start"), ("saving_pct", "all digs")):
