@@ -160,6 +160,11 @@ def test_a_run_directory_spanning_a_controller_restart_replays_both_processes(tm
         rig.loop.recorder.close()
     finally:
         rig.close()
+    # the live process's last job (dig 2's) may still be in the worker, which the replay shares: its result belongs to
+    # the live run, and the replay's first APPROACH would take it as its own plan (a race on wall time)
+    assert worker.settle(60.0), worker.counters
+    while worker.poll() is not None:
+        pass
     live = read_digs(run_dir).entries
     _, env = config.load_soil("sand")
     start = recorded_start_estimate(run_dir)
