@@ -207,6 +207,22 @@ def test_a_full_dig_cycle_records_forces_and_stays_within_limits():
         r.close()
 
 
+def test_the_machine_cuts_the_area_its_plan_sweeps():
+    """The first dig (the template plan on the untouched linear pile, x0 = 0) cuts from the plant's truth pile the
+    area the plan's own tip path sweeps below that pile, within 5 %: the commands' feedforward (eq. 1 of
+    wlctl.motion.streamer) makes up for the joint rates' lags, which the plant has (0.4, 0.12, 0.10 s) and the
+    controller estimates (configs/controller.toml).  Without it the tip ran about 3 cm ahead into the face where the
+    plan turns up, and the dig cut 27 % more than its plan."""
+    r = Rig(digs=1)
+    try:
+        planned = r.plant.pile.copy().swept_area(PLAN.x_b, PLAN.z_b)
+        assert r.run_until(lambda: r.loop.state == State.CARRY, 3000), r.loop.status()
+        assert r.loop.dig.pile_x0 == 0.0 and r.loop.dig.pile_z0 == 0.0
+        assert r.plant.digs[-1].removed_area_m2 == pytest.approx(planned, rel=0.05)
+    finally:
+        r.close()
+
+
 def test_a_bucket_curled_past_its_chord_in_the_soil_still_gives_a_valid_record():
     """Tilt Φ = 1.2 rad > ρ₀ (1.0 rad) with the tip in the soil: ρ = ρ₀ − Φ would leave the FEE's range, so the
     record clips it to RHO_MIN, and the FEE (the prediction error) evaluates the record."""
@@ -328,9 +344,14 @@ def test_three_dig_closed_loop_moves_the_pile_refills_the_bucket_and_stays_withi
         assert loop.dig_count == 3 and len(loop.dig.dig_log) == 3
         assert loop.counters["faults"] == 0 and sum(r.node.stops.values()) == 0
         assert loop.schedule.overruns == 0
-        # the pile map follows the face each dig left: every plan is placed further in, and fills the bucket
-        starts = [e["pile_x0_m"] for e in loop.dig.dig_log]
-        assert starts[0] == 0.0 and starts[1] > 0.05 and starts[2] > starts[1] + 0.05, starts
+        # the pile map follows the face each dig left: after three digs it is the plant's truth pile to within 2 cm
+        # (the map is cut along the estimated tip path, the truth along the real one; 5 mm grid), and every plan after
+        # the first is placed into the cut face (x0 > 0.05 m; not monotone: a plan moved up the face, where the
+        # map is still the untouched pile, is further in than one pushed in at the floor)
+        starts = [(e["pile_x0_m"], e["pile_z0_m"]) for e in loop.dig.dig_log]
+        assert starts[0] == (0.0, 0.0) and starts[1][0] > 0.05 and starts[2][0] > 0.05, starts
+        xs = np.linspace(-0.5, 2.5, 601)
+        assert np.max(np.abs(loop.dig.pile.height(xs) - r.plant.pile.height(xs))) < 0.02
         assert loop.counters["pile_cuts"] == 3
         # the plant's payload of each controller dig (APPROACH to CARRY; the approach may scrape the floor the
         # previous dig left, which the plant meters as a small dig of its own: the bucket at the last one's end)

@@ -24,6 +24,7 @@ from ruckig import RuckigError
 from canframes import forged
 from rigs import LOOP, PERIOD, PLAN, SOIL, DroppingBus, Rig, assert_within_limits
 
+from wlctl import config
 from wlctl.canbus import Decoder, frame_id, load_database
 from wlctl.control.states import Fault, State
 from wlctl.control.worker import Result
@@ -37,6 +38,8 @@ PRESSURES_ID = frame_id("HydraulicPressures")
 PRESSURES = load_database().get_message_by_name("HydraulicPressures")
 RAMP_CYCLES = math.ceil(LOOP.ramp_time / PERIOD) + 2  # enough cycles for the ramp to reach zero, with margin
 EPS = 1e-9
+#: Pa, one pressure transducer's noise (1 σ) as the estimator assumes it (configs/estimation.toml; the simulator's too)
+PRESSURE_NOISE_PA = config.load_toml(config.config_dir() / "estimation.toml")["pressures"]["noise_Pa"]
 
 
 class CorruptingBus(DroppingBus):
@@ -277,7 +280,11 @@ def test_rejected_pressure_frames_are_counted_dropped_and_fault_after_three_peri
     r.step()
     assert loop.state == State.FAULT and loop.fault == Fault.PRESSURES_MISSING
     assert loop.fault_time - t_first <= (LOOP.input_timeout_cycles - 1) * PERIOD + EPS
-    assert loop.estimate.pressures == pytest.approx(good, rel=0.05)  # predicted on, not taken from the bad frames
+    # predicted on, not taken from the bad frames: within 5 % of the machine's truth pressures plus 3 σ of a
+    # transducer's noise (the filter's rates, estimated from noisy samples, extrapolate over the periods without one)
+    truth = np.array(r.plant.truth.hydraulics.pressures)
+    assert np.all(np.abs(np.array(loop.estimate.pressures) - truth) <= 0.05 * truth + 3 * PRESSURE_NOISE_PA), (
+        loop.estimate.pressures, truth, good)
     r.step(20)
     assert_safe_stop(r, Fault.PRESSURES_MISSING)
     # counted under its reason, one per frame, and nothing else rejected
@@ -737,7 +744,10 @@ def test_the_next_dig_waits_in_idle_for_the_previous_digs_plan():
         r.step(round(20.0 / PERIOD))
         assert r.loop.state == State.IDLE and r.loop.dig_count == 1
         assert r.loop.status()["waiting_for"] == "plan"  # what an operator sees: the machine waits for the plan
-        assert all(c == (0.0, 0.0, 0.0) for _, c, _ in r.commands[n0:])  # at rest while it waits
+        # at rest while it waits: DUMP's last command (the hold's position feedback) ramps down to zero, never up
+        ramp = np.abs([c for _, c, _ in r.commands[n0 - 1:n0 + RAMP_CYCLES]])
+        assert np.all(np.diff(ramp, axis=0) <= 0.0)
+        assert all(c == (0.0, 0.0, 0.0) for _, c, _ in r.commands[n0 + RAMP_CYCLES:])
         worker.release()
         r.run_to(State.APPROACH, 5)
         assert r.loop.status()["waiting_for"] is None

@@ -1,4 +1,7 @@
-"""Ruckig streaming of a plan: limits respected, plan tracked, final stop, hold, commands through the kinematics."""
+"""Ruckig streaming of a plan: limits respected, plan tracked, final stop, hold, commands through the kinematics, the
+feedforward through first-order lags."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -94,12 +97,47 @@ def test_commands_reproduce_the_setpoint_rates_through_the_kinematics(waypoints)
     _, sps = stream(waypoints, 30)
     sp = sps[-1]
     pose = kinematics.forward(model, *joints)
-    command = joint_rate_command(model, joints, sp, sp.position, LIMITS.position_gain)  # no position error
+    no_lead = dataclasses.replace(LIMITS, rate_lag=(0.0, 0.0, 0.0))
+    command = joint_rate_command(model, joints, sp, sp.position, no_lead)  # no position error
     np.testing.assert_allclose(kinematics.tip_rates(model, joints[1], joints[2], *command), sp.velocity, atol=1e-12)
-    corrected = joint_rate_command(model, joints, sp, np.asarray(sp.position) - [0.01, 0.0, 0.0], LIMITS.position_gain)
+    corrected = joint_rate_command(model, joints, sp, np.asarray(sp.position) - [0.01, 0.0, 0.0], no_lead)
     rates = kinematics.tip_rates(model, joints[1], joints[2], *corrected)
     assert rates[0] == pytest.approx(sp.velocity[0] + LIMITS.position_gain[0] * 0.01)
     assert np.isfinite(pose).all()
+
+
+def test_through_first_order_lags_the_feedforward_gives_the_setpoint_joint_rates(waypoints):
+    """Eq. (1)'s last term, by hand: a joint rate behind a first-order lag q̇' = (u − q̇)/τ follows q̇_sp exactly if u =
+    q̇_sp + τ q̈_sp.  Here each joint rate goes through that lag (exact discretisation over the 10 ms hold, τ the
+    config's rate_lag_s), the tip on the setpoint (no feedback): along the paper soil's plan the joint rates stay
+    within a small fraction of the lag's error without the feedforward (what is left: the hold, and J's rate of
+    change that eq. (1) neglects)."""
+    model = load_loader()
+    _, sps = stream(waypoints, 300)
+    tau = np.array(LIMITS.rate_lag)
+    assert np.all(tau > 0)  # the shipped config has the feedforward on
+    x0 = -2.0  # the machine stands back from the pile: every setpoint pose within its reach
+    desired = []
+    for sp in sps:
+        _, t1, t2 = kinematics.inverse(model, sp.position[0] + x0, sp.position[1], sp.position[2])
+        desired.append(kinematics.joint_rates(model, t1, t2, *sp.velocity))
+    desired = np.array(desired)
+
+    def lagged(limits) -> np.ndarray:  # the joint rates through the lags, started on the first setpoint's
+        q, out = desired[0].copy(), []
+        for sp in sps:
+            _, t1, t2 = kinematics.inverse(model, sp.position[0] + x0, sp.position[1], sp.position[2])
+            u = np.array(joint_rate_command(model, (0.0, t1, t2), sp, sp.position, limits))
+            q = q + (1.0 - np.exp(-DT / tau)) * (u - q)
+            out.append(q.copy())
+        return np.array(out)
+
+    def error(q) -> np.ndarray:  # RMS error per joint against the setpoint's joint rates one hold later
+        return np.sqrt(np.mean((q[:-1] - desired[1:]) ** 2, axis=0))
+
+    with_lead, without = error(lagged(LIMITS)), error(lagged(dataclasses.replace(LIMITS, rate_lag=(0.0, 0.0, 0.0))))
+    assert np.all(without > 0)
+    assert np.all(with_lead < 0.2 * without), (with_lead, without)
 
 
 HEX_INPUTS = {  # (position, velocity, acceleration, target, target velocity, time left): exact doubles

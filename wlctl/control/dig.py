@@ -173,7 +173,7 @@ class DigController:
             if not _within(est.pose, sp.position, self.settings.tracking_limit):
                 return self._motion_fault("dig_off_track", now)  # the machine does not follow the plan
             self._track(now, est, record=True)
-            cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits.position_gain)
+            cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits)
             self._advance(sp.done, now, est)
             return cmd
         cmd, finished = self._move(now, est)  # APPROACH, EXIT, CARRY and DUMP are moves
@@ -270,7 +270,7 @@ class DigController:
         if sp is None:
             return ZERO3, False
         s = self.settings
-        cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits.position_gain)
+        cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits)
         finished = False
         if sp.done:
             if self._arrived_at is None:
@@ -299,7 +299,7 @@ class DigController:
         """The tip on the pile map this cycle (wlctl.control.pilemap): the payload grows by γ·w·(area the tip swept
         since the last cycle); with ``record`` one dig-record row against the map the dig started on."""
         x_b, z_b, phi = est.pose
-        self.m_p += self.soil.gamma * self.env.w * self.map.track(x_b, z_b)
+        self.m_p += self._dig_soil.gamma * self.env.w * self.map.track(x_b, z_b)
         if record:
             d, l_t, rho, alpha = self.map.geometry(x_b, z_b, phi)
             self.sampler.add(now, d, l_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)

@@ -3,9 +3,9 @@
 The planner plans for a model payload m_min (kg, the NLP's lower bound at t_f), and the controller places the plan on
 its pile map so that it sweeps that payload there (:meth:`wlctl.control.pilemap.PileMap.place`): the *placed* payload
 m_placed = γ·w·A_map, γ the soil estimate's density, A_map the area the plan's tip path sweeps below the map at its
-placement.  What the machine actually lifts differs: it does not follow the plan exactly (the tip runs ahead of the
-setpoint into the face when the cutting force drops), the map's surface is the estimated one, the soil's bulk density is
-not γ.  After each dig the bucket is weighed (:mod:`wlctl.control.weighing`, m_w), and the fill factor of that dig is
+placement.  What the machine actually lifts differs: it follows the plan only to within its tracking (docs/control.md,
+"Tracking the plan"), the map's surface is the estimated one, the soil's bulk density is not γ (the simulator draws
+it anew for every dig).  After each dig the bucket is weighed (:mod:`wlctl.control.weighing`, m_w), and the fill factor of that dig is
 
     κ = m_w / m_placed                                                              (1)
 

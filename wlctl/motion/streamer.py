@@ -5,7 +5,9 @@ period the streamer re-targets Ruckig online at the first waypoint at least ``lo
 its position, its velocity and, as ``minimum_duration``, the time left until it is due — so the setpoint stays on the
 plan's schedule while velocity, acceleration and jerk of every axis stay within the configured
 limits.  The setpoint rates then become travel, boom and bucket rate commands through the
-machine's inverse velocity kinematics (``wlctl.machine.kinematics.joint_rates``).
+machine's inverse velocity kinematics (``wlctl.machine.kinematics.joint_rates``), with tip-position
+feedback and a feedforward that inverts the controller's estimate of each joint rate's first-order lag
+(:func:`joint_rate_command`, eq. 1).
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ class MotionLimits:
     max_jerk: tuple[float, float, float]
     lookahead: float  # s
     position_gain: tuple[float, float, float]  # 1/s
+    rate_lag: tuple[float, float, float] = (0.0, 0.0, 0.0)  # s, travel, boom, bucket: the lags the feedforward inverts
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lookahead) and self.lookahead >= 0):
             raise ValueError(f"lookahead must be >= 0 s, got {self.lookahead}")
         if len(self.position_gain) != 3 or not all(np.isfinite(v) and v >= 0 for v in self.position_gain):
             raise ValueError(f"position_gain must be three numbers >= 0, got {self.position_gain}")
+        if len(self.rate_lag) != 3 or not all(np.isfinite(v) and v >= 0 for v in self.rate_lag):
+            raise ValueError(f"rate_lag must be three numbers >= 0 s (travel, boom, bucket), got {self.rate_lag}")
         for name in ("max_velocity", "max_acceleration", "max_jerk"):
             values = getattr(self, name)
             if len(values) != 3 or not all(np.isfinite(v) and v > 0 for v in values):
@@ -47,10 +52,10 @@ def load_limits(path=None) -> MotionLimits:
     triple = config.numbers(3, "[x_b, z_b, tilt]")
     m = config.read_table(config.load_toml(path), path, "motion", {
         "max_velocity": triple, "max_acceleration": triple, "max_jerk": triple, "lookahead_s": config.NUMBER,
-        "position_gain_per_s": triple})
+        "position_gain_per_s": triple, "rate_lag_s": config.numbers(3, "[travel, boom, bucket]")})
     with config.checked(path, "motion"):
         return MotionLimits(m["max_velocity"], m["max_acceleration"], m["max_jerk"], lookahead=m["lookahead_s"],
-                            position_gain=m["position_gain_per_s"])
+                            position_gain=m["position_gain_per_s"], rate_lag=m["rate_lag_s"])
 
 
 @dataclass(frozen=True)
@@ -140,13 +145,25 @@ class TipStreamer:
                         bool(last and result == Result.Finished))
 
 
-def joint_rate_command(model, joints, setpoint: Setpoint, pose, gain) -> tuple[float, float, float]:
+def joint_rate_command(model, joints, setpoint: Setpoint, pose, limits: MotionLimits) -> tuple[float, float, float]:
     """(travel speed m/s, boom rate rad/s, bucket rate rad/s) that move the tip along ``setpoint``.
 
-    The setpoint's tip rates plus ``gain`` (1/s) times the tip-position error (setpoint − estimated
-    ``pose``), mapped through the machine's inverse velocity kinematics at ``joints`` (s, θ1, θ2).
+    With J the machine's velocity Jacobian at ``joints`` (s, θ1, θ2), K = ``limits.position_gain`` (1/s) and
+    T = diag(``limits.rate_lag``) (s)::
+
+        u = J⁻¹ (v_sp + K (p_sp − p̂)) + T J⁻¹ a_sp                                       (1)
+
+    v_sp, a_sp the setpoint's tip rates and accelerations, p_sp − p̂ the tip-position error against the estimated
+    ``pose``.  The last term inverts a first-order lag q̇ = (u − q̇)/τ on each joint rate: through that lag, u = q̇_sp +
+    τ q̈_sp gives q̇ = q̇_sp exactly once started on it (with q̈_sp = J⁻¹ a_sp, J's own rate of change neglected).
+    The machine's rate lags are not known to the controller (the simulator's differ from the config's); the
+    feedback term takes up the rest.
     """
     from ..machine import kinematics
 
-    rates = np.asarray(setpoint.velocity) + np.asarray(gain) * (np.asarray(setpoint.position) - np.asarray(pose))
-    return tuple(float(v) for v in kinematics.joint_rates(model, joints[1], joints[2], *rates))
+    rates = np.asarray(setpoint.velocity) + np.asarray(limits.position_gain) * (
+        np.asarray(setpoint.position) - np.asarray(pose))
+    feedback = np.array(kinematics.joint_rates(model, joints[1], joints[2], *rates))
+    lead = np.asarray(limits.rate_lag) * np.array(kinematics.joint_rates(model, joints[1], joints[2],
+                                                                         *setpoint.acceleration))
+    return tuple(float(v) for v in feedback + lead)
