@@ -716,6 +716,34 @@ class LateWorker(FakeWorker):
         self._due, self.out = replace(self.result, job_id=self.out), None
 
 
+class ForeignWorker(FakeWorker):
+    """A worker shared with another loop: before this loop submits anything it hands back that loop's result (job 2,
+    a plan and a soil estimate), then answers this loop's own jobs as FakeWorker does."""
+
+    def __init__(self, result):
+        super().__init__(True, result)
+        self._due = replace(result, job_id=2)
+
+
+def test_a_result_of_a_job_the_loop_never_sent_is_dropped_and_counted():
+    """The foreign result is neither dug (dig 1 runs on the start template, its soil on the loop's own estimate) nor
+    recorded; dig 1's own job then comes back and is taken (docs/control.md, "Faults")."""
+    worker = ForeignWorker(_result(theta=THETA, t=PLAN.t, x=PLAN.x, plan_success=True,
+                                   plan_status="Solve_Succeeded"))
+    r = FaultRig(digs=1)
+    r.loop.worker = worker
+    try:
+        r.run_to(State.DIG, 3000)
+        assert r.loop.counters["worker_results_foreign"] == 1 and r.loop.results == []
+        assert r.loop.dig.plan.source == "template" and r.loop.dig.soil == SOIL
+        assert r.run_until(lambda: r.loop.dig_count == 1 and r.loop.state == State.IDLE, 5000), r.loop.status()
+        r.step(2)
+        assert [res.job_id for res in r.loop.results] == [1]  # its own
+        assert r.loop.counters["worker_results_foreign"] == 1
+    finally:
+        r.close()
+
+
 class LineRecorder:
     """A Recorder stand-in keeping the dig lines in the order they were handed over."""
 

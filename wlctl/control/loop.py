@@ -62,7 +62,7 @@ IDENTIFICATION = ("identified", "failed", "no_worker", "worker_refused", "pendin
 #: an input missing for more than one period, the previous dig's worker result is out (at most ``plan_wait``).
 START_CONDITIONS = ("digs_done", "rearm", "estimate", "inputs", "plan")
 COUNTERS = ("cycles", "faults", "rearms", "estimator_errors", "worker_refused", "worker_failed", "no_worker",
-            "rearms_refused")
+            "rearms_refused", "worker_results_foreign")
 
 
 class ControlLoop:
@@ -345,6 +345,11 @@ class ControlLoop:
             return
         result = self.worker.poll()
         if result is None:
+            return
+        if result.job_id != self._job_dig:  # not this loop's job in flight: a worker shared with another loop's jobs
+            self._counters["worker_results_foreign"] += 1
+            log.warning("planning result of job %r dropped: this loop's job in flight is %r", result.job_id,
+                        self._job_dig)
             return
         if result.error is not None:  # died, hung, raised: the previous soil/plan stay (plans_kept at the next dig)
             self._counters["worker_failed"] += 1
