@@ -252,14 +252,30 @@ class Listener:
         with self._lock:
             return [f for f in self.frames if f.name == name and t0 <= f.t < t1]
 
-    def wait_for(self, name: str, pred, t0: float, timeout: float) -> Frame | None:
-        """The first ``name`` frame at or after ``t0`` for which ``pred(values)``, waiting up to ``timeout`` s."""
+    def caught_up(self, wall: float, timeout: float) -> float:
+        """This listener's receive time (``Frame.t``) by which it had every frame sent before the wall-clock time
+        ``wall`` (``time.time()``): that of its first frame the kernel stamped at or after ``wall`` (one socket
+        queue, kernel order).  A phase that ends on what another channel showed (a file in the run directory) ends
+        here on the listener's clock: the listener lags the bus by seconds in a loaded guest (ciB5: a status frame
+        sent 4.2 s before the dig's record was still queued when the record appeared)."""
+        hit = self.wait_for_frame(lambda f: f.stamp >= wall, timeout)
+        if hit is None:
+            raise RuntimeError(f"the listener received no frame sent after {wall:.3f} within {timeout:g} s")
+        return hit.t
+
+    def wait_for_frame(self, pred, timeout: float) -> Frame | None:
+        """The first frame (any message) for which ``pred(frame)``, waiting up to ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while True:
-            hit = next((f for f in self.since(t0, name) if pred(f.values)), None)
+            with self._lock:
+                hit = next((f for f in self.frames if pred(f)), None)
             if hit is not None or time.monotonic() > deadline:
                 return hit
             time.sleep(0.05)
+
+    def wait_for(self, name: str, pred, t0: float, timeout: float) -> Frame | None:
+        """The first ``name`` frame received at or after ``t0`` for which ``pred(values)``, waiting up to ``timeout`` s."""
+        return self.wait_for_frame(lambda f: f.name == name and f.t >= t0 and pred(f.values), timeout)
 
 
 def _wait_for_machine(timeout: float) -> float | None:
@@ -525,7 +541,7 @@ class Scenario:
             faults = [f.values for f in self.listener.since(self.t["ctl1_started"], "ControllerStatus")
                       if f.values["State"] == STATE_FAULT][:1]
             raise RuntimeError(f"{len(self.digs)} of {DIGS} digs recorded in {DIGGING_S:g} s (first FAULT status: {faults})")
-        self.t["digs_done"] = time.monotonic()
+        self.t["digs_done"] = self.listener.caught_up(time.time(), 30.0)
         self._fault_since = since
 
     def _clear_fault(self, fault, sim: Proc, ctl: Proc, log: list[dict], **noted) -> float:
@@ -547,8 +563,9 @@ class Scenario:
         fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self._fault_since, 0)
         if fault is not None:
             self._clear_fault(fault, self.sim1, self.ctl1, self.recoveries, digs=len(self.digs))
-        self.t["sim1_killed"] = time.monotonic()
+        killed = time.time()
         self.sim1.stop()
+        self.t["sim1_killed"] = self.listener.caught_up(killed, 30.0)
         fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self.t["sim1_killed"], 5)
         if fault is None:
             raise RuntimeError("no ControllerStatus with State FAULT within 5 s of the simulator's stop")
@@ -602,7 +619,7 @@ class Scenario:
         self._attack("joints", lambda: _third_node("JointAngles", FORGE_S,
                                                    lambda v: {"BoomAngle": v["BoomAngle"] + 0.1}))
         time.sleep(RAMP_S)
-        self.t["ctl2_stopped"] = time.monotonic()
+        self.t["ctl2_stopped"] = self.listener.caught_up(time.time(), 30.0)
         self.ctl2.stop()
         self.sim2.stop()
 
@@ -674,7 +691,7 @@ class Scenario:
                                f"at stop {at_stop}")
         self.t[f"{ctl.name}_moving"] = moving.t
         time.sleep(1.0)
-        self.t[f"{ctl.name}_stopped"] = time.monotonic()
+        self.t[f"{ctl.name}_stopped"] = self.listener.caught_up(time.time(), 30.0)
         ctl.stop()
 
     def close(self) -> None:
