@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -248,6 +248,11 @@ class DigController:
         self._move_goal = tuple(float(v) for v in goal)
         self._move_t0 = now
         self._arrived_at = None
+
+    def retune(self, rate_lag) -> None:
+        """From now on the commands' feedforward inverts the joint-rate lags ``rate_lag`` (s: travel, boom, bucket;
+        the loop's identified ones, wlctl.motion.lag)."""
+        self.limits = replace(self.limits, rate_lag=tuple(float(v) for v in rate_lag))
 
     def _start_approach(self, est, now: float) -> None:
         """To the plan's start, the last ``approach_standoff`` m horizontally (clear of the map's soil: PileMap.place)."""

@@ -39,6 +39,7 @@ from collections import deque
 from ..machine.estimator import InputEstimator
 from ..machine.filters import load_settings as load_filter_settings
 from ..machine.model import load_loader
+from ..motion.lag import LagEstimator
 from ..motion.streamer import load_limits
 from ..planning import settings as planner_settings_mod
 from ..timing import CycleSchedule, MonotonicClock, VirtualClock
@@ -92,7 +93,10 @@ class ControlLoop:
         self.io = MachineIO(bus, self.settings, decoder, encoder, recorder, self.clock, auth)
         self.estimator = InputEstimator(self.model, filter_settings or load_filter_settings())
         plan = plan if plan is not None else template_plan(soil, env, self.planner_settings)
-        self.dig = DigController(self.model, soil, env, self.settings, limits if limits is not None else load_limits(),
+        limits = limits if limits is not None else load_limits()
+        self.rate_lag_prior = limits.rate_lag  # s, the configured lags; identified ones replace them (wlctl.motion.lag)
+        self.lags = LagEstimator(self.settings.period, limits.rate_lag_memory) if limits.rate_lag_memory > 0 else None
+        self.dig = DigController(self.model, soil, env, self.settings, limits,
                                  self.planner_settings.bucket, plan, pile=pile, digs_before=digs_before,
                                  fill_factors=fill_factors, journal=self._journal,
                                  policy=policy, clock_now=self.clock.now())
@@ -172,7 +176,8 @@ class ControlLoop:
         bus = self.io.bus
         return {"state": self.state.name, "waiting_for": self.waiting_for, "fault": self.fault.name,
                 "last_fault": self.last_fault.name,
-                "second_sender": self.io.second_sender, "digs": self.dig_count, "plan": self.dig.plan.source, "counters": self.counters,
+                "second_sender": self.io.second_sender, "digs": self.dig_count, "plan": self.dig.plan.source,
+                "rate_lag_s": list(self.dig.limits.rate_lag), "counters": self.counters,
                 "decoder": self.decoder.counters,
                 "auth": dict(self.io.auth.verifier.counters) if self.io.auth is not None else None,
                 "worker": self.worker.counters if self.worker is not None else None,
@@ -296,6 +301,9 @@ class ControlLoop:
         if finished is not None:
             self._hand_off(finished)
         self.command = self.ramp(target)
+        if self.lags is not None:
+            self.lags.update(self.schedule.slot, self.command, est.joint_rates if est is not None else None,
+                             driving=self.state not in (State.IDLE, State.FAULT))
         self._write()
 
     def _write(self) -> None:
@@ -388,6 +396,8 @@ class ControlLoop:
     def _hand_off(self, dig: FinishedDig) -> None:
         """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with) and, once its result
         is back (or it is known there will be none), to the recorder."""
+        if self.lags is not None:  # the next moves and dig invert the lags identified so far
+            self.dig.retune(self.lags.time_constants(self.rate_lag_prior))
         if self.recorder is not None:
             self._unrecorded[dig.index] = (dig.record, {**dig.entry, "t_end": dig.t_end})
         if self.worker is None:

@@ -32,6 +32,7 @@ class MotionLimits:
     lookahead: float  # s
     position_gain: tuple[float, float, float]  # 1/s
     rate_lag: tuple[float, float, float] = (0.0, 0.0, 0.0)  # s, travel, boom, bucket: the lags the feedforward inverts
+    rate_lag_memory: float = 0.0  # s, memory of their identification (wlctl.motion.lag); 0: rate_lag stands
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lookahead) and self.lookahead >= 0):
@@ -40,6 +41,8 @@ class MotionLimits:
             raise ValueError(f"position_gain must be three numbers >= 0, got {self.position_gain}")
         if len(self.rate_lag) != 3 or not all(np.isfinite(v) and v >= 0 for v in self.rate_lag):
             raise ValueError(f"rate_lag must be three numbers >= 0 s (travel, boom, bucket), got {self.rate_lag}")
+        if not (np.isfinite(self.rate_lag_memory) and self.rate_lag_memory >= 0):
+            raise ValueError(f"rate_lag_memory must be >= 0 s, got {self.rate_lag_memory}")
         for name in ("max_velocity", "max_acceleration", "max_jerk"):
             values = getattr(self, name)
             if len(values) != 3 or not all(np.isfinite(v) and v > 0 for v in values):
@@ -52,10 +55,12 @@ def load_limits(path=None) -> MotionLimits:
     triple = config.numbers(3, "[x_b, z_b, tilt]")
     m = config.read_table(config.load_toml(path), path, "motion", {
         "max_velocity": triple, "max_acceleration": triple, "max_jerk": triple, "lookahead_s": config.NUMBER,
-        "position_gain_per_s": triple, "rate_lag_s": config.numbers(3, "[travel, boom, bucket]")})
+        "position_gain_per_s": triple, "rate_lag_s": config.numbers(3, "[travel, boom, bucket]"),
+        "rate_lag_memory_s": config.NUMBER})
     with config.checked(path, "motion"):
         return MotionLimits(m["max_velocity"], m["max_acceleration"], m["max_jerk"], lookahead=m["lookahead_s"],
-                            position_gain=m["position_gain_per_s"], rate_lag=m["rate_lag_s"])
+                            position_gain=m["position_gain_per_s"], rate_lag=m["rate_lag_s"],
+                            rate_lag_memory=m["rate_lag_memory_s"])
 
 
 @dataclass(frozen=True)
