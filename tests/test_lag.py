@@ -16,10 +16,11 @@ TAU = (0.4, 0.12, 0.1)  # s
 PRIOR = (0.3, 0.1, 0.1)
 
 
-def drive(estimator, cycles=3000, tau=TAU, noise=0.0, seed=0, slots=None, driving=True, follows=True):
+def drive(estimator, cycles=3000, tau=TAU, noise=0.0, seed=0, slots=None, driving=True, follows=True, commit=True):
     """Feed ``estimator`` a machine whose rates follow the commands through first-order lags ``tau`` with one period
     of transport, integrated exactly over each period (y ← u + (y − u)·e^(−Δt/τ), u the previous cycle's command),
-    commands stepping every 0.5 s to random rates, the measured rates with Gaussian ``noise``."""
+    commands stepping every 0.5 s to random rates, the measured rates with Gaussian ``noise``; then, with
+    ``commit``, the samples count (a dig ended)."""
     rng = np.random.default_rng(seed)
     decay = np.exp(-DT / np.asarray(tau))
     y = np.zeros(3)
@@ -32,6 +33,8 @@ def drive(estimator, cycles=3000, tau=TAU, noise=0.0, seed=0, slots=None, drivin
         if follows:
             y = u_prev + (y - u_prev) * decay  # the machine applies last cycle's command during this period
         u_prev = u
+    if commit:
+        estimator.commit()
 
 
 def test_the_lags_of_first_order_axes_are_recovered():
@@ -76,6 +79,29 @@ def test_cycles_that_tell_nothing_of_the_lag_are_not_samples():
     slow = LagEstimator(DT, memory_s=60.0)
     drive(slow, tau=(3 * TAU_MAX_S,) * 3)
     assert slow.time_constants(PRIOR) == PRIOR  # longer than TAU_MAX_S: not taken
+
+
+def test_samples_count_once_their_dig_ended_and_not_after_a_fault():
+    """Until a dig ends (commit) its samples do not count; a stretch of a latched machine driven in vain (rates at
+    zero) ended by a fault (discard) leaves the lags of the dig before it; committed instead, it makes the lags look
+    longer (its e² with no Δy)."""
+    clean = LagEstimator(DT, memory_s=60.0)
+    drive(clean, commit=False)
+    assert clean.samples > 0 and clean.time_constants(PRIOR) == PRIOR
+    clean.commit()
+    identified = clean.time_constants(PRIOR)
+    assert identified == pytest.approx(TAU, rel=1e-9)
+    for counted in (False, True):
+        estimator = LagEstimator(DT, memory_s=1e9)  # no discount: the comparison is the samples alone
+        drive(estimator)
+        drive(estimator, cycles=300, seed=2, follows=False, commit=False)
+        estimator.commit() if counted else estimator.discard()
+        lags = estimator.time_constants(PRIOR)
+        if counted:  # every axis longer (3 s of e² without Δy after 30 s of driving: +4 … +36 % here) or refused
+            assert all(tau > t or tau == p for tau, t, p in zip(lags, identified, PRIOR)), lags
+            assert max(tau / t for tau, t in zip(lags, identified)) > 1.2, lags
+        else:
+            assert lags == pytest.approx(identified, rel=1e-9)
 
 
 def test_bad_settings_are_refused():

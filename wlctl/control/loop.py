@@ -331,6 +331,8 @@ class ControlLoop:
         self.fault = self.last_fault = fault
         self.fault_time = now
         self._counters["faults"] += 1
+        if self.lags is not None:  # a machine that faulted may not have followed: no lag samples of it
+            self.lags.discard()
 
     def _enter_fault(self, fault: Fault, now: float) -> None:
         self._book_fault(fault, now)
@@ -397,6 +399,7 @@ class ControlLoop:
         """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with) and, once its result
         is back (or it is known there will be none), to the recorder."""
         if self.lags is not None:  # the next moves and dig invert the lags identified so far
+            self.lags.commit()
             self.dig.retune(self.lags.time_constants(self.rate_lag_prior))
         if self.recorder is not None:
             self._unrecorded[dig.index] = (dig.record, {**dig.entry, "t_end": dig.t_end})

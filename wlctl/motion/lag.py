@@ -14,6 +14,10 @@ cycle so that the estimate follows a machine that changes (oil temperature, wear
 
     a = Σ λ^(n−k) e_k Δy_k / Σ λ^(n−k) e_k²,    e_k = u_{k−1} − y_k,  Δy_k = y_{k+1} − y_k          (2)
 
+The samples of a dig cycle count once it ended well: the loop commits them when a dig ends
+(:meth:`LagEstimator.commit`) and discards them on a fault (:meth:`LagEstimator.discard`), so that a machine that did
+not follow its commands (latched after a lost Rearm: the loop drives it in vain until its moves fault) does not make
+its lags look longer.
 A sample needs three consecutive slots (a late cycle's machine ran the command longer than Δt) and a cycle that
 drove the machine (not IDLE or FAULT, where a stopped machine's rates say nothing of its lag).  An axis gets an
 estimate only once its data excite it (Σλe² ≥ ``MIN_EXCITATION``) and eq. (1) explains at least ``MIN_R2`` of Δy's
@@ -37,14 +41,16 @@ TAU_MAX_S = 2.0
 
 
 class LagEstimator:
-    """Eq. (2) per axis; :meth:`update` once per cycle, :meth:`time_constants` when the feedforward is retuned."""
+    """Eq. (2) per axis; :meth:`update` once per cycle, :meth:`commit` or :meth:`discard` per dig cycle,
+    :meth:`time_constants` (of the committed samples) when the feedforward is retuned."""
 
     def __init__(self, period: float, memory_s: float):
         if not (math.isfinite(period) and period > 0 and math.isfinite(memory_s) and memory_s > 0):
             raise ValueError(f"need a period > 0 s and a memory > 0 s, got {period!r}, {memory_s!r}")
         self.period = float(period)
         self.discount = math.exp(-self.period / float(memory_s))
-        self._sums = np.zeros((3, 3))  # per axis: Σλe², ΣλeΔy, ΣλΔy²
+        self._sums = np.zeros((3, 3))  # per axis: Σλe², ΣλeΔy, ΣλΔy² of the committed samples
+        self._pending = np.zeros((3, 3))  # the same, of the samples since the last commit or discard
         self._cycles: deque[tuple[int, np.ndarray, np.ndarray, bool]] = deque(maxlen=2)  # k−1, k: slot, u, y, drove
         self.samples = 0
 
@@ -60,9 +66,19 @@ class LagEstimator:
             if drove_a and slot_a + 1 == slot_b and slot_b + 1 == slot:  # eq. (1) with k = b: u_{k−1} = u_a
                 e, dy = u_a - y_b, y - y_b
                 self._sums *= self.discount
-                self._sums += np.column_stack([e * e, e * dy, dy * dy])
+                self._pending *= self.discount
+                self._pending += np.column_stack([e * e, e * dy, dy * dy])
                 self.samples += 1
         self._cycles.append((int(slot), np.asarray(command, dtype=float), y, bool(driving)))
+
+    def commit(self) -> None:
+        """The samples since the last commit or discard count (a dig ended)."""
+        self._sums += self._pending
+        self._pending[:] = 0.0
+
+    def discard(self) -> None:
+        """The samples since the last commit or discard do not count (a fault)."""
+        self._pending[:] = 0.0
 
     def time_constants(self, prior) -> tuple[float, float, float]:
         """τ per axis (s): eq. (1)'s where identified (module docstring), else ``prior``'s."""
