@@ -42,7 +42,7 @@ SETTINGS = settings(deadline=None, max_examples=200)
 REQUIRED = {
     "HydraulicPressures": {"LiftHeadPressure", "LiftRodPressure", "TiltHeadPressure", "TiltRodPressure", "AliveCounter"},
     "JointAngles": {"BoomAngle", "BucketAngle", "BoomRate", "BucketRate", "AliveCounter"},
-    "MachineMotion": {"TravelSpeed", "TravelDistance", "AliveCounter"},
+    "MachineMotion": {"TravelSpeed", "TravelDistance", "Latched", "AliveCounter"},
     "ControlCommand": {"TravelSpeedCmd", "BoomRateCmd", "BucketRateCmd", "Mode", "AliveCounter", "Checksum"},
     "ControllerStatus": {"State", "FaultCode", "DigCount", "OverrunCount", "CycleTimeMax"},
     "MachineAuth": {"Covered", "Freshness", "Mac"},
@@ -218,7 +218,7 @@ def test_decoded_values_agree_with_cantools_on_any_payload(payload, name):
 
 def test_encoder_fills_alive_counter_mod_16_and_decoder_accepts_the_sequence():
     enc, dec = Encoder(), Decoder()
-    values = {"TravelSpeed": 1.0, "TravelDistance": 12.5}
+    values = {"TravelSpeed": 1.0, "TravelDistance": 12.5, "Latched": 0}
     counters = [dec.decode(enc.encode("MachineMotion", values))[1]["AliveCounter"] for _ in range(40)]
     assert counters == [float(i % 16) for i in range(40)]
     assert dec.accepted["MachineMotion"] == 40 and dec.rejected == 0
@@ -227,8 +227,8 @@ def test_encoder_fills_alive_counter_mod_16_and_decoder_accepts_the_sequence():
 
 def test_alive_counters_are_per_message():
     enc = Encoder()
-    enc.encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": 0.0})
-    enc.encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": 0.0})
+    enc.encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": 0.0, "Latched": 0})
+    enc.encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": 0.0, "Latched": 0})
     msg = enc.encode("JointAngles", {"BoomAngle": 0.0, "BucketAngle": 0.0, "BoomRate": 0.0, "BucketRate": 0.0})
     assert Decoder().decode(msg)[1]["AliveCounter"] == 0.0
 
@@ -287,6 +287,8 @@ def test_each_rejection_reason_counts_once_and_never_raises(reason):
         ("JointAngles", {"BoomAngle": 64001}, "out_of_range"),  # 3.2001 rad
         ("MachineMotion", {"TravelDistance": 0xFFFFFFFF}, "not_available"),
         ("MachineMotion", {"TravelSpeed": 11999}, "out_of_range"),  # -20.001 m/s
+        ("MachineMotion", {"Latched": 3}, "not_available"),  # a 2-bit J1939 state: 0b11
+        ("MachineMotion", {"Latched": 2}, "error_indicator"),  # 0b10
         ("ControlCommand", {"Mode": 15}, "not_available"),
         ("ControlCommand", {"Mode": 14}, "error_indicator"),
         ("ControlCommand", {"Mode": 4}, "out_of_range"),
@@ -549,8 +551,11 @@ def test_encoder_raises_on_missing_signal_and_unknown_message():
 
 
 def test_unused_bits_are_sent_as_ones():
-    msg = Encoder().encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": 0.0})
-    assert (int.from_bytes(msg.data, "little") >> 48) & 0xFFF == 0xFFF
+    """MachineMotion's reserved bits 50-59 (the DBC's comment) are ones; Latched (bits 48-49) holds its value."""
+    for latched in (0, 1):
+        word = int.from_bytes(Encoder().encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": 0.0,
+                                                                 "Latched": latched}).data, "little")
+        assert (word >> 50) & 0x3FF == 0x3FF and (word >> 48) & 0x3 == latched
 
 
 # -------------------------------------------------------------------------------------- the bus

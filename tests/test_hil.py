@@ -31,7 +31,12 @@ One scenario, in real time, shared by the tests below (module fixture ``hil``; a
    BUS_INTEGRITY (code 7) and the machine stop and stay stopped; no forged Rearm re-arms it.
 
 An operator re-arm after a FAULT is SIGUSR1 to both processes: the machine latched the controller's Mode
-Off and re-arms only within 30 s of its operator's confirmation (``rearm_confirm_s``).
+Off and re-arms only within 30 s of its operator's confirmation (``rearm_confirm_s``).  The controller sends Rearm
+until the machine reports Armed (MachineMotion ``Latched``), then Auto, or Off after 100 cycles without that
+(FAULT MACHINE_LATCHED): the bus shows the outcome of every re-arm (``Scenario._handshake``), and the machine's count
+of re-arms must equal the answered ones (a forged Rearm would add one).  In a stalled guest a Rearm frame can reach
+the machine stale and be dropped (ciB5, ciF2: the controller drove a latched machine before the handshake); the
+controller repeats it, and an unanswered re-arm is made again by the operator.
 
 Priorities (``_scheduling``): the simulator at SCHED_FIFO 60 (the machine is other hardware: its
 command timeout then measures the controller alone), the controller at SCHED_FIFO 50 as
@@ -450,6 +455,8 @@ class Scenario:
     attacks: dict[str, dict] = field(default_factory=dict)  # the third node's, by name (_third_node's record)
     third_node_rearms: list[str] = field(default_factory=list)  # the operator's re-arms in phase 5, why
     restart_recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl2 as it started (phase 4)
+    # per simulator, the outcome of every re-arm handshake of a controller with it (_handshake): armed, unanswered
+    handshakes: dict[str, list[str]] = field(default_factory=dict)
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl1 (digging): when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     replays: dict[str, list[float]] = field(default_factory=dict)  # the replays' largest relative θ difference per dig
@@ -520,6 +527,7 @@ class Scenario:
         if auto is None:
             raise RuntimeError("the controller sent no ControlCommand in Auto within 60 s")
         self.t["ctl1_auto"] = auto.t
+        self._handshake(self.sim1, self.t["ctl1_started"])
         self.injected.update(_inject_input_faults(REPLAYS, SHORT))
         deadline, since = time.monotonic() + DIGGING_S, time.monotonic()
         while time.monotonic() < deadline:
@@ -553,8 +561,22 @@ class Scenario:
                     "fault_code": int(fault.values["FaultCode"])})
         rearmed = time.monotonic()
         self.operator_rearm(sim, ctl)
+        log[-1]["handshake"] = self._handshake(sim, rearmed)
         left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
         return left.t if left is not None else time.monotonic()
+
+    def _handshake(self, sim: Proc, t0: float) -> str:
+        """The outcome of the controller's re-arm of ``sim`` begun after ``t0``, as the bus shows it (the listener keeps
+        every frame: called after the fact, it reads the record): its Rearm commands
+        followed by Auto (the machine reported Armed: ``armed``) or by Off (``unanswered``: FAULT MACHINE_LATCHED, the
+        machine did not take a Rearm), or ``none`` (no Rearm within 30 s); kept in ``handshakes[sim.name]``."""
+        outcome = "none"
+        rearm = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Rearm"], t0, 30)
+        if rearm is not None:
+            after = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] != MODE["Rearm"], rearm.t, 30)
+            outcome = "armed" if after is not None and after.values["Mode"] == MODE["Auto"] else "unanswered"
+        self.handshakes.setdefault(sim.name, []).append(outcome)
+        return outcome
 
     def machine_lost(self) -> None:
         # A controller already in FAULT (a stall of the guest faulted it at the end of the digging phase, after the
@@ -581,6 +603,7 @@ class Scenario:
         time.sleep(2.0)  # inputs back: the controller must stay in FAULT, Mode Off, until the operator re-arms
         self.t["ctl1_rearm"] = time.monotonic()
         self.ctl1.popen.send_signal(signal.SIGUSR1)  # the operator's re-arm (systemctl kill -s USR1 wlctl)
+        self._handshake(self.sim2, self.t["ctl1_rearm"])
         self._digs_on_then_stop(self.ctl1, self.t["ctl1_rearm"], 30, "the re-armed controller")
 
     def controller_restarted(self) -> None:
@@ -605,6 +628,7 @@ class Scenario:
         if moving is None:
             raise RuntimeError("the restarted controller did not leave IDLE within 60 s")
         self.t["ctl2_moving"] = moving.t
+        self._handshake(self.sim2, self.t["ctl2_started"])  # its first, from the bus's record (it started 10-35 s)
         time.sleep(1.5)  # it drives the machine
 
     def third_node(self) -> None:
@@ -660,11 +684,17 @@ class Scenario:
         return True
 
     def _recover(self, name: str) -> None:
-        """The operator's re-arm once the third node has gone: both processes, then the controller drives again."""
-        time.sleep(RAMP_S)  # re-arm needs the commands at zero
-        self.t[name] = time.monotonic()
-        self.third_node_rearms.append(name)
-        self.operator_rearm(self.sim2, self.ctl2)
+        """The operator's re-arm once the third node has gone: both processes, then the controller drives again.  A
+        re-arm the machine did not take (its Rearm frames dropped stale in a stalled guest: the controller's handshake
+        went unanswered, FAULT MACHINE_LATCHED) is made again, once, as an operator would."""
+        for attempt in range(2):
+            time.sleep(RAMP_S)  # re-arm needs the commands at zero
+            self.t[name] = time.monotonic()
+            self.third_node_rearms.append(name)
+            self.operator_rearm(self.sim2, self.ctl2)
+            if self._handshake(self.sim2, self.t[name]) != "unanswered":
+                break
+            name = f"{name}_again"
         moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
                                         self.t[name], 30)
         if moving is None:
@@ -745,6 +775,7 @@ def hil(tmp_path_factory, request, warm_file_cache):
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
         spent["operator_rearms_of_the_restarted_controller"] = scenario.restart_recoveries
+        spent["rearm_handshakes"] = scenario.handshakes
         spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom"}
                                for name, a in scenario.attacks.items()}
         if "sim1_killed" in scenario.t:
@@ -940,9 +971,12 @@ def test_restarted_controller_rearms_and_digs_on(hil):
     assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
     # latched at start, cleared by ctl1's re-arm; latched again (Mode Off) when ctl1 stopped, cleared by ctl2 after
     # the operator's confirmation; then the operator's re-arms of ctl2 if a stall faulted it as it started, and of the
-    # third node's phase
-    assert sim["counters"]["rearm"] == 2 + len(hil.restart_recoveries) + len(hil.third_node_rearms), (
-        sim["counters"], hil.restart_recoveries, hil.third_node_rearms)
+    # third node's phase: each re-arm the controllers' handshake saw answered (Rearm, then Auto) is one of the
+    # machine's, and they are all there (ctl1's, ctl2's start, the recoveries)
+    handshakes = hil.handshakes["sim2"]
+    assert len(handshakes) == 2 + len(hil.restart_recoveries) + len(hil.third_node_rearms), (
+        handshakes, hil.restart_recoveries, hil.third_node_rearms)
+    assert sim["counters"]["rearm"] == handshakes.count("armed"), (sim["counters"], handshakes)
     assert hil.ctl2.code == 0 and hil.ctl2.doc is not None and hil.ctl2.doc["stop_reason"] == "SIGTERM", hil.ctl2.tail()
 
 
@@ -1085,8 +1119,8 @@ def test_a_forged_rearm_does_not_rearm_the_machine(hil):
         assert sim["counters"]["rearm_unconfirmed"] >= 1, sim["counters"]  # forged Rearms that decoded: refused
     else:
         assert sim["counters"]["rearm_unconfirmed"] == 0, sim["counters"]  # none passed the MAC
-    # only the operator's
-    assert sim["counters"]["rearm"] == 2 + len(hil.restart_recoveries) + len(hil.third_node_rearms), sim["counters"]
+    # only the operator's: one per re-arm handshake of a controller the machine answered (Rearm, then Auto on the bus)
+    assert sim["counters"]["rearm"] == hil.handshakes["sim2"].count("armed"), (sim["counters"], hil.handshakes)
     _assert_boom_still(_boom_after(attack, 0.0))
 
 

@@ -7,6 +7,8 @@ Every fault has a defined reaction and a counter:
 * rejected HydraulicPressures frames → counted by the decoder per reason, dropped, FAULT PRESSURES_MISSING
   after ``input_timeout_cycles`` periods;
 * a failing transmit → counted (``tx_failed``), the loop keeps cycling, the machine ECU stops on its command timeout;
+* the machine reporting its latch set (MachineMotion ``Latched``) while driven, or after ``rearm_timeout_cycles`` of
+  Rearm → FAULT MACHINE_LATCHED (``machine_latched``, ``rearms_unanswered``); a lost Rearm is sent again;
 * an overrun → counted with the missed deadlines, skipped (the next cycle on the period grid);
 * the worker refusing, failing or returning an unusable plan → counted, the next dig on the previous plan.
 
@@ -553,6 +555,80 @@ def test_after_a_transmit_outage_the_loop_faults_and_an_operator_rearm_brings_th
     assert_safe_stop(r, Fault.COMMAND_NOT_SENT)
     assert_rearms_and_digs(r)  # the operator's re-arm sends Rearm: the ECU releases its stop, the loop digs again
     assert r.node.fault is None and r.node.counters["rearm"] == 2
+
+
+# ---------------------------------------------------------------------------------- the machine's latch
+
+
+class LosingBus:
+    """The controller's bus losing its next ``lose`` ControlCommand frames on the wire (sent, never received)."""
+
+    def __init__(self, bus, lose: int):
+        self._bus, self.lose = bus, lose
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id == COMMAND_ID and self.lose > 0:
+            self.lose -= 1
+            return None
+        return self._bus.send(msg, timeout)
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
+
+
+def test_lost_rearm_frames_are_sent_again_until_the_machine_reports_armed(frig):
+    """The first 5 Rearm frames are lost on the wire: the loop goes on with Rearm, the 6th (cycle 6) arms the machine
+    at its tick 7, whose frames of tick 8 report Armed, so cycle 8 sends Auto: 7 Rearm commands, then Auto, and the
+    machine never refuses an Auto (before the handshake the loop sent Auto after 3 and drove a latched machine)."""
+    r = frig
+    r.loop.io.bus = LosingBus(r.loop.io.bus, 5)
+    r.step(8)
+    assert [m for _, _, m in r.commands] == ["Rearm"] * 7 + ["Auto"]
+    assert r.node.fault is None and r.node.counters["rearm"] == 1 and r.node.counters["auto_refused"] == 0
+    r.run_to(State.DIG, 1000)
+    assert r.loop.counters["faults"] == 0 and r.loop.counters["rearms_unanswered"] == 0
+    assert r.node.counters["auto_refused"] == 0 and sum(r.node.stops.values()) == 0
+
+
+def test_a_rearm_the_machine_does_not_take_faults_machine_latched_then_a_confirmed_one_digs(frig):
+    """The operator re-arms the controller but not at the machine: the machine refuses every Rearm (counted
+    ``rearm_unconfirmed``) and keeps reporting Latched, so after ``rearm_timeout_cycles`` Rearm commands the loop faults
+    MACHINE_LATCHED (Mode Off) instead of driving a machine that does not move."""
+    r, loop = frig, frig.loop
+    r.run_to(State.APPROACH, 300, moving=True)
+    r.dropper.drop.add(PRESSURES_ID)
+    r.run_until(lambda: loop.state == State.FAULT and loop.ramp.at_zero, 200)
+    r.dropper.drop.clear()
+    r.step(3)
+    assert r.node.fault == "mode_off" and loop.fault == Fault.PRESSURES_MISSING
+    n0 = len(r.commands)
+    assert loop.rearm()  # no confirm_rearm() at the machine
+    assert r.run_until(lambda: loop.state == State.FAULT, 2 * LOOP.rearm_timeout_cycles)
+    modes = [m for _, _, m in r.commands[n0:]]
+    assert modes == ["Rearm"] * LOOP.rearm_timeout_cycles + ["Off"]
+    assert loop.fault == Fault.MACHINE_LATCHED and loop.counters["rearms_unanswered"] == 1
+    r.step(2)
+    assert r.node.counters["rearm_unconfirmed"] == LOOP.rearm_timeout_cycles and r.node.counters["rearm"] == 1
+    assert r.node.counters["auto_refused"] == 0  # no Auto was sent to the latched machine
+    status = r.status_frames()
+    assert status[-1]["FaultCode"] == int(Fault.MACHINE_LATCHED) and status[-1]["State"] == int(State.FAULT)
+    assert_rearms_and_digs(r)
+
+
+def test_a_machine_that_stops_on_its_own_rule_faults_the_controller_in_the_next_cycle(frig):
+    """Six ControlCommands lost on the wire while the loop approaches: the machine stops on its command timeout
+    (50 ms) and its next frames report Latched, so the loop faults MACHINE_LATCHED one period after the machine's stop
+    (it read them in its next cycle), not when a move times out or the tip leaves the tracking limit seconds later."""
+    r, loop = frig, frig.loop
+    r.run_to(State.APPROACH, 300, moving=True)
+    loop.io.bus = LosingBus(loop.io.bus, 6)
+    assert r.run_until(lambda: loop.state == State.FAULT, 20)
+    (t_stop, why), = r.node.stop_times
+    assert why == "timeout" and loop.fault == Fault.MACHINE_LATCHED and loop.counters["machine_latched"] == 1
+    assert loop.fault_time - t_stop == pytest.approx(PERIOD, abs=EPS)
+    assert_safe_stop(r, Fault.MACHINE_LATCHED)
+    assert_rearms_and_digs(r)
+    assert r.node.counters["rearm"] == 2 and loop.counters["faults"] == 1
 
 
 # ---------------------------------------------------------------------------------- overruns

@@ -36,6 +36,8 @@ CHANNELS: tuple[tuple[str, str], ...] = (
     (JOINTS, "BoomAngle"), (JOINTS, "BucketAngle"), (JOINTS, "BoomRate"), (JOINTS, "BucketRate"),
     (MOTION, "TravelDistance"), (MOTION, "TravelSpeed"),
 )
+#: MachineMotion's report of the machine's command latch: 0 Armed, 1 Latched (a stop holds until a confirmed Rearm).
+LATCH_SIGNAL = "Latched"
 #: ControlCommand Mode values → names (the DBC's value table: Off, Manual, Auto, Rearm).
 MODES: dict[int, str] = {int(value): str(name) for value, name in
                          load_database().get_message_by_name(COMMAND).get_signal_by_name("Mode").choices.items()}
@@ -48,13 +50,16 @@ class MachineInputs:
 
     joints: tuple[tuple[float, float] | None, tuple[float, float] | None, tuple[float, float] | None]
     pressures: tuple[float, float, float, float] | None
+    latched: bool | None = None  # the machine's command latch as MachineMotion reported it; None: no such frame
 
 
 def machine_inputs(latest: dict[str, dict[str, float]]) -> MachineInputs:
     """:class:`MachineInputs` from the newest decoded values per message name of one cycle."""
     joints = tuple((latest[m][v], latest[m][r]) if m in latest else None for m, v, r in JOINT_SIGNALS)
     values = latest.get(PRESSURES)
-    return MachineInputs(joints, tuple(values[s] for s in PRESSURE_SIGNALS) if values is not None else None)
+    latched = latest.get(MOTION, {}).get(LATCH_SIGNAL)  # a decoded MachineMotion has it; the sensors' values do not
+    return MachineInputs(joints, tuple(values[s] for s in PRESSURE_SIGNALS) if values is not None else None,
+                         bool(latched) if latched is not None else None)
 
 
 def command_values(rates, mode: str) -> dict:

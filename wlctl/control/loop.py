@@ -11,14 +11,17 @@ faults, the hand-off to the planning worker and the recorder, and the process's 
 3. **estimate** (:class:`~wlctl.machine.estimator.InputEstimator`): joints, tip pose, rates, F^T, F^N;
 4. **safety**: a watched input missing for ``input_timeout_cycles`` periods (or never seen in the first
    ``startup_timeout_cycles``), a second sender of an input message on the bus (BUS_INTEGRITY, first),
-   ``input_timeout_cycles`` ControlCommands unsent, or no estimate outside IDLE → FAULT (the code in ControllerStatus): the commands ramp to zero at the configured ramp, and
+   ``input_timeout_cycles`` ControlCommands unsent, no estimate outside IDLE, or the machine reporting its command latch
+   set (MachineMotion ``Latched``) while the loop would drive it or after ``rearm_timeout_cycles`` of Rearm
+   (MACHINE_LATCHED) → FAULT (the code in ControllerStatus): the commands ramp to zero at the configured ramp, and
    FAULT stays until the inputs are back and an operator calls :meth:`ControlLoop.rearm`;
 5. the **worker**'s result, if one came back, is offered to the dig controller (taken at the next
    APPROACH) and completes its dig's line for the recorder;
 6. **update** (:class:`~wlctl.control.dig.DigController`): the dig cycle's command; a dig finished in this
    cycle goes to the worker (IDENTIFY + PLAN) and, once its result is back, to the recorder;
 7. **write**: the command limited and rate-limited (:class:`~wlctl.control.states.CommandRamp`), sent as
-   ``ControlCommand`` every cycle (``Mode`` Rearm for the first cycles, then Auto; Off in FAULT at zero),
+   ``ControlCommand`` every cycle (``Mode`` Rearm from the start and an operator's re-arm until the machine reports
+   Armed, :class:`~wlctl.control.states.RearmHandshake`, then Auto; Off in FAULT at zero),
    and ``ControllerStatus`` every ``status_period`` and in every cycle the state changed;
 8. ``schedule.end()`` waits for the next deadline.
 
@@ -47,7 +50,7 @@ from .dig import ZERO3, DigController, FinishedDig, own_conditions
 from .io import MachineIO
 from .plans import TipPlan, template_plan
 from ..realtime import realtime_process
-from .states import CommandRamp, Fault, LoopSettings, State
+from .states import CommandRamp, Fault, LoopSettings, RearmHandshake, State
 
 log = logging.getLogger(__name__)
 
@@ -59,11 +62,11 @@ OVERRUN_LOG = 20
 #: ``worker_refused`` (busy with an older dig, or stopped), ``pending_at_stop`` (the process stopped first).
 IDENTIFICATION = ("identified", "failed", "no_worker", "worker_refused", "pending_at_stop")
 #: What keeps the next dig from starting in IDLE (``status()["waiting_for"]``), in the order checked: the digs asked
-#: for are done, the re-arm cycles (Mode Rearm) are still running, the estimate is not ready (an input never measured),
+#: for are done, the re-arm (Mode Rearm) is not yet answered by the machine, the estimate is not ready (an input never measured),
 #: an input missing for more than one period, the previous dig's worker result is out (at most ``plan_wait``).
 START_CONDITIONS = ("digs_done", "rearm", "estimate", "inputs", "plan")
 COUNTERS = ("cycles", "faults", "rearms", "estimator_errors", "worker_refused", "worker_failed", "no_worker",
-            "rearms_refused", "worker_results_foreign")
+            "rearms_refused", "rearms_unanswered", "machine_latched", "worker_results_foreign")
 
 
 class ControlLoop:
@@ -116,7 +119,8 @@ class ControlLoop:
         self.overrun_log: deque[dict] = deque(maxlen=OVERRUN_LOG)
         self.stop_reason: str | None = None
         self._t_start = self.clock.now()
-        self._rearm_left = self.settings.rearm_cycles
+        self.rearming = RearmHandshake(self.settings.rearm_cycles, self.settings.rearm_timeout_cycles)
+        self.rearming.start()
         self._job_dig: int | None = None  # dig whose job is in flight
         self._job_t = 0.0  # s on the loop's clock: when that dig ended (its job was submitted)
         self._unrecorded: dict = {}  # dig index -> (record, result) waiting for its worker result before the recorder
@@ -151,13 +155,14 @@ class ControlLoop:
         return self.io.inputs_ok
 
     def rearm(self) -> bool:
-        """Operator re-arm: leave FAULT (Mode = Rearm for ``rearm_cycles``, then Auto, IDLE) if the inputs are back.
+        """Operator re-arm: leave FAULT (Mode = Rearm until the machine reports Armed, then Auto; IDLE) if the inputs
+        are back.
         The second-sender rule starts afresh (a sender still on the bus is found again within 3 cycles)."""
         if self.state != State.FAULT or not self.io.inputs_ok or not self.ramp.at_zero:
             return False
         self.decoder.reset_second_sender()
         self._counters["rearms"] += 1
-        self._rearm_left = self.settings.rearm_cycles
+        self.rearming.start()
         self.fault = Fault.NONE
         self.dig.rearm(self.clock.now())
         return True
@@ -286,6 +291,8 @@ class ControlLoop:
         fault = Fault.BUS_INTEGRITY if self.io.second_sender is not None else self.io.input_fault()
         if fault == Fault.NONE and self.io.commands_unsent:
             fault = Fault.COMMAND_NOT_SENT  # the machine's ECU has stopped on the command timeout meanwhile
+        if fault == Fault.NONE and self.state != State.FAULT:
+            fault = self._machine_latched(latest.latched)
         if fault != Fault.NONE and self.state != State.FAULT:
             self._enter_fault(fault, now)
         elif est is None and self.state not in (State.IDLE, State.FAULT):
@@ -306,11 +313,25 @@ class ControlLoop:
                              driving=self.state not in (State.IDLE, State.FAULT))
         self._write()
 
+    def _machine_latched(self, latched: bool | None) -> Fault:
+        """MACHINE_LATCHED if the machine's report ``latched`` (this cycle's, None: none) says it holds a stop while the
+        loop would drive it (not re-arming), or its re-arm went unanswered (:class:`RearmHandshake`); else NONE."""
+        if self.rearming.active:
+            if not self.rearming.update(latched):
+                return Fault.NONE
+            self._counters["rearms_unanswered"] += 1
+            log.warning("the machine did not report Armed after %d Rearm commands", self.rearming.sent)
+            return Fault.MACHINE_LATCHED
+        if latched:
+            self._counters["machine_latched"] += 1
+            log.warning("the machine reports its command latch set while driven")
+            return Fault.MACHINE_LATCHED
+        return Fault.NONE
+
     def _write(self) -> None:
         self.io.sync_time_base()  # the one reading of the cycle: its frames' stamps and the schedule's end
         now = self._sent_at = self.clock.now()  # the frames are stamped when they are sent
-        if self._rearm_left > 0:
-            self._rearm_left -= 1
+        if self.rearming.active:
             mode = "Rearm"
         elif self.state == State.FAULT and self.ramp.at_zero:
             mode = "Off"
@@ -331,6 +352,7 @@ class ControlLoop:
         self.fault = self.last_fault = fault
         self.fault_time = now
         self._counters["faults"] += 1
+        self.rearming.cancel()
         if self.lags is not None:  # a machine that faulted may not have followed: no lag samples of it
             self.lags.discard()
 
@@ -374,7 +396,7 @@ class ControlLoop:
         """The first of :data:`START_CONDITIONS` that keeps the next dig from starting in IDLE, or None (it may)."""
         if self.digs_wanted is not None and self.dig_count >= self.digs_wanted:
             return "digs_done"
-        if self._rearm_left > 0:
+        if self.rearming.active:
             return "rearm"
         if est is None or not est.ready:
             return "estimate"

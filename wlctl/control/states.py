@@ -7,6 +7,7 @@
   the waypoints of the approach, exit, carry and dump moves).  Defaults are in code; a
   ``[loop]`` table in ``configs/controller.toml`` (keys with units) overrides them.
 * :class:`CommandRamp` limits the rate of change of every command (the FAULT ramp to zero uses it).
+* :class:`RearmHandshake` sends Mode Rearm until the machine reports its command latch clear.
 * :class:`DigSampler` collects one dig's samples (t, d, L_t, ρ, α, W_load, F_T, F_N) into a
   preallocated buffer and hands them out as a :class:`~wlctl.soil.record.DigRecord`.
 """
@@ -44,6 +45,8 @@ class Fault(enum.IntEnum):
     MOTION = 5  # a move did not finish within its time limit, or the machine did not follow (tracking_limit)
     COMMAND_NOT_SENT = 6  # ControlCommand could not be sent for input_timeout_cycles periods
     BUS_INTEGRITY = 7  # a second sender of an input message (its alive counters interleaved: wlctl.canbus.codec)
+    MACHINE_LATCHED = 8  # the machine reports its command latch set (MachineMotion Latched): it did not arm within
+    #                      rearm_timeout_cycles of Rearm, or it stopped (its own safety rule) while the controller drove
 
 
 #: Signals of the two safety-relevant input messages: (message name, fault code when it alone is missing).
@@ -53,7 +56,8 @@ WATCHED_INPUTS: tuple[tuple[str, Fault], ...] = ((PRESSURES, Fault.PRESSURES_MIS
 _TOML_KEYS = {
     "period_s": "period", "status_period_s": "status_period", "input_timeout_cycles": "input_timeout_cycles",
     "startup_timeout_cycles": "startup_timeout_cycles", "switch_interval_s": "switch_interval",
-    "rearm_cycles": "rearm_cycles", "command_limit": "command_limit", "command_ramp_per_s": "command_ramp",
+    "rearm_cycles": "rearm_cycles", "rearm_timeout_cycles": "rearm_timeout_cycles", "command_limit": "command_limit",
+    "command_ramp_per_s": "command_ramp",
     "approach_tolerance": "approach_tolerance", "tracking_limit": "tracking_limit",
     "approach_standoff_m": "approach_standoff",
     "slope_span_m": "slope_span", "slope_max_rad": "slope_max", "settle_time_s": "settle_time", "move_timeout_s": "move_timeout",
@@ -73,7 +77,9 @@ class LoopSettings:
     input_timeout_cycles: int = 3  # periods without HydraulicPressures or JointAngles → FAULT
     startup_timeout_cycles: int = 100  # periods from the start without a first one of them → FAULT (1 s at 100 Hz)
     switch_interval: float = 0.0005  # s, sys.setswitchinterval while ControlLoop.run runs (GIL hand-over latency)
-    rearm_cycles: int = 3  # cycles of Mode = Rearm before Auto (start-up and operator re-arm)
+    rearm_cycles: int = 3  # cycles of Mode = Rearm at least (start-up and operator re-arm); then Rearm goes on until the
+    #                        machine reports Armed (MachineMotion Latched = 0), and Auto follows
+    rearm_timeout_cycles: int = 100  # cycles of Rearm without the machine reporting Armed → FAULT MACHINE_LATCHED
     command_limit: tuple[float, float, float] = (1.0, 0.4, 1.2)  # |TravelSpeedCmd| m/s, |BoomRateCmd|, |BucketRateCmd| rad/s
     command_ramp: tuple[float, float, float] = (3.0, 3.0, 8.0)  # max |d cmd/dt|: m/s², rad/s², rad/s²
     approach_tolerance: tuple[float, float, float] = (0.03, 0.03, 0.05)  # m, m, rad: start of the dig reached
@@ -106,6 +112,9 @@ class LoopSettings:
             raise ValueError("status_period must be >= period")
         if min(self.input_timeout_cycles, self.rearm_cycles, self.weigh_cycles) < 1 or self.max_dig_samples < 10:
             raise ValueError("input_timeout_cycles, rearm_cycles, weigh_cycles must be >= 1 and max_dig_samples >= 10")
+        if self.rearm_timeout_cycles < self.rearm_cycles:
+            raise ValueError(f"rearm_timeout_cycles ({self.rearm_timeout_cycles}) must be >= rearm_cycles "
+                             f"({self.rearm_cycles})")
         if not (0 < self.switch_interval <= self.period):
             raise ValueError(f"switch_interval must lie in (0, period] s, got {self.switch_interval}")
         if self.startup_timeout_cycles < self.input_timeout_cycles:
@@ -178,6 +187,41 @@ class CommandRamp:
     @property
     def at_zero(self) -> bool:
         return self.value == [0.0, 0.0, 0.0]
+
+
+class RearmHandshake:
+    """The re-arm of the machine's ECU (drivers/README.md "Rearm at the machine"): the controller sends Mode Rearm
+    for at least ``least`` cycles and until the machine reports its latch clear (MachineMotion ``Latched`` = 0), so a
+    Rearm frame the machine did not take (dropped stale by a stalled bus, or before the operator's confirmation) is
+    sent again; ``timeout`` cycles of Rearm without that report and the re-arm is unanswered (FAULT
+    MACHINE_LATCHED).  :meth:`update` once a cycle, with that cycle's report, before the cycle's command."""
+
+    def __init__(self, least: int, timeout: int):
+        self.least, self.timeout = int(least), int(timeout)
+        self.active = False
+        self.sent = 0  # Rearm commands of this handshake so far
+
+    def start(self) -> None:
+        self.active, self.sent = True, 0
+
+    def cancel(self) -> None:
+        """A FAULT ends the handshake: the loop sends Off, not Rearm."""
+        self.active = False
+
+    def update(self, latched: bool | None) -> bool:
+        """Account for this cycle (``latched``: the machine's report read in it, None: no MachineMotion): the
+        handshake ends when the machine reports Armed after ``least`` Rearm commands, and True is returned when it
+        went unanswered for ``timeout`` (it ends then too).  While :attr:`active`, this cycle's command is Rearm."""
+        if not self.active:
+            return False
+        if self.sent >= self.least and latched is False:
+            self.active = False
+        elif self.sent >= self.timeout:
+            self.active = False
+            return True
+        else:
+            self.sent += 1
+        return False
 
 
 class DigSampler:

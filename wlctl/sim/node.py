@@ -4,7 +4,8 @@
 
 1. **send** HydraulicPressures, JointAngles, MachineMotion of the plant's current truth through its
    sensors (:meth:`SimulatedLoader.measure`), encoded by :class:`wlctl.canbus.Encoder` (alive
-   counters, DBC quantisation), each stamped with the clock's time;
+   counters, DBC quantisation), each stamped with the clock's time; MachineMotion's ``Latched`` reports the
+   command latch (below) as it stands at the start of the cycle, so the controller knows when a Rearm took;
 2. **receive** everything the controller sent since the last cycle (:func:`wlctl.canbus.drain` with
    the node's :class:`~wlctl.canbus.Decoder`, until the queue is empty; the bus is opened for
    ``ControlCommand`` only).  Each frame carries its **arrival time** on the node's clock
@@ -69,7 +70,7 @@ import can
 
 from ..canbus import INPUT_MESSAGES, BusConfig, Decoder, Encoder, drain, open_bus, send
 from ..canbus.secoc import Authentication, AuthenticatedRx, KeyFileError, load_key
-from ..canbus.messages import COMMAND, command_of
+from ..canbus.messages import COMMAND, LATCH_SIGNAL, MOTION, command_of
 from .. import config
 from ..config import ConfigError
 from ..machine.model import load_loader
@@ -214,6 +215,7 @@ class LoaderNode:
         """One period: send, receive, decide, step the plant; returns the applied command."""
         now = self.clock.now()
         values = self.plant.measure()
+        values[MOTION][LATCH_SIGNAL] = int(self.fault is not None)  # the latch as it stands (DBC: Latched)
         frames = [self.encoder.encode(name, values[name]) for name in INPUT_MESSAGES]
         for msg in frames:
             msg.timestamp = now
