@@ -211,10 +211,11 @@ class Proc:
 
 @dataclass
 class Frame:
-    t: float  # time.monotonic() at receipt
+    t: float  # s, when it was on the bus on the scenario's clock: its kernel stamp on time.monotonic()'s base
     name: str
     values: dict
-    stamp: float  # s, the kernel's receive timestamp (SocketCAN): frame gaps, whatever this thread's lag
+    stamp: float  # s, the kernel's receive timestamp (SocketCAN, wall clock): frame gaps, whatever this thread's lag
+    received: float  # time.monotonic() when this thread read it (seconds after ``t`` in a loaded guest)
 
 
 class Listener:
@@ -228,6 +229,7 @@ class Listener:
         except (AttributeError, OSError):
             pass
         self.decoder = Decoder()
+        self._wall_minus_monotonic = time.time() - time.monotonic()  # the guest has no clock slewing
         self.frames: list[Frame] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -242,7 +244,8 @@ class Listener:
             decoded = ("ControllerAuth", {}) if msg.arbitration_id == AUTH_ID else self.decoder.decode(msg)
             if decoded is not None:
                 with self._lock:
-                    self.frames.append(Frame(time.monotonic(), *decoded, msg.timestamp))
+                    self.frames.append(Frame(msg.timestamp - self._wall_minus_monotonic, *decoded, msg.timestamp,
+                                             time.monotonic()))
 
     @property
     def alive(self) -> bool:
@@ -258,11 +261,14 @@ class Listener:
             return [f for f in self.frames if f.name == name and t0 <= f.t < t1]
 
     def caught_up(self, wall: float, timeout: float) -> float:
-        """This listener's receive time (``Frame.t``) by which it had every frame sent before the wall-clock time
-        ``wall`` (``time.time()``): that of its first frame the kernel stamped at or after ``wall`` (one socket
-        queue, kernel order).  A phase that ends on what another channel showed (a file in the run directory) ends
-        here on the listener's clock: the listener lags the bus by seconds in a loaded guest (ciB5: a status frame
-        sent 4.2 s before the dig's record was still queued when the record appeared)."""
+        """The bus time (``Frame.t``) of ``wall`` (``time.time()``), once this listener has every frame sent before it:
+        that of its first frame the kernel stamped at or after ``wall`` (one socket queue, kernel order), waited for.
+        A phase that ends on what another channel showed (a file in the run directory) ends here: the listener lags
+        the bus by seconds in a loaded guest (ciB5: a status frame sent 4.2 s before the dig's record was still queued
+        when the record appeared).  ``Frame.t`` is the frame's kernel stamp, not when this thread read it: a phase's
+        start (``time.monotonic()`` at its action) is after every frame sent before the action, however late this
+        thread reads them (ciG2: the restarted controller's phase took the stopped one's lagging "moving" statuses
+        for its own, 15 s of lag, when ``t`` was the time of reading)."""
         hit = self.wait_for_frame(lambda f: f.stamp >= wall, timeout)
         if hit is None:
             raise RuntimeError(f"the listener received no frame sent after {wall:.3f} within {timeout:g} s")
@@ -522,20 +528,21 @@ class Scenario:
             raise RuntimeError("the simulator sent no JointAngles within 60 s")
         self.t["sim1_up"] = time.monotonic()
         self.ctl1 = self.start("ctl1", self.controller("ctl1"), "controller")
-        self.t["ctl1_started"] = time.monotonic()
+        self.t["ctl1_started"], started = time.monotonic(), time.time()
         auto = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Auto"], self.t["ctl1_started"], 60)
         if auto is None:
             raise RuntimeError("the controller sent no ControlCommand in Auto within 60 s")
         self.t["ctl1_auto"] = auto.t
-        self._handshake(self.sim1, self.t["ctl1_started"])
+        self._handshake(self.sim1, started)
         self.injected.update(_inject_input_faults(REPLAYS, SHORT))
         deadline, since = time.monotonic() + DIGGING_S, time.monotonic()
         while time.monotonic() < deadline:
             self.digs = _digs(self.run_dir)
             if len(self.digs) >= DIGS or self.ctl1.popen.poll() is not None:
                 break
-            if "ctl1_rearm_refused" not in self.t and self.listener.wait_for(
-                    "ControllerStatus", lambda v: v["State"] == STATE_DIG, time.monotonic() - 0.15, 0):
+            recent = time.monotonic() - 0.15  # a DIG status this thread read just now (however late it was sent)
+            if "ctl1_rearm_refused" not in self.t and self.listener.wait_for_frame(
+                    lambda f: f.name == "ControllerStatus" and f.received >= recent and f.values["State"] == STATE_DIG, 0):
                 self.ctl1.popen.send_signal(signal.SIGUSR1)  # operator re-arm while digging: refused, counted
                 self.t["ctl1_rearm_refused"] = time.monotonic()
             fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, since, 0)
@@ -559,21 +566,24 @@ class Scenario:
         time.sleep(RAMP_S)  # re-arm needs the commands at zero
         log.append({"t": round(fault.t - self.t[f"{ctl.name}_started"], 2), **noted,
                     "fault_code": int(fault.values["FaultCode"])})
-        rearmed = time.monotonic()
+        rearmed, rearmed_wall = time.monotonic(), time.time()
         self.operator_rearm(sim, ctl)
-        log[-1]["handshake"] = self._handshake(sim, rearmed)
+        log[-1]["handshake"] = self._handshake(sim, rearmed_wall)
         left = self.listener.wait_for("ControllerStatus", lambda v: v["State"] != STATE_FAULT, rearmed, 30)
         return left.t if left is not None else time.monotonic()
 
-    def _handshake(self, sim: Proc, t0: float) -> str:
-        """The outcome of the controller's re-arm of ``sim`` begun after ``t0``, as the bus shows it (the listener keeps
-        every frame: called after the fact, it reads the record): its Rearm commands
-        followed by Auto (the machine reported Armed: ``armed``) or by Off (``unanswered``: FAULT MACHINE_LATCHED, the
-        machine did not take a Rearm), or ``none`` (no Rearm within 30 s); kept in ``handshakes[sim.name]``."""
+    def _handshake(self, sim: Proc, since: float) -> str:
+        """The outcome of the controller's re-arm of ``sim`` begun after ``since`` (wall clock, ``time.time()``), as the
+        bus shows it in the kernel's stamps (the listener keeps every frame: called after the fact, it reads the
+        record): the controller's Rearm commands followed by Auto (the machine reported Armed: ``armed``) or by Off
+        (``unanswered``: FAULT, MACHINE_LATCHED or another, before the machine reported Armed), or ``none`` (no Rearm
+        within 30 s); kept in ``handshakes[sim.name]``."""
         outcome = "none"
-        rearm = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Rearm"], t0, 30)
+        rearm = self.listener.wait_for_frame(lambda f: f.name == "ControlCommand" and f.stamp >= since
+                                             and f.values["Mode"] == MODE["Rearm"], 30)
         if rearm is not None:
-            after = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] != MODE["Rearm"], rearm.t, 30)
+            after = self.listener.wait_for_frame(lambda f: f.name == "ControlCommand" and f.stamp > rearm.stamp
+                                                 and f.values["Mode"] != MODE["Rearm"], 30)
             outcome = "armed" if after is not None and after.values["Mode"] == MODE["Auto"] else "unanswered"
         self.handshakes.setdefault(sim.name, []).append(outcome)
         return outcome
@@ -601,9 +611,9 @@ class Scenario:
             raise RuntimeError("the restarted simulator sent no JointAngles within 60 s")
         self.t["sim2_up"] = time.monotonic()
         time.sleep(2.0)  # inputs back: the controller must stay in FAULT, Mode Off, until the operator re-arms
-        self.t["ctl1_rearm"] = time.monotonic()
+        self.t["ctl1_rearm"], rearmed = time.monotonic(), time.time()
         self.ctl1.popen.send_signal(signal.SIGUSR1)  # the operator's re-arm (systemctl kill -s USR1 wlctl)
-        self._handshake(self.sim2, self.t["ctl1_rearm"])
+        self._handshake(self.sim2, rearmed)
         self._digs_on_then_stop(self.ctl1, self.t["ctl1_rearm"], 30, "the re-armed controller")
 
     def controller_restarted(self) -> None:
@@ -611,7 +621,7 @@ class Scenario:
         # the new controller may re-arm it (again every 20 s while it starts: the confirmation lasts 30 s)
         self.sim2.popen.send_signal(signal.SIGUSR1)
         self.ctl2 = self.start("ctl2", self.controller("ctl2"), "controller")
-        self.t["ctl2_started"] = time.monotonic()
+        self.t["ctl2_started"], started = time.monotonic(), time.time()
         moving, since = None, self.t["ctl2_started"]
         for _ in range(3):
             moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
@@ -628,7 +638,7 @@ class Scenario:
         if moving is None:
             raise RuntimeError("the restarted controller did not leave IDLE within 60 s")
         self.t["ctl2_moving"] = moving.t
-        self._handshake(self.sim2, self.t["ctl2_started"])  # its first, from the bus's record (it started 10-35 s)
+        self._handshake(self.sim2, started)  # its first, from the bus's record (it took 10-35 s to start)
         time.sleep(1.5)  # it drives the machine
 
     def third_node(self) -> None:
@@ -689,10 +699,10 @@ class Scenario:
         went unanswered, FAULT MACHINE_LATCHED) is made again, once, as an operator would."""
         for attempt in range(2):
             time.sleep(RAMP_S)  # re-arm needs the commands at zero
-            self.t[name] = time.monotonic()
+            self.t[name], rearmed = time.monotonic(), time.time()
             self.third_node_rearms.append(name)
             self.operator_rearm(self.sim2, self.ctl2)
-            if self._handshake(self.sim2, self.t[name]) != "unanswered":
+            if self._handshake(self.sim2, rearmed) != "unanswered":
                 break
             name = f"{name}_again"
         moving = self.listener.wait_for("ControllerStatus", lambda v: v["State"] not in (STATE_IDLE, STATE_FAULT),
@@ -840,7 +850,7 @@ def command_gaps_over_timeout(hil, received: bool = False) -> list[float]:
     the same cycle): a gap runs from a command to the authenticator of the next one, which in a guest that preempts
     the controller between its two frames can be the longer by up to a period of the machine's."""
     t0, t1 = hil.t["ctl1_started"], hil.t["sim1_killed"]
-    when = (lambda f: f.t) if received else (lambda f: f.stamp)
+    when = (lambda f: f.received) if received else (lambda f: f.stamp)
     times = [when(f) for f in hil.listener.since(t0, "ControlCommand", t1)]
     if hil.key_file is None:
         valid = times
