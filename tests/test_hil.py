@@ -697,7 +697,7 @@ class Scenario:
         """The operator's re-arm once the third node has gone: both processes, then the controller drives again.  A
         re-arm the machine did not take (its Rearm frames dropped stale in a stalled guest: the controller's handshake
         went unanswered, FAULT MACHINE_LATCHED) is made again, once, as an operator would."""
-        for attempt in range(2):
+        for _ in range(2):
             time.sleep(RAMP_S)  # re-arm needs the commands at zero
             self.t[name], rearmed = time.monotonic(), time.time()
             self.third_node_rearms.append(name)

@@ -560,20 +560,18 @@ def test_after_a_transmit_outage_the_loop_faults_and_an_operator_rearm_brings_th
 # ---------------------------------------------------------------------------------- the machine's latch
 
 
-class LosingBus:
+class LosingBus(DroppingBus):
     """The controller's bus losing its next ``lose`` ControlCommand frames on the wire (sent, never received)."""
 
     def __init__(self, bus, lose: int):
-        self._bus, self.lose = bus, lose
+        super().__init__(bus)
+        self.lose = lose
 
     def send(self, msg, timeout=None):
         if msg.arbitration_id == COMMAND_ID and self.lose > 0:
             self.lose -= 1
             return None
-        return self._bus.send(msg, timeout)
-
-    def __getattr__(self, name):
-        return getattr(self._bus, name)
+        return super().send(msg, timeout)
 
 
 def test_lost_rearm_frames_are_sent_again_until_the_machine_reports_armed(frig):
