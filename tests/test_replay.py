@@ -210,7 +210,8 @@ def _cycles_in_real_time(lines: list[str], machine_s: float, controller_s: float
     """The sample run (virtual time: each cycle's machine frames, then its controller frames, all stamped on its
     deadline) as (machine frames, controller frames) per cycle k, rows (time, interface, frame, flag): the machine's
     frames ``machine_s`` after the deadline, the controller's ``controller_s`` after it (``late[k]`` in cycle k), and
-    no controller frames in the cycles ``skipped`` (deadlines an overrun skipped)."""
+    no controller frames in the cycles ``skipped`` (deadlines an overrun skipped).  Each ControllerAuth's freshness is
+    the ms its controller frames were sent in, as a live controller's (the replay has no key: the MAC is not checked)."""
     cycles, previous = [([], [])], "R"
     for line in lines:
         stamp, iface, frame, flag = line.split()
@@ -221,8 +222,19 @@ def _cycles_in_real_time(lines: list[str], machine_s: float, controller_s: float
         if flag == "R":
             cycles[-1][0].append((t + machine_s, iface, frame, flag))
         elif k not in skipped:
-            cycles[-1][1].append((t + late.get(k, controller_s), iface, frame, flag))
+            sent = t + late.get(k, controller_s)
+            cycles[-1][1].append((sent, iface, _fresh(frame, sent), flag))
     return cycles
+
+
+def _fresh(frame: str, sent: float) -> str:
+    """``frame`` ("ID#DATA"), a ControllerAuth's with the freshness of ``sent`` (s: its ms, bytes 1-3)."""
+    ident, data = frame.split("#")
+    if int(ident, 16) != frame_id("ControllerAuth"):
+        return frame
+    raw = bytearray.fromhex(data)
+    raw[1:4] = (int(sent * 1000.0 + 1e-6) & 0xFFFFFF).to_bytes(3, "little")
+    return f"{ident}#{raw.hex().upper()}"
 
 
 def _write_log(path: Path, rows, flags: bool) -> None:
@@ -247,6 +259,35 @@ def test_a_bus_recording_is_cut_at_each_cycles_deadline_by_the_frames_times(tmp_
     assert from_bus["log"]["cycles_from"] == from_own["log"]["cycles_from"] == "recorded"
     assert from_bus["log"]["cycles"] == from_own["log"]["cycles"] and from_bus["digs_found"] == 1
     assert from_bus["digs"] == from_own["digs"] and from_bus["controller"] == from_own["controller"]
+    assert (tmp_path / "bus-cmds.log").read_bytes() == (tmp_path / "own-cmds.log").read_bytes()
+
+
+@pytest.mark.parametrize("keys", [True, False], ids=["keys", "no-keys"])
+def test_a_command_the_kernel_stamped_after_the_next_deadline_is_still_its_cycles(tmp_path, keys):
+    """The kernel stamps a frame when the send reaches it, a little after the controller read its clock (0.2-0.5 ms
+    in the HIL guest, 6 ms and more when preempted).  Cycle 400's command went out 9.7 ms after its deadline, in time
+    (no overrun: the next cycle runs at the next deadline), but was stamped 0.9 ms later, after that deadline.  A bus
+    recording of it replays as the controller's own log (which holds the time it sent): with keys its ControllerAuth
+    says when (its freshness, the ms), even when cycle 401 then overran (sent 10.5 ms after its deadline: 402 skipped);
+    without keys, cycle 401's command, stamped in that same period, shows the deadline was not skipped (with 401's
+    overrun as well, nothing on the bus would tell).  (Taken by its stamp, cycle 400 looks like an overrun that
+    skipped deadline 401: hil1, stop 31, lost 16 of 3595 cycles so, and the soil estimates of its first dig differed
+    by up to 28x from the live ones.)"""
+    auth = {frame_id("ControllerAuth"), frame_id("MachineAuth")}
+    late, skipped = ({400: 0.0097, 401: 0.0105}, {402}) if keys else ({400: 0.0097}, set())
+    cycles = _cycles_in_real_time(SAND_LOG.read_text().splitlines(), 0.001, 0.003, late=late, skipped=skipped)
+    kept = (lambda row: True) if keys else (lambda row: int(row[2].split("#")[0], 16) not in auth)
+    bus, own = tmp_path / "candump.log", tmp_path / "own.log"
+    stamped = [(t + 0.0009 if k == 400 else t, *rest) for k, (_, c) in enumerate(cycles) for t, *rest in c]
+    _write_log(bus, sorted(filter(kept, [row for m, _ in cycles for row in m] + stamped), key=lambda row: row[0]),
+               flags=False)
+    _write_log(own, filter(kept, [row for m, c in cycles for row in c + m]), flags=True)
+    assert any(400 * 0.01 + 0.01 < t < 400 * 0.01 + 0.011 for t, *_ in stamped)  # its stamp: after deadline 401
+    soil, env = config.load_soil("sand")
+    from_bus = replay(bus, soil, env, worker=None, commands_path=tmp_path / "bus-cmds.log")
+    from_own = replay(own, soil, env, worker=None, commands_path=tmp_path / "own-cmds.log")
+    assert from_bus["log"]["cycles"] == from_own["log"]["cycles"] and from_bus["controller"] == from_own["controller"]
+    assert from_bus["digs"] == from_own["digs"] and from_bus["digs_found"] == 1
     assert (tmp_path / "bus-cmds.log").read_bytes() == (tmp_path / "own-cmds.log").read_bytes()
 
 

@@ -18,6 +18,7 @@ from wlctl.canbus.secoc import (
     Signer,
     Verifier,
     load_key,
+    sealed_at,
     write_key,
 )
 
@@ -107,6 +108,21 @@ def test_the_freshness_value_is_rebuilt_across_the_24_bit_wrap():
         frames, auth = _cycle(enc, signer, t + k * 0.001)
         assert _offer(verifier, frames, t + k * 0.001) == [] and verifier.offer(auth, t + k * 0.001) == frames
     assert verifier.counters["verified"] == 6
+
+
+@pytest.mark.parametrize("sent", [1798127655.5997, ((1 << 24) + 2.4) / 1000.0], ids=["hil", "past-the-wrap"])
+def test_a_recording_tells_when_a_cycle_was_sealed_from_its_authenticator(sent):
+    """The ms the sender sealed the cycle in (its clock), from the authenticator alone, stamped later by the kernel
+    (0.6 ms here: after the next 10 ms deadline, 1798127655.600 s), and across the 24-bit wrap of the low bits."""
+    enc, signer = Encoder(), Signer(KEY, "controller")
+    signer.add(enc.encode("ControlCommand", {"TravelSpeedCmd": 0.0, "BoomRateCmd": 0.0, "BucketRateCmd": 0.0,
+                                             "Mode": 2}))
+    auth = signer.seal(sent)
+    auth.timestamp = sent + 0.0006
+    assert sealed_at(auth) == pytest.approx(int(sent * 1000) / 1000.0, abs=1e-9)
+    assert sealed_at(auth) <= sent < sealed_at(auth) + 0.001
+    auth.data = auth.data[:7]
+    assert sealed_at(auth) is None
 
 
 def test_a_flood_of_forgeries_is_bounded_and_counted():

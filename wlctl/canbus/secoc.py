@@ -225,6 +225,17 @@ class Verifier:
                 self.on_dropped(m)
 
 
+def sealed_at(auth: can.Message) -> float | None:
+    """s on the sender's clock, to the ms below: when the sender sealed the authenticator ``auth`` (its freshness
+    value, rebuilt nearest the frame's timestamp: module docstring), or None if it is not 8 bytes.  A recording without
+    the key thus still shows when each cycle's frames were sent by the sender's own clock, which its kernel stamps lag
+    (a bus recording of the controller: its cycles' deadlines, :func:`wlctl.control.replay._recorded_cycles`)."""
+    data = bytes(auth.data or b"")
+    if len(data) != 8:
+        return None
+    return _nearest(int.from_bytes(data[1:4], "little"), auth.timestamp * 1000.0) / 1000.0
+
+
 def _nearest(low: int, now_ms: float) -> int:
     """The freshness value with the low bits ``low`` nearest ``now_ms``."""
     span = 1 << FRESHNESS_BITS

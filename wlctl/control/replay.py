@@ -69,7 +69,7 @@ from pathlib import Path
 import can
 
 from ..canbus import INPUT_MESSAGES, Decoder, checksum, frame_id, load_database
-from ..canbus.secoc import SENDERS
+from ..canbus.secoc import SENDERS, sealed_at
 from ..canbus.messages import COMMAND, STATUS, command_of, status_state
 from ..timing import VirtualClock
 from .dig import own_conditions
@@ -130,7 +130,10 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     kernel stamps a frame on receipt, and a loaded system may queue it to the socket after the cycle read: the first
     cycle due at or after its sampling time whose command follows it reads it).
 
-    The deadlines follow from the commands' times, in slots of one period on the frames' clock: a process's first
+    The deadlines follow from the commands' times, in slots of one period on the frames' clock: the time the controller
+    sent each (its own log's; in a bus recording with keys the freshness value of its ControllerAuth after it, which is
+    the controller's clock to the ms, :func:`~wlctl.canbus.secoc.sealed_at`; else the frame's timestamp, which lags
+    the controller's clock by its send: a command sent just before a deadline can be stamped after it).  A process's first
     cycle (the log's first; after a gap of more than ``RESTART_GAP_S`` a command with Mode = Rearm) is due at the last
     deadline before its command; a later one at the next deadline after the previous cycle's, or, if the previous
     command went out after that (an overrun: the passed deadlines are skipped), at the first after it.  A command due
@@ -140,6 +143,7 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     as they were live."""
     command, status = frame_id(COMMAND), frame_id(STATUS)
     flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
+    sent = {} if flagged else _sealed(frames)
     db, decoder = load_database(), Decoder()
     cycles: list[Cycle] = []
     slot = 0
@@ -152,13 +156,15 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
             fed.append(m)
         elif m.arbitration_id == command and len(m.data) == 8 and checksum(command, m.data) == m.data[7]:
             mode = command_of(db.decode_message(command, m.data, decode_choices=False))[1]
-            previous = cycles[-1] if cycles else None
-            first = previous is None or (m.timestamp - previous.sent > RESTART_GAP_S and mode == "Rearm")
-            due_slot = _slot(m.timestamp, period) if first else max(slot + 1, _slot(previous.sent, period) + 1)
-            if due_slot > _slot(m.timestamp, period):
+            previous, at = (cycles[-1] if cycles else None), sent.get(id(m), m.timestamp)
+            first = previous is None or (at - previous.sent > RESTART_GAP_S and mode == "Rearm")
+            due_slot = _slot(at, period) if first else max(slot + 1, _slot(previous.sent, period) + 1)
+            if due_slot > _slot(at, period) > slot:  # the previous command, sent before this slot, was stamped in it
+                due_slot = _slot(at, period)
+            elif due_slot > _slot(at, period):
                 continue
             slot = due_slot
-            cycles.append(Cycle(sent=m.timestamp, mode=mode, due=slot * period, first=first))  # as CycleSchedule.due
+            cycles.append(Cycle(sent=at, mode=mode, due=slot * period, first=first))  # as CycleSchedule.due
         elif m.arbitration_id == status and cycles:
             decoded = decoder.decode(m)
             if decoded is not None:
@@ -180,6 +186,27 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
             continue
         (cycles[k] if k < len(cycles) else late).frames.append(m)
     return cycles + ([late] if late.frames else [])
+
+
+def _sealed(frames: list[can.Message]) -> dict[int, float]:
+    """{id(ControlCommand): when the controller sent it (s, its clock)}, from the freshness value of the first
+    ControllerAuth covering a ControlCommand after it (:func:`~wlctl.canbus.secoc.sealed_at`: the ms it was sent in; a
+    command with another command before that authenticator has none): the command's timestamp if that lies in this ms
+    (to ``SAME_TIME_S``: a virtual-time run stamps on the deadline, which the float freshness may put in the ms before
+    it), else the middle of the ms (the kernel stamped it later)."""
+    auth_name, covered = SENDERS["controller"]
+    command, auth_id, bit = frame_id(COMMAND), frame_id(auth_name), 1 << covered.index(COMMAND)
+    sent, pending = {}, None
+    for m in frames:
+        if m.arbitration_id == command:
+            pending = m
+        elif m.arbitration_id == auth_id and pending is not None and m.data and m.data[0] & bit:
+            ms = sealed_at(m)
+            if ms is not None:
+                inside = ms - SAME_TIME_S <= pending.timestamp <= ms + 1e-3 + SAME_TIME_S
+                sent[id(pending)] = pending.timestamp if inside else ms + 0.5e-3
+            pending = None
+    return sent
 
 
 def releases(frames: list[can.Message]) -> dict[int, can.Message]:
