@@ -36,7 +36,8 @@ until the machine reports Armed (MachineMotion ``Latched``), then Auto, or Off a
 (FAULT MACHINE_LATCHED): the bus shows the outcome of every re-arm (``Scenario._handshake``), and the machine's count
 of re-arms must equal the answered ones (a forged Rearm would add one).  In a stalled guest a Rearm frame can reach
 the machine stale and be dropped (ciB5, ciF2: the controller drove a latched machine before the handshake); the
-controller repeats it, and an unanswered re-arm is made again by the operator.
+controller repeats it, and an unanswered re-arm is made again by the operator, the first controller's start-up
+re-arm too (hil35: MACHINE_LATCHED 1.9 s after its start, before its first Auto).
 
 Priorities (``_scheduling``): the simulator at SCHED_FIFO 60 (the machine is other hardware: its
 command timeout then measures the controller alone), the controller at SCHED_FIFO 50 as
@@ -465,7 +466,7 @@ class Scenario:
     handshakes: dict[str, list[str]] = field(default_factory=dict)
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl1 (digging): when, after which FAULT
     digs: list[dict] = field(default_factory=list)
-    replays: dict[str, list[float]] = field(default_factory=dict)  # the replays' largest relative θ difference per dig
+    replays: dict[str, list[dict]] = field(default_factory=dict)  # the replays' largest relative θ difference per dig
     errors: dict[str, str] = field(default_factory=dict)
     candump: subprocess.Popen | None = None
     _fault_since: float = 0.0  # s (monotonic): a FAULT of ctl1 after this one is not yet cleared
@@ -529,11 +530,19 @@ class Scenario:
         self.t["sim1_up"] = time.monotonic()
         self.ctl1 = self.start("ctl1", self.controller("ctl1"), "controller")
         self.t["ctl1_started"], started = time.monotonic(), time.time()
-        auto = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Auto"], self.t["ctl1_started"], 60)
+        self._handshake(self.sim1, started)  # its first, read from the bus's record once Auto is there
+        auto, since, deadline = None, self.t["ctl1_started"], self.t["ctl1_started"] + 60.0
+        while auto is None and time.monotonic() < deadline:
+            auto = self.listener.wait_for("ControlCommand", lambda v: v["Mode"] == MODE["Auto"], since, 0.5)
+            fault = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, since, 0)
+            if auto is None and fault is not None and len(self.recoveries) < RECOVERIES:
+                # A FAULT before the first Auto (hil35: MACHINE_LATCHED, the start-up re-arm went unanswered): the
+                # operator re-arms, as after any FAULT while digging (counted, reported)
+                since = self._clear_fault(fault, self.sim1, self.ctl1, self.recoveries, digs=0)
+                deadline += 30.0
         if auto is None:
-            raise RuntimeError("the controller sent no ControlCommand in Auto within 60 s")
+            raise RuntimeError(f"the controller sent no ControlCommand in Auto within 60 s (re-arms: {self.recoveries})")
         self.t["ctl1_auto"] = auto.t
-        self._handshake(self.sim1, started)
         self.injected.update(_inject_input_faults(REPLAYS, SHORT))
         deadline, since = time.monotonic() + DIGGING_S, time.monotonic()
         while time.monotonic() < deadline:
@@ -992,8 +1001,10 @@ def test_restarted_controller_rearms_and_digs_on(hil):
 
 def _replayed_like_the_live_digs(hil, summary: dict, source: str, digs: int = DIGS) -> None:
     """The replay of ``source`` found the first ``digs`` (two) live digs, with the plans the live controller dug, and
-    identified a soil from each; how far its estimates are from the live worker's (the largest relative difference per dig) is
-    in the scenario's report line (``replay_theta_rel_diff``), not asserted: the guest stalls the live controller
+    identified a soil from each; how far its estimates are from the live worker's (the largest relative difference per dig,
+    over the parameters the live identification could identify from that dig, and over those it flagged
+    ``not_identifiable``, which any value along a flat valley of the fit explains as well) is in the scenario's report
+    line (``replay_theta_rel_diff``), not asserted: the guest stalls the live controller
     (its first cycle 20–40 ms, seconds at times), and a log does not show everything such a stall did (a first
     cycle sent after a later deadline, authenticators gone stale on a stall of more than their 1 s window), while in
     virtual time, and on a bus recording built with late frames, late commands and skipped deadlines, the replay
@@ -1004,8 +1015,14 @@ def _replayed_like_the_live_digs(hil, summary: dict, source: str, digs: int = DI
         assert replayed["index"] == live["index"] and replayed["plan"] == live["plan"], (replayed, live)
         assert live["identification"] == "identified", live  # test_two_digs_identified_and_planned says why not
         assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed
-        diffs.append(max(abs(replayed["theta"][k] - v) / max(abs(v), 1e-9) for k, v in live["theta"].items()))
-    hil.replays[source] = [float(f"{d:.2g}") for d in diffs]
+        flat = {k for k, flags in (live.get("flags") or {}).items() if "not_identifiable" in flags}
+        rel = {k: abs(replayed["theta"][k] - v) / max(abs(v), 1e-9) for k, v in live["theta"].items()}
+        largest = {"identifiable": 0.0, "not_identifiable": 0.0}
+        for k, d in rel.items():
+            kind = "not_identifiable" if k in flat else "identifiable"
+            largest[kind] = max(largest[kind], float(f"{d:.2g}"))
+        diffs.append(largest)
+    hil.replays[source] = diffs
 
 
 def test_the_hil_log_replays_to_the_live_digs(hil, tmp_path):

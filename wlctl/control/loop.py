@@ -320,7 +320,8 @@ class ControlLoop:
             if not self.rearming.update(latched):
                 return Fault.NONE
             self._counters["rearms_unanswered"] += 1
-            log.warning("the machine did not report Armed after %d Rearm commands", self.rearming.sent)
+            log.warning("the machine did not report Armed after %d Rearm commands (%s)", self.rearming.sent,
+                        "it reports Latched" if latched else "no MachineMotion received")
             return Fault.MACHINE_LATCHED
         if latched:
             self._counters["machine_latched"] += 1
