@@ -355,14 +355,16 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
     counters, the signals ``change(genuine values)`` returns, a valid CRC: tests/canframes.py), until it has answered
     ``seconds`` of the bus's time (kernel stamps: a guest that stalls this process does not shorten the attack; at
     most 60 s of wall time).  Returns how many it forged, the kernel stamps of the first and last genuine frames it
-    answered (s), the wall-clock time just before its first forged frame (s; the genuine frame's stamp may be older
-    by this process's lag in the guest), and (stamp s, BoomAngle rad, BoomRate rad/s) of the machine's JointAngles
-    frames meanwhile (``boom``)."""
+    answered (s), the wall-clock times just before its first and after its last forged frame (s; the genuine frames'
+    stamps may be older by this process's lag in the guest: 1.36 s in ciH1), and (stamp s, BoomAngle rad, BoomRate
+    rad/s) of the machine's JointAngles frames meanwhile (``boom``; read on after the attack until one stamped after
+    its last forged frame, so a lagging reader has the whole attack)."""
     target, joints_id = frame_id(message), frame_id("JointAngles")
     db = load_database()
     spec, joints = db.get_message_by_frame_id(target), db.get_message_by_name("JointAngles")
     bus = open_bus(BusConfig("socketcan", CHANNEL), sorted({message, "JointAngles"}))
-    seen = {"forged": 0, "first_stamp": None, "first_forged": None, "last_stamp": None, "boom": []}
+    seen = {"forged": 0, "first_stamp": None, "first_forged": None, "last_forged": None, "last_stamp": None,
+            "boom": []}
     try:
         while bus.recv(0) is not None:
             pass
@@ -381,9 +383,17 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
                 for step in range(1, copies + 1):
                     bus.send(forged(msg, step, **values))
                     seen["forged"] += 1
+                seen["last_forged"] = time.time()
                 if seen["first_stamp"] is None:
                     seen["first_stamp"] = msg.timestamp
                 seen["last_stamp"] = msg.timestamp
+        deadline = time.monotonic() + 30.0
+        while seen["last_forged"] is not None and time.monotonic() < deadline:  # the backlog, to the attack's end
+            msg = bus.recv(0.1)
+            if msg is not None and msg.arbitration_id == joints_id:
+                seen["boom"].append((msg.timestamp, bytes(msg.data)))
+                if msg.timestamp > seen["last_forged"]:
+                    break
     finally:
         bus.shutdown()
     seen["boom"] = [(stamp, *(joints.decode(data)[name] for name in ("BoomAngle", "BoomRate")))
@@ -1090,8 +1100,8 @@ def test_the_sample_log_plays_with_canplayer():
 
 def _boom_after(attack: dict, settle_s: float = 1.0) -> list[tuple[float, float, float]]:
     """(stamp s, BoomAngle rad, |BoomRate| rad/s) of the machine's JointAngles from ``settle_s`` after the attack's
-    first forged frame to its last."""
-    t0, t1 = attack["first_stamp"] + settle_s, attack["last_stamp"]
+    first forged frame to its last (their wall-clock times: the genuine frames it answered may be older, ciH1)."""
+    t0, t1 = attack["first_forged"] + settle_s, attack["last_forged"]
     return [(stamp, angle, abs(rate)) for stamp, angle, rate in attack["boom"] if t0 <= stamp <= t1]
 
 
