@@ -32,7 +32,7 @@ One scenario, in real time, shared by the tests below (module fixture ``hil``; a
 
 An operator re-arm after a FAULT is SIGUSR1 to both processes: the machine latched the controller's Mode
 Off and re-arms only within 30 s of its operator's confirmation (``rearm_confirm_s``).  The controller sends Rearm
-until the machine reports Armed (MachineMotion ``Latched``), then Auto, or Off after 100 cycles without that
+until the machine reports Armed (MachineMotion ``Latched``), then Auto, or Off after 100 reports of Latched
 (FAULT MACHINE_LATCHED): the bus shows the outcome of every re-arm (``Scenario._handshake``), and the machine's count
 of re-arms must equal the answered ones (a forged Rearm would add one).  In a stalled guest a Rearm frame can reach
 the machine stale and be dropped (ciB5, ciF2: the controller drove a latched machine before the handshake); the

@@ -588,6 +588,41 @@ def test_lost_rearm_frames_are_sent_again_until_the_machine_reports_armed(frig):
     assert r.node.counters["auto_refused"] == 0 and sum(r.node.stops.values()) == 0
 
 
+class LaggingBus(DroppingBus):
+    """The node's bus handing its frames on ``lag`` s after their stamps (kept): a kernel that queued them to the
+    controller's socket that late (hil3, stop 31: a controller starting in the HIL guest read them 1-2.1 s late for
+    its first 2 s); from ``until`` s on, at once, the backlog first."""
+
+    def __init__(self, bus, lag: float, until: float):
+        super().__init__(bus)
+        self.lag, self.until, self.queue = lag, until, []
+
+    def send(self, msg, timeout=None):
+        self.queue.append(msg)
+        while self.queue and (msg.timestamp >= self.until or self.queue[0].timestamp <= msg.timestamp - self.lag + 1e-9):
+            super().send(self.queue.pop(0), timeout)
+
+
+def test_a_rearm_answered_behind_a_backlog_of_older_reports_is_not_taken_for_unanswered(frig):
+    """The machine ran 1.5 s before the controller started, and its frames reach the controller 1.5 s late for 2 s:
+    for 150 cycles the controller reads the machine's reports of Latched from before its first Rearm.  They are no
+    answer, so the handshake does not time out after rearm_timeout_cycles (100) of them (it did: MACHINE_LATCHED, while
+    the machine had taken the Rearm).  The machine arms at its tick 2 (the first Rearm went out in cycle 1) and
+    reports Armed from its tick 3, which the controller reads 1.5 s (150 cycles) later, in cycle 153: 152 Rearm
+    commands, then Auto, no fault, one re-arm at the machine."""
+    r = frig
+    r.node.bus = LaggingBus(r.node.bus, 1.5, r.clock.now() + 3.5)
+    for _ in range(150):  # the machine alone
+        r.node.tick()
+        r.clock.sleep_until(r.clock.now() + PERIOD)
+    r.loop.schedule.start(r.clock.now())  # the controller starts (wlctl run: its first cycle at the next deadline)
+    r.step(200)
+    modes = [m for _, _, m in r.commands]
+    assert modes[:153] == ["Rearm"] * 152 + ["Auto"], (modes.count("Rearm"), modes[:3])
+    assert r.loop.counters["rearms_unanswered"] == 0 and r.loop.counters["faults"] == 0
+    assert r.node.counters["rearm"] == 1 and r.node.counters["auto_refused"] == 0
+
+
 def test_a_rearm_the_machine_does_not_take_faults_machine_latched_then_a_confirmed_one_digs(frig):
     """The operator re-arms the controller but not at the machine: the machine refuses every Rearm (counted
     ``rearm_unconfirmed``) and keeps reporting Latched, so after ``rearm_timeout_cycles`` Rearm commands the loop faults

@@ -113,6 +113,7 @@ class MachineIO:
         self.clock = clock  # the loop's
         self.counters = dict.fromkeys(COUNTERS, 0)
         self.latest: dict[str, dict[str, float]] = {}
+        self.stamps: dict[str, float] = {}  # s: the timestamp of each message's frame in latest (the kernel's)
         self._seen = dict.fromkeys((name for name, _ in WATCHED_INPUTS), False)
         self._missing = dict.fromkeys((name for name, _ in WATCHED_INPUTS), 0)
         self._unsent_run = 0  # consecutive ControlCommand frames not sent
@@ -153,13 +154,15 @@ class MachineIO:
 
     def read(self, until: float | None = None) -> MachineInputs:
         """This cycle's input: the newest machine values of the frames sampled up to ``until`` (s, the frames' time
-        base; None: all queued; absent: none arrived); the watchdog counts a period without each watched input."""
-        latest = self.latest
+        base; None: all queued; absent: none arrived), their timestamps in :attr:`stamps`; the watchdog counts a period
+        without each watched input."""
+        latest, stamps = self.latest, self.stamps
         latest.clear()
+        stamps.clear()
         rx = self._rx_bus()
         rx.until = until
-        for name, values, _ in drain(rx, self.decoder):
-            latest[name] = values
+        for name, values, stamp in drain(rx, self.decoder):
+            latest[name], stamps[name] = values, stamp
         self.counters["stale_flushed"] += rx.take_stale()
         for name in self._missing:
             if name in latest:

@@ -12,7 +12,7 @@ faults, the hand-off to the planning worker and the recorder, and the process's 
 4. **safety**: a watched input missing for ``input_timeout_cycles`` periods (or never seen in the first
    ``startup_timeout_cycles``), a second sender of an input message on the bus (BUS_INTEGRITY, first),
    ``input_timeout_cycles`` ControlCommands unsent, no estimate outside IDLE, or the machine reporting its command latch
-   set (MachineMotion ``Latched``) while the loop would drive it or after ``rearm_timeout_cycles`` of Rearm
+   set (MachineMotion ``Latched``) while the loop would drive it or ``rearm_timeout_cycles`` times in answer to Rearm
    (MACHINE_LATCHED) → FAULT (the code in ControllerStatus): the commands ramp to zero at the configured ramp, and
    FAULT stays until the inputs are back and an operator calls :meth:`ControlLoop.rearm`;
 5. the **worker**'s result, if one came back, is offered to the dig controller (taken at the next
@@ -39,6 +39,7 @@ import math
 import signal
 from collections import deque
 
+from ..canbus.messages import MOTION
 from ..machine.estimator import InputEstimator
 from ..machine.filters import load_settings as load_filter_settings
 from ..machine.model import load_loader
@@ -292,7 +293,7 @@ class ControlLoop:
         if fault == Fault.NONE and self.io.commands_unsent:
             fault = Fault.COMMAND_NOT_SENT  # the machine's ECU has stopped on the command timeout meanwhile
         if fault == Fault.NONE and self.state != State.FAULT:
-            fault = self._machine_latched(latest.latched)
+            fault = self._machine_latched(latest.latched, self.io.stamps.get(MOTION))
         if fault != Fault.NONE and self.state != State.FAULT:
             self._enter_fault(fault, now)
         elif est is None and self.state not in (State.IDLE, State.FAULT):
@@ -313,15 +314,17 @@ class ControlLoop:
                              driving=self.state not in (State.IDLE, State.FAULT))
         self._write()
 
-    def _machine_latched(self, latched: bool | None) -> Fault:
-        """MACHINE_LATCHED if the machine's report ``latched`` (this cycle's, None: none) says it holds a stop while the
-        loop would drive it (not re-arming), or its re-arm went unanswered (:class:`RearmHandshake`); else NONE."""
+    def _machine_latched(self, latched: bool | None, stamp: float | None) -> Fault:
+        """MACHINE_LATCHED if the machine's report ``latched`` (this cycle's, stamped ``stamp``; None: none) says it
+        holds a stop while the loop would drive it (not re-arming), or its re-arm went unanswered
+        (:class:`RearmHandshake`); else NONE."""
         if self.rearming.active:
-            if not self.rearming.update(latched):
+            due = self._sampling_instant()  # the cycle's deadline; a replay runs at it
+            if not self.rearming.update(latched, stamp, self.clock.now() + self.io.log_offset if due is None else due):
                 return Fault.NONE
             self._counters["rearms_unanswered"] += 1
-            log.warning("the machine did not report Armed after %d Rearm commands (%s)", self.rearming.sent,
-                        "it reports Latched" if latched else "no MachineMotion received")
+            log.warning("the machine reported Latched %d times after %d Rearm commands, never Armed",
+                        self.rearming.latched_reports, self.rearming.sent)
             return Fault.MACHINE_LATCHED
         if latched:
             self._counters["machine_latched"] += 1

@@ -79,7 +79,8 @@ class LoopSettings:
     switch_interval: float = 0.0005  # s, sys.setswitchinterval while ControlLoop.run runs (GIL hand-over latency)
     rearm_cycles: int = 3  # cycles of Mode = Rearm at least (start-up and operator re-arm); then Rearm goes on until the
     #                        machine reports Armed (MachineMotion Latched = 0), and Auto follows
-    rearm_timeout_cycles: int = 100  # cycles of Rearm without the machine reporting Armed → FAULT MACHINE_LATCHED
+    rearm_timeout_cycles: int = 100  # the machine's reports of Latched after the first Rearm (one a cycle) without one
+    #                                   of Armed → FAULT MACHINE_LATCHED (RearmHandshake)
     command_limit: tuple[float, float, float] = (1.0, 0.4, 1.2)  # |TravelSpeedCmd| m/s, |BoomRateCmd|, |BucketRateCmd| rad/s
     command_ramp: tuple[float, float, float] = (3.0, 3.0, 8.0)  # max |d cmd/dt|: m/s², rad/s², rad/s²
     approach_tolerance: tuple[float, float, float] = (0.03, 0.03, 0.05)  # m, m, rad: start of the dig reached
@@ -193,34 +194,44 @@ class RearmHandshake:
     """The re-arm of the machine's ECU (drivers/README.md "Rearm at the machine"): the controller sends Mode Rearm
     for at least ``least`` cycles and until the machine reports its latch clear (MachineMotion ``Latched`` = 0), so a
     Rearm frame the machine did not take (dropped stale by a stalled bus, or before the operator's confirmation) is
-    sent again; ``timeout`` cycles of Rearm without that report and the re-arm is unanswered (FAULT
-    MACHINE_LATCHED).  :meth:`update` once a cycle, with that cycle's report, before the cycle's command."""
+    sent again; ``timeout`` reports of Latched and the re-arm is unanswered (FAULT MACHINE_LATCHED).  Only reports
+    stamped after the deadline of the cycle that sent the first Rearm count, either way: a report queued before it is
+    no answer (a controller starting up in the HIL guest read the machine's frames up to 2.1 s late for its first 2 s,
+    hil3, stop 31: counted, its re-arm went unanswered while the machine had taken it).  :meth:`update` once a cycle,
+    with that cycle's report, before the cycle's command."""
 
     def __init__(self, least: int, timeout: int):
         self.least, self.timeout = int(least), int(timeout)
         self.active = False
         self.sent = 0  # Rearm commands of this handshake so far
+        self.latched_reports = 0  # reports of Latched since the first Rearm
+        self.since: float | None = None  # s (the frames' time base): the deadline of the cycle of the first Rearm
 
     def start(self) -> None:
-        self.active, self.sent = True, 0
+        self.active, self.sent, self.latched_reports, self.since = True, 0, 0, None
 
     def cancel(self) -> None:
         """A FAULT ends the handshake: the loop sends Off, not Rearm."""
         self.active = False
 
-    def update(self, latched: bool | None) -> bool:
-        """Account for this cycle (``latched``: the machine's report read in it, None: no MachineMotion): the
-        handshake ends when the machine reports Armed after ``least`` Rearm commands, and True is returned when it
-        went unanswered for ``timeout`` (it ends then too).  While :attr:`active`, this cycle's command is Rearm."""
+    def update(self, latched: bool | None, stamp: float | None, due: float) -> bool:
+        """Account for this cycle, due at ``due`` (s, the frames' time base): ``latched`` is the machine's report read
+        in it, stamped ``stamp`` (None, None: no MachineMotion).  The handshake ends when the machine reports Armed
+        after ``least`` Rearm commands, and True is returned when it reported Latched ``timeout`` times (it ends then
+        too).  While :attr:`active`, this cycle's command is Rearm."""
         if not self.active:
             return False
-        if self.sent >= self.least and latched is False:
+        if self.since is None:
+            self.since = due
+        answer = latched if stamp is not None and stamp > self.since else None
+        if self.sent >= self.least and answer is False:
             self.active = False
-        elif self.sent >= self.timeout:
+            return False
+        self.latched_reports += answer is True
+        if self.latched_reports >= self.timeout:
             self.active = False
             return True
-        else:
-            self.sent += 1
+        self.sent += 1
         return False
 
 
