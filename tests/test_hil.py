@@ -1013,7 +1013,8 @@ def _replayed_like_the_live_digs(hil, summary: dict, source: str, digs: int = DI
     """The replay of ``source`` found the first ``digs`` (two) live digs, with the plans the live controller dug, and
     identified a soil from each; how far its estimates are from the live worker's (the largest relative difference per dig,
     over the parameters the live identification could identify from that dig, and over those it flagged
-    ``not_identifiable``, which any value along a flat valley of the fit explains as well) is in the scenario's report
+    ``not_identifiable``, which any value along a flat valley of the fit explains as well; and in units of the live
+    estimate's σ, as relative differences mislead for a parameter at a bound near zero) is in the scenario's report
     line (``replay_theta_rel_diff``), not asserted: the guest stalls the live controller
     (its first cycle 20–40 ms, seconds at times), and a log does not show everything such a stall did (a first
     cycle sent after a later deadline, authenticators gone stale on a stall of more than their 1 s window), while in
@@ -1027,10 +1028,14 @@ def _replayed_like_the_live_digs(hil, summary: dict, source: str, digs: int = DI
         assert replayed["theta"] is not None and replayed["theta"].keys() == live["theta"].keys(), replayed
         flat = {k for k, flags in (live.get("flags") or {}).items() if "not_identifiable" in flags}
         rel = {k: abs(replayed["theta"][k] - v) / max(abs(v), 1e-9) for k, v in live["theta"].items()}
-        largest = {"identifiable": 0.0, "not_identifiable": 0.0}
+        largest = {"identifiable": 0.0, "not_identifiable": 0.0, "in_sigma": 0.0}
         for k, d in rel.items():
             kind = "not_identifiable" if k in flat else "identifiable"
             largest[kind] = max(largest[kind], float(f"{d:.2g}"))
+            sigma = (live.get("stderr") or {}).get(k)
+            if sigma:
+                in_sigma = abs(replayed["theta"][k] - live["theta"][k]) / sigma
+                largest["in_sigma"] = max(largest["in_sigma"], float(f"{in_sigma:.2g}"))
         diffs.append(largest)
     hil.replays[source] = diffs
 
