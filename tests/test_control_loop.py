@@ -237,7 +237,8 @@ def test_a_bucket_curled_past_its_chord_in_the_soil_still_gives_a_valid_record()
         loop.dig._sp = SimpleNamespace(position=(0.3, 0.1, 0.0), velocity=(0.0, 0.0, 0.0))
         loop.dig._start_dig()
         for k, phi in enumerate(np.linspace(0.0, 1.2, 20)):
-            est = SimpleNamespace(pose=(0.3 + 0.01 * k, 0.1, float(phi)), tip_rates=(0.1, 0.0, 0.0), F_T=1e4, F_N=5e3)
+            est = SimpleNamespace(pose=(0.3 + 0.01 * k, 0.1, float(phi)), tip_rates=(0.1, 0.0, 0.0), F_T=1e4, F_N=5e3,
+                                  force_conditioning=0.3)
             loop.dig._track(0.01 * k, est, record=True)
         rec = loop.dig.sampler.record()
         assert rec.rho.min() == RHO_MIN and rec.rho.max() == pytest.approx(PLANNER.bucket.rho0)
@@ -675,6 +676,40 @@ def test_a_cycle_reads_the_frames_stamped_up_to_its_deadline_and_the_next_cycle_
         controller_bus.shutdown()
 
 
+def test_a_second_stale_flush_keeps_the_frame_the_first_put_back_if_it_is_not_stale_for_it_either():
+    """run() flushes the stale frames twice (a slow first flush moves the start on): the first flush puts back the
+    first frame after its instant for the first cycle.  A second flush to an instant still before that frame keeps it
+    (before, it read on from the bus and put back the next frame in its place: that frame was lost); one to an
+    instant after it drops it as stale too."""
+    from wlctl.canbus import Encoder
+    from wlctl.control.io import MachineIO
+    from wlctl.control.states import LoopSettings
+
+    name = f"flush-{uuid.uuid4()}"
+    machine_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), ("ControlCommand",))
+    enc = Encoder()
+
+    def send(stamp: float, boom: float) -> None:
+        msg = enc.encode("JointAngles", {"BoomAngle": boom, "BucketAngle": 0.0, "BoomRate": 0.0, "BucketRate": 0.0})
+        msg.timestamp = stamp
+        machine_bus.send(msg)
+
+    try:
+        for second, kept in ((1.3, 0.2), (2.0, 0.3)):
+            controller_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), INPUT_MESSAGES)
+            io = MachineIO(controller_bus, LoopSettings(), decoder=Decoder())
+            for stamp, boom in ((1.0, 0.1), (1.5, 0.2), (2.5, 0.3)):
+                send(stamp, boom)
+            io.flush_stale(1.2)
+            io.flush_stale(second)
+            io.read(until=1.6 if kept == 0.2 else 2.6)
+            assert io.latest["JointAngles"]["BoomAngle"] == pytest.approx(kept), second
+            assert io.counters["stale_flushed"] == (1 if kept == 0.2 else 2)
+            controller_bus.shutdown()
+    finally:
+        machine_bus.shutdown()
+
+
 def test_one_cycle_without_an_input_then_two_frames_is_jitter_two_cycles_without_it_are_not():
     """The machine's frames at about the controller's deadline (aliasing, docs/control.md "Input sampling"): a cycle
     whose window holds no frame of a watched input, followed by one holding two, leaves the inputs ok (a re-arm, a
@@ -944,3 +979,40 @@ def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its
     entries = read_digs(run_dir).entries
     assert len(entries) == 2 and entries[1]["soil"] == theta.as_dict()  # dig 1 of run 2 predicted with run 1's theta
     assert (run_dir / "digs" / "dig-0001-2.csv").exists()  # never overwritten
+
+
+def test_the_dig_record_leaves_out_the_cycles_whose_tip_force_the_statics_cannot_observe():
+    """The same dig (sand, seed 1, no worker: the record does not steer the machine) recorded with
+    ``record_min_conditioning`` 0 and 0.3 (a digging pose has |sin∠HEA| 0.1-0.6, so 0.3 cuts a part of every dig):
+    the second record holds exactly the rows of the first whose cycle's estimate had ``force_conditioning`` ≥ 0.3
+    (logged here row by row), and counts the others as ``unobservable_rows``; with 0 none is left out."""
+    from dataclasses import replace
+
+    from wlctl.rig import VirtualRig
+
+    def dig(threshold):
+        rig = VirtualRig("sand", seed=1, digs=1, settings=replace(LOOP, record_min_conditioning=threshold))
+        now, rows = [], []
+        update, add = rig.loop.estimator.update, rig.loop.dig.sampler.add
+
+        def logging_update(inputs, payload=0.0):
+            est = update(inputs, payload)
+            now[:] = [est.force_conditioning]
+            return est
+
+        def logging_add(*row):
+            rows.append(now[0])
+            add(*row)
+
+        rig.loop.estimator.update, rig.loop.dig.sampler.add = logging_update, logging_add
+        try:
+            assert rig.run_until(lambda: rig.loop.dig_count == 1, 5000), rig.loop.status()
+        finally:
+            rig.close()
+        return rig.loop.dig.records[0], rig.loop.dig.counters["unobservable_rows"], np.array(rows)
+
+    (full, none_left, conditioning), (part, left, kept_conditioning) = dig(0.0), dig(0.3)
+    assert none_left == 0 and 0 < left < len(full) == len(conditioning)
+    kept = conditioning >= 0.3
+    assert len(part) == kept.sum() == len(full) - left and np.all(kept_conditioning >= 0.3)
+    assert np.array_equal(part.F_T, full.F_T[kept]) and np.array_equal(part.d, full.d[kept])

@@ -91,3 +91,39 @@ def test_a_pose_just_past_a_cylinder_stop_does_not_raise():
     est = InputEstimator(MODEL, SETTINGS)
     e = est.update(frames(p, joints=past))
     assert np.isfinite(e.F_T) and est.statics_errors == 0
+
+
+def _sin_hea(theta1, theta2):
+    """sin∠HEA from the linkage's points by hand: (E − H) × (E − A) / (|E − H|·|E − A|)."""
+    lk = kinematics.linkage(MODEL, theta1, theta2, check=False)
+    eh, ea = np.subtract(lk.E, lk.H), np.subtract(lk.E, lk.A)
+    return (eh[0] * ea[1] - eh[1] * ea[0]) / (np.linalg.norm(eh) * np.linalg.norm(ea))
+
+
+def test_where_tip_hinge_and_boom_pivot_line_up_the_estimate_says_its_force_is_unobservable():
+    """The tip-force solve balances moments about the bucket hinge H and the boom pivot A; with the tip E on the line
+    through them, a force along it has no moment about either, and the cylinders cannot see it.  On this loader that
+    happens at a bucket angle near 0 rad (found here by bisection on the cross product of the linkage's points):
+    there the estimate's ``force_conditioning`` is |sin∠HEA| by hand, below 1e-3, and a 1 kPa error of the lift head
+    pressure moves the estimated F_T by more than 100 times what it does at the digging pose (sin∠HEA ≈ 0.18)."""
+    from scipy.optimize import brentq
+
+    theta1 = POSE[1]
+    theta2 = brentq(lambda t2: _sin_hea(theta1, t2), -0.2, 0.2, xtol=1e-12) + 2e-4
+    kinematics.check_reachable(MODEL, theta1, theta2)
+
+    def response(joints):
+        p = statics.pressures_for_tip_force(MODEL, joints[1], joints[2], 3000.0, 2000.0)
+        forces = []
+        for dp in (0.0, 1000.0):
+            est = InputEstimator(MODEL, SETTINGS)
+            for _ in range(20):
+                e = est.update(frames((p[0] + dp, *p[1:]), joints=joints))
+            forces.append(e)
+        assert forces[0].F_T == pytest.approx(3000.0, rel=1e-6)  # noise-free: exact, however poorly conditioned
+        assert forces[0].force_conditioning == pytest.approx(abs(_sin_hea(joints[1], joints[2])), rel=1e-9)
+        return forces[0].force_conditioning, abs(forces[1].F_T - forces[0].F_T)
+
+    near, far = response((POSE[0], theta1, theta2)), response(POSE)
+    assert near[0] < 1e-3 and far[0] > 0.1
+    assert near[1] > 100.0 * far[1], (near, far)

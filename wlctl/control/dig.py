@@ -49,8 +49,8 @@ LIFT_STEP_M = 0.01  # m, the lifts _lift_max tries: 0, LIFT_STEP_M, …, LIFT_SE
 #: The dig cycle: the state each state leads to.
 NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
         State.CARRY: State.DUMP, State.DUMP: State.IDLE}
-COUNTERS = ("plans_used", "plans_kept", "digs_without_new_plan", "record_too_short", "moves_timed_out",
-            "moves_off_target", "dig_off_track", "setpoint_failed", "setpoints_retimed", "pile_cuts",
+COUNTERS = ("plans_used", "plans_kept", "digs_without_new_plan", "record_too_short", "unobservable_rows",
+            "moves_timed_out", "moves_off_target", "dig_off_track", "setpoint_failed", "setpoints_retimed", "pile_cuts",
             "prediction_failed")
 
 
@@ -305,7 +305,9 @@ class DigController:
         since the last cycle); with ``record`` one dig-record row against the map the dig started on."""
         x_b, z_b, phi = est.pose
         self.m_p += self._dig_soil.gamma * self.env.w * self.map.track(x_b, z_b)
-        if record:
+        if record and est.force_conditioning < self.settings.record_min_conditioning:
+            self.counters["unobservable_rows"] += 1  # near the statics' singular pose: the forces are not measured
+        elif record:
             d, l_t, rho, alpha = self.map.geometry(x_b, z_b, phi)
             self.sampler.add(now, d, l_t, rho, alpha, G * self.m_p, est.F_T, est.F_N)
 

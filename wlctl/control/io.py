@@ -183,10 +183,17 @@ class MachineIO:
         """Discard the frames stamped at or before ``before`` (s, the frames' time base), unrecorded and counted
         (``stale_flushed``): what the machine sent while the process started up (seconds in a slow start) is no input
         of the first cycle, which reads the frames of its own period only, and so does a replay of the recorded log.
-        The first later frame is put back for the first cycle; one at or before ``before`` read later is dropped
-        (counted the same)."""
+        The first later frame is put back for the first cycle (a second flush starts from it: it is dropped too if
+        stamped at or before its ``before``, else kept); one at or before ``before`` read later is dropped (counted the
+        same)."""
         rx = self._rx_bus()
         rx.since = before
+        back = self._bus_rx.back
+        if back is not None:
+            if back.timestamp > before:
+                return
+            self._bus_rx.back = None
+            self.counters["stale_flushed"] += 1
         for _ in range(limit):
             try:
                 msg = self.bus.recv(0.0)

@@ -65,6 +65,7 @@ _TOML_KEYS = {
     "dump_pose": "dump_pose",
     "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples", "plan_wait_s": "plan_wait",
     "weigh_cycles": "weigh_cycles", "payload_target_kg": "payload_target", "fill_memory_digs": "fill_memory",
+    "record_min_sin_hea": "record_min_conditioning",
 }
 
 
@@ -99,6 +100,10 @@ class LoopSettings:
     dump_pose: tuple[float, float, float] = (-0.9, 1.2, -0.6)  # Φ below the sim's −0.40 rad dump tilt
     dump_hold: float = 0.5  # s at the dump pose
     max_dig_samples: int = 3000  # rows of the preallocated dig record buffer (30 s at 100 Hz)
+    record_min_conditioning: float = 0.05  # |sin∠HEA| below which a cycle's tip forces are not recorded: with E, H
+    #                                         and A near collinear the force along that line is unobservable from the
+    #                                         cylinders (an error of 1/|sin| times the statics' residual moment:
+    #                                         docs/control.md, "The dig record")
     plan_wait: float = 60.0  # s in IDLE waiting for the worker's result of the previous dig (its soil estimate and
     #                          plan) before the next dig starts without it (the worker's kill_after_s: 60 s)
     weigh_cycles: int = 20  # the bucket is weighed over the last this many cycles of CARRY (wlctl.control.weighing)
@@ -137,6 +142,8 @@ class LoopSettings:
                              f"{self.fill_memory}")
         if not (math.isfinite(self.plan_wait) and self.plan_wait >= 0):
             raise ValueError(f"plan_wait must be finite and >= 0 s, got {self.plan_wait}")
+        if not (0.0 <= self.record_min_conditioning < 1.0):
+            raise ValueError(f"record_min_conditioning must lie in [0, 1), got {self.record_min_conditioning}")
         if not (self.slope_span > 0 and 0 < self.slope_max < math.pi / 2):
             raise ValueError(f"need slope_span > 0 m and 0 < slope_max < pi/2 rad, got {self.slope_span}, {self.slope_max}")
 

@@ -35,6 +35,7 @@ class Estimate:
     F_H1: tuple[float, float]  # N, force on the bucket at the hinge pin H (x, z)
     F_H2: tuple[float, float]  # N, force on the bucket at the tilt-link pin K (x, z)
     payload_hanging: float  # kg, payload that balances the cylinder forces if no soil force acts
+    force_conditioning: float  # |sin∠HEA| of the tip-force solve (statics.TipForce.sin_HEA): 0 singular, 1 best
     ready: bool  # every input channel has been measured at least once
 
 
@@ -87,7 +88,7 @@ class InputEstimator:
             joints=(s, theta1, theta2), joint_rates=rates, pose=kinematics.forward(m, s, theta1, theta2),
             tip_rates=kinematics.tip_rates(m, theta1, theta2, *rates), pressures=p,
             F_T=float(force.F_T), F_N=float(force.F_N), F_H1=force.F_H1, F_H2=force.F_H2,
-            payload_hanging=float(hanging.mass),
+            payload_hanging=float(hanging.mass), force_conditioning=abs(float(force.sin_HEA)),
             ready=bool(self.joints.initialised.all() and self.pressures.initialised.all()),
         )
         return self._last
