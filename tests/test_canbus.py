@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from canframes import cycle_frames
 from wlctl.canbus import (
+    CONTROLLER_SENDS,
     DRAIN_CAP,
     INPUT_MESSAGES,
     OTHER_COUNTERS,
@@ -47,6 +48,7 @@ REQUIRED = {
     "ControllerStatus": {"State", "FaultCode", "DigCount", "OverrunCount", "CycleTimeMax"},
     "MachineAuth": {"Covered", "Freshness", "Mac"},
     "ControllerAuth": {"Covered", "Freshness", "Mac"},
+    "InputsLate": {"Source", "Stamp", "Count", "Slot"},
 }
 MACHINE_SENDS = (*INPUT_MESSAGES, "MachineAuth")
 CODEC = sorted(set(REQUIRED) - {"MachineAuth", "ControllerAuth"})  # the authenticators are wlctl.canbus.secoc's
@@ -55,9 +57,10 @@ UNITS = {
     "BoomAngle": "rad", "BucketAngle": "rad", "BoomRate": "rad/s", "BucketRate": "rad/s",
     "TravelSpeed": "m/s", "TravelDistance": "m",
     "TravelSpeedCmd": "m/s", "BoomRateCmd": "rad/s", "BucketRateCmd": "rad/s", "CycleTimeMax": "s", "Freshness": "ms",
+    "Stamp": "s",
 }
 CYCLE_MS = {"HydraulicPressures": 10, "JointAngles": 10, "MachineMotion": 10, "ControlCommand": 10, "ControllerStatus": 100,
-            "MachineAuth": 10, "ControllerAuth": 10}
+            "MachineAuth": 10, "ControllerAuth": 10, "InputsLate": 10}
 MACHINE_SA, CONTROLLER_SA = 0x80, 0xA0
 FILLED = {"AliveCounter", "Checksum"}
 FOREIGN_ID = 0x0CFF3080  # a proprietary-B PGN (0xFF30) from the machine's address that is not ours
@@ -125,8 +128,8 @@ def test_identifiers_are_j1939_proprietary_b_with_our_source_addresses():
         sa = MACHINE_SA if m.name in MACHINE_SENDS else CONTROLLER_SA
         assert fid.source_address == sa, m.name
         assert m.senders == (["MachineECU"] if m.name in MACHINE_SENDS else ["WlctlController"])
-        assert fid.priority == (6 if m.name == "ControllerStatus" else 3), m.name
-    assert set(INPUT_MESSAGES) | set(OUTPUT_MESSAGES) | {"MachineAuth", "ControllerAuth"} == set(REQUIRED)
+        assert fid.priority == (6 if m.name in ("ControllerStatus", "InputsLate") else 3), m.name
+    assert set(INPUT_MESSAGES) | set(CONTROLLER_SENDS) | {"MachineAuth", "ControllerAuth"} == set(REQUIRED)
     assert len({m.frame_id for m in DB.messages}) == len(DB.messages)
 
 

@@ -477,6 +477,8 @@ class Scenario:
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl1 (digging): when, after which FAULT
     digs: list[dict] = field(default_factory=list)
     replays: dict[str, list[dict]] = field(default_factory=dict)  # the replays' largest relative θ difference per dig
+    summaries: dict[str, dict] = field(default_factory=dict)  # wlctl replay's summary of each recording (_replayed)
+    late_reports: dict[str, int] = field(default_factory=dict)  # the candump replay's InputsLate outcomes
     errors: dict[str, str] = field(default_factory=dict)
     candump: subprocess.Popen | None = None
     _fault_since: float = 0.0  # s (monotonic): a FAULT of ctl1 after this one is not yet cleared
@@ -811,6 +813,7 @@ def hil(tmp_path_factory, request, warm_file_cache):
             spent["command_gaps_over_timeout"] = command_gaps_over_timeout(scenario)
             spent["command_gaps_over_timeout_received"] = command_gaps_over_timeout(scenario, received=True)
         spent["replay_theta_rel_diff"] = scenario.replays
+        spent["candump_late_reports"] = scenario.late_reports
         spent["worker_s"] = [[d.get("identify_s"), d.get("plan_s")] for d in scenario.digs]  # per dig (wall)
         spent["warm_file_cache_s"] = round(warm_file_cache, 1)
         reporter = request.config.pluginmanager.get_plugin("terminalreporter")
@@ -1040,43 +1043,74 @@ def _replayed_like_the_live_digs(hil, summary: dict, source: str, digs: int = DI
     hil.replays[source] = diffs
 
 
-def test_the_hil_log_replays_to_the_live_digs(hil, tmp_path):
+def _replayed(hil, source: str) -> dict:
+    """``wlctl replay``'s summary of the scenario's ``source``, "run directory" (as recorded) or "candump" (the bus
+    recording, ``--soil sand``), run once per scenario."""
+    if source not in hil.summaries:
+        hil.need("third_node")  # every process stopped: the logs are closed
+        out = hil.tmp / f"replay-{source.replace(' ', '-')}.json"
+        args = [str(hil.run_dir)] if source == "run directory" else [str(hil.tmp / "candump.log"), "--soil", "sand"]
+        done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", *args, "--json", str(out)],
+                              capture_output=True, text=True, timeout=600)
+        assert out.exists(), done.stderr[-3000:]
+        hil.summaries[source] = {"code": done.returncode, "summary": json.loads(out.read_text()),
+                                 "stderr": done.stderr[-3000:]}
+    return hil.summaries[source]
+
+
+def test_the_hil_log_replays_to_the_live_digs(hil):
     """The run directory the HIL controllers recorded (CAN logs, digs.jsonl), fed to ``wlctl replay`` as it is: the
     first two digs are found again, with their plans, across the controller's restart (_replayed_like_the_live_digs)."""
-    hil.need("third_node")  # every process stopped: the logs are closed
-    out = tmp_path / "replay.json"
-    done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", str(hil.run_dir), "--json", str(out),
-                           "--commands", str(tmp_path / "commands.log")], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    summary = json.loads(out.read_text())
+    done = _replayed(hil, "run directory")
+    assert done["code"] == 0, done["stderr"]
+    summary = done["summary"]
     assert summary["digs_found"] >= DIGS, summary
     assert summary["controller"]["restarts"] == 1, summary["controller"]  # ctl1, then ctl2 on the same run directory
     _replayed_like_the_live_digs(hil, summary, "run directory")
 
 
 
-def test_a_candump_recording_of_the_scenario_replays_to_the_live_digs(hil, tmp_path):
+def test_a_candump_recording_of_the_scenario_replays_to_the_live_digs(hil):
     """``candump -L vcan0`` recorded the whole scenario (no direction flags; the third node's frames and, with keys,
     the authenticators among them): ``wlctl replay`` of it finds the first two digs again, with the plans the live
     controller dug (_replayed_like_the_live_digs).  The live controller read the frames stamped up to each cycle's
-    deadline, which the recording tells by its commands' times (docs/control.md "Input sampling"), so the replay
-    cuts the recording where the controller did, frames that arrived while it computed included.
+    deadline, which the recording tells by its commands' times and the controllers' InputsLate frames (a frame the
+    kernel stamped in time but queued to the socket late; a first cycle's deadline: docs/control.md "Input
+    sampling"), so the replay cuts the recording where the controller did, frames that arrived while it computed
+    included.
 
-    What a bus recording cannot show: when a stalled controller read its frames (the kernel stamps them on receipt;
-    with keys, a stall longer than the authenticators' window makes the live controller drop a backlog the
-    recording shows as fresh), and the operator's re-arm, a local input.  The digs the live controller made before
+    What a bus recording cannot show: with keys, a stall longer than the authenticators' window makes the live
+    controller drop a backlog the recording shows as fresh; and the operator's re-arm, a local input.  The digs the live controller made before
     the first FAULT an operator cleared in the digging phase (a stall of the guest: ``operator_rearms_while_digging``
     in the scenario's line) are compared, all of them when there was none; the run directory, which records the
     reads and the re-arms, is held to every dig (test_the_hil_log_replays_to_the_live_digs)."""
-    hil.need("third_node")
-    log = hil.tmp / "candump.log"
-    out = tmp_path / "replay.json"
-    done = subprocess.run([sys.executable, "-m", "wlctl.cli", "replay", str(log), "--soil", "sand", "--json", str(out)],
-                          capture_output=True, text=True, timeout=600)
-    summary = json.loads(out.read_text()) if out.exists() else None
-    assert summary is not None, done.stderr[-3000:]
+    summary = _replayed(hil, "candump")["summary"]
     assert summary["log"]["cycles_from"] == "recorded" and summary["controller"]["restarts"] >= 1, summary["log"]
+    hil.late_reports = summary["log"]["late_reports"]
     _replayed_like_the_live_digs(hil, summary, "candump", min([DIGS] + [r["digs"] for r in hil.recoveries]))
+
+
+def test_a_candump_recording_replays_to_the_soil_estimates_of_the_run_directory(hil):
+    """The controllers' InputsLate frames (drivers/README.md "Late reads") tell the replay of the bus recording which
+    frames each cycle read where the stamps cannot (frames the guest's softirq queued late, a first cycle that
+    overran), so it feeds the controller what the run directory's replay does: every InputsLate found in the recording
+    and consistent with it, and the soil estimates of the digs both replays compare (those before an operator's
+    re-arm, which only the run directory records) equal to the solver's tolerance: every parameter the live
+    identification could identify within 1e-6 of its value in the run directory's replay, relative to the larger of
+    the two (1e-9 absolute for one at zero; those flagged ``not_identifiable`` lie anywhere along a flat valley of the
+    fit).  (Both replays then differ from the live estimates alike: the HIL report line, replay_theta_rel_diff.)"""
+    bus, own = _replayed(hil, "candump")["summary"], _replayed(hil, "run directory")["summary"]
+    reports = bus["log"]["late_reports"]
+    assert reports["used"] >= 2 and reports["unmatched"] == reports["inconsistent"] == 0, reports  # 2: the processes
+    digs = min([DIGS] + [r["digs"] for r in hil.recoveries])
+    assert len(bus["digs"]) >= digs and len(own["digs"]) >= digs and len(hil.digs) >= digs
+    for replayed, recorded, live in zip(bus["digs"][:digs], own["digs"][:digs], hil.digs[:digs]):
+        assert replayed["index"] == recorded["index"] == live["index"]
+        assert replayed["theta"] is not None and recorded["theta"] is not None, (replayed, recorded)
+        flat = {k for k, flags in (live.get("flags") or {}).items() if "not_identifiable" in flags}
+        far = {k: (v, recorded["theta"][k]) for k, v in replayed["theta"].items() if k not in flat
+               and abs(v - recorded["theta"][k]) > 1e-6 * max(abs(v), abs(recorded["theta"][k]), 1e-3)}
+        assert not far, (replayed["index"], far)
 
 
 def test_the_sample_log_plays_with_canplayer():

@@ -389,3 +389,152 @@ def test_a_third_nodes_frame_with_the_controllers_identifier_is_an_input_of_the_
     assert attacked["log"]["cycles"] == own["log"]["cycles"] and own["controller"]["faults"] == 0
     assert attacked["rejected_frames"]["own_id"] == 1 and attacked["rejected_frames"]["second_sender"] == 1
     assert attacked["controller"]["last_fault"] == "BUS_INTEGRITY"
+
+
+class StallingBus:
+    """The machine's bus as a loaded kernel delivers it (hil2, ciH2 in stop 31: the network softirq queued frames to
+    the controller's socket up to 38 ms after stamping them): the frames sent from a tick of ``stalls`` ({tick: ticks})
+    on are held for that many ticks and delivered, oldest first, their stamps kept, before the first frame sent after;
+    ``sent`` holds every frame as it was sent (time, identifier, data): the order a bus recording lists them in."""
+
+    def __init__(self, bus, stalls: dict[int, int], period: float):
+        self.bus, self.stalls, self.period = bus, stalls, period
+        self.held, self.until, self.sent = [], None, []
+
+    def send(self, msg, timeout=None):
+        self.sent.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+        tick = round(msg.timestamp / self.period)
+        if self.until is not None and tick >= self.until:
+            for held in self.held:
+                self.bus.send(held, timeout)
+            self.held, self.until = [], None
+        if self.until is None and tick in self.stalls:
+            self.until = tick + self.stalls[tick]
+        if self.until is not None:
+            self.held.append(msg)
+            return None
+        return self.bus.send(msg, timeout)
+
+    def __getattr__(self, name):
+        return getattr(self.bus, name)
+
+
+def _bus_recording(path: Path, machine: list[tuple], controller: list) -> Path:
+    """The bus as candump -L lists it (no flags): the machine's frames as sent (time, identifier, data) and the
+    controller's (its own log's sent frames), every frame by its stamp, the machine's of a tick before the
+    controller's (sent first)."""
+    rows = [(t, 0, i, ident, data) for i, (t, ident, data) in enumerate(machine)]
+    rows += [(m.timestamp, 1, i, m.arbitration_id, bytes(m.data)) for i, m in enumerate(controller)]
+    path.write_text("".join(f"({t:.6f}) can0 {ident:08X}#{data.hex().upper()}\n"
+                            for t, _, _, ident, data in sorted(rows, key=lambda row: row[:3])))
+    return path
+
+
+@pytest.mark.parametrize("keys", [True, False], ids=["keys", "no-keys"])
+def test_a_bus_recording_with_the_controllers_late_input_reports_replays_what_each_cycle_read(tmp_path, keys):
+    """A live run (virtual time, one dig) whose machine frames reach the controller one or two periods late every
+    23rd tick from tick 150 on: the cycle that reads them sends InputsLate after its command, naming the first
+    (HydraulicPressures, the tick's first frame) with its stamp and counting them (3 frames a tick, 4 with keys;
+    decoded here with cantools from the DBC).  A bus recording lists the frames in stamp order, as the kernel stamped
+    them, so it cannot show the lateness; with the reports its replay gives every cycle what the live one read: the
+    live run's commands, frame for frame, and the replay of the controller's own log (its read order).  Without the
+    reports the replay reads the late frames a cycle early and commands differently."""
+    import cantools
+
+    from wlctl.canbus import dbc_path
+    from wlctl.canbus.messages import LATE_STAMP_MODULUS_S
+    from wlctl.control.logread import log_paths, read_log
+
+    run_dir = tmp_path / "run"
+    rig = VirtualRig("sand", seed=1, digs=1, recorder=Recorder(run_dir, background=False),
+                     key=bytes(range(16)) if keys else None)
+    period = rig.loop.settings.period
+    stalls = {tick: 1 + (tick // 23) % 2 for tick in range(150, 4000, 23)}
+    rig.node.bus = stalling = StallingBus(rig.node.bus, stalls, period)
+    try:
+        dig_until(rig, 1)
+        rig.loop.recorder.close()
+    finally:
+        rig.close()
+    own_frames, _ = read_log(log_paths(run_dir))
+    sent = [m for m in own_frames if not m.is_rx]
+    db = cantools.database.load_file(str(dbc_path()))
+    late = db.get_message_by_name("InputsLate")
+    reports = [(m.timestamp, db.decode_message(late.frame_id, m.data, decode_choices=True)) for m in sent
+               if m.arbitration_id == late.frame_id]
+    command = frame_id("ControlCommand")
+    first = next(m.timestamp for m in sent if m.arbitration_id == command)
+    assert reports[0] == (first, {"Source": "HydraulicPressures", "Stamp": 0.0, "Count": 0,
+                                  "Slot": round(first / period) % 4000})  # the first cycle: its deadline only
+    ended = sorted(tick for tick in stalls if round(sent[-1].timestamp / period) > tick + stalls[tick])
+    assert len(reports) - 1 == len(ended) > 20
+    per_tick = 4 if keys else 3
+    for (at, values), tick in zip(reports[1:], ended):
+        assert round(at / period) == tick + stalls[tick] == values["Slot"] + 4000 * (round(at / period) // 4000)
+        assert values["Source"] == "HydraulicPressures" and values["Count"] == per_tick * stalls[tick]
+        assert values["Stamp"] == pytest.approx((tick * period) % LATE_STAMP_MODULUS_S, abs=1e-5)
+    assert rig.loop.io.counters["late_reports"] == len(reports)
+    assert rig.loop.io.counters["inputs_late"] == sum(v["Count"] for _, v in reports)
+
+    soil, env = config.load_soil("sand")
+    from_own = replay(run_dir, soil, env, worker=None, commands_path=tmp_path / "own-cmds.log")
+    from_bus = replay(_bus_recording(tmp_path / "candump.log", stalling.sent, sent), soil, env, worker=None,
+                      commands_path=tmp_path / "bus-cmds.log")
+    assert from_bus["log"]["late_reports"] == {"used": len(reports), "unmatched": 0, "inconsistent": 0}
+    assert from_bus["digs_found"] == from_own["digs_found"] == 1 and from_bus["digs"] == from_own["digs"]
+    assert from_bus["controller"]["faults"] == 0
+    live = [bytes(m.data) for m in sent if m.arbitration_id == command]
+    replayed, _ = read_log([tmp_path / "bus-cmds.log"])
+    assert [bytes(m.data) for m in replayed if m.arbitration_id == command] == live
+    assert (tmp_path / "bus-cmds.log").read_bytes() == (tmp_path / "own-cmds.log").read_bytes()
+    without = replay(_bus_recording(tmp_path / "no-reports.log", stalling.sent,
+                                    [m for m in sent if m.arbitration_id != late.frame_id]),
+                     soil, env, worker=None, commands_path=tmp_path / "no-reports-cmds.log")
+    assert without["log"]["late_reports"] == {"used": 0, "unmatched": 0, "inconsistent": 0}
+    assert (tmp_path / "no-reports-cmds.log").read_bytes() != (tmp_path / "own-cmds.log").read_bytes()
+
+
+def test_a_first_cycle_that_overran_is_replayed_at_the_deadline_its_report_gives(tmp_path):
+    """A controller whose first cycle took 27 ms (virtual time: the clock advanced before its command): its command
+    went out after two later deadlines, which were skipped.  Its InputsLate gives its deadline; the replay of the bus
+    recording puts the cycle there (taken from the command's time it would be the last deadline before it, 20 ms
+    later, and read two more periods of frames) and reproduces the run's commands; without the report it does
+    not put it there."""
+    from wlctl.control.logread import log_paths, read_log
+    from wlctl.control.replay import cycle_groups
+
+    run_dir = tmp_path / "run"
+    rig = VirtualRig("sand", seed=1, digs=1, recorder=Recorder(run_dir, background=False))
+    period = rig.loop.settings.period
+    rig.node.bus = tap = StallingBus(rig.node.bus, {}, period)
+    write, slow = rig.loop.io.write_command, [0.027]
+
+    def first_slow(cmd, mode, now):
+        if slow:
+            rig.clock.advance(slow.pop())
+            now = rig.clock.now()
+        write(cmd, mode, now)
+
+    rig.loop.io.write_command = first_slow
+    try:
+        rig.step(3)
+        due = rig.commands[0][0]  # the first cycle's deadline: the clock when it began
+        rig.loop.io.write_command = write
+        dig_until(rig, 1)
+        rig.loop.recorder.close()
+    finally:
+        rig.close()
+    assert rig.loop.schedule.overruns == 1
+    sent = [m for m in read_log(log_paths(run_dir))[0] if not m.is_rx]
+    command, late = frame_id("ControlCommand"), frame_id("InputsLate")
+    assert next(m.timestamp for m in sent if m.arbitration_id == command) == pytest.approx(due + 0.027)
+    with_report = _bus_recording(tmp_path / "candump.log", tap.sent, sent)
+    without = _bus_recording(tmp_path / "no-report.log", tap.sent, [m for m in sent if m.arbitration_id != late])
+    cycles = {path.name: cycle_groups(read_log([path])[0], period)[0] for path in (with_report, without)}
+    assert cycles["candump.log"][0].due == pytest.approx(due, abs=1e-9)
+    assert cycles["no-report.log"][0].due == pytest.approx(due + 2 * period, abs=1e-9)
+    soil, env = config.load_soil("sand")
+    summary = replay(with_report, soil, env, worker=None, commands_path=tmp_path / "cmds.log")
+    assert summary["digs_found"] == 1 and summary["log"]["late_reports"]["used"] >= 1
+    replayed = [bytes(m.data) for m in read_log([tmp_path / "cmds.log"])[0] if m.arbitration_id == command]
+    assert replayed == [bytes(m.data) for m in sent if m.arbitration_id == command]

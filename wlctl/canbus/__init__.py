@@ -26,6 +26,7 @@ and ``drivers/README.md``.
 from .bus import DRAIN_CAP, BusConfig, FilteredBus, can_filters, drain, open_bus, require_private_network, send
 from .codec import (
     CONTROLLER_RECEIVES,
+    CONTROLLER_SENDS,
     INPUT_MESSAGES,
     OTHER_COUNTERS,
     OUTPUT_MESSAGES,
@@ -42,6 +43,7 @@ from .supervisor import BusSupervisor, SupervisorSettings, load_supervisor_setti
 
 __all__ = [
     "CONTROLLER_RECEIVES",
+    "CONTROLLER_SENDS",
     "DRAIN_CAP",
     "INPUT_MESSAGES",
     "OTHER_COUNTERS",

@@ -53,10 +53,14 @@ from crccheck.crc import Crc8SaeJ1850
 DBC_FILE = "wlctl.dbc"
 #: Messages the machine sends and the controller receives (10 ms each).
 INPUT_MESSAGES: tuple[str, ...] = ("HydraulicPressures", "JointAngles", "MachineMotion")
-#: Messages the controller sends.
+#: Messages the controller sends to the machine (with keys, each covered by its ControllerAuth).
 OUTPUT_MESSAGES: tuple[str, ...] = ("ControlCommand", "ControllerStatus")
+#: Messages the controller sends for logs and replays only (not authenticated, not read by the machine).
+LOG_MESSAGES: tuple[str, ...] = ("InputsLate",)
+#: Every message the controller sends.
+CONTROLLER_SENDS: tuple[str, ...] = OUTPUT_MESSAGES + LOG_MESSAGES
 #: What the controller's bus receives: the machine's messages, and its own from any other node (a second sender).
-CONTROLLER_RECEIVES: tuple[str, ...] = INPUT_MESSAGES + OUTPUT_MESSAGES
+CONTROLLER_RECEIVES: tuple[str, ...] = INPUT_MESSAGES + CONTROLLER_SENDS
 ALIVE_SIGNAL = "AliveCounter"
 CHECKSUM_SIGNAL = "Checksum"
 #: The authenticators of the machine's and the controller's cycles: built and checked by :mod:`wlctl.canbus.secoc`

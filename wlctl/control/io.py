@@ -12,6 +12,11 @@
 * :meth:`~MachineIO.write_command` and :meth:`~MachineIO.write_status` encode and send ``ControlCommand``
   and ``ControllerStatus``; a ControlCommand that cannot be sent is counted, and a run of them is the
   COMMAND_NOT_SENT fault (:attr:`~MachineIO.commands_unsent`);
+* a cycle that read machine frames stamped at or before the previous cycle's deadline (the kernel stamped them in
+  time and queued them to the socket late) counts them (``inputs_late``) and names the first in an ``InputsLate``
+  frame after its command (``late_reports``), with the cycle's deadline; so does the process's first cycle, whose
+  deadline its command's time does not tell if it overran: a bus recording then tells a replay what each cycle read
+  (docs/control.md "Input sampling");
 * the recorder (if any: a python-can ``Listener``, :class:`~wlctl.control.recorder.Recorder`) gets every
   received frame as it is drained from the bus (``on_message_received``; a frame held for the next cycle is logged
   before this cycle's command) and every sent frame with its cycle's time in the
@@ -29,23 +34,29 @@ from __future__ import annotations
 
 import can
 
-from ..canbus import OUTPUT_MESSAGES, Decoder, Encoder, drain, send
+from ..canbus import CONTROLLER_SENDS, Decoder, Encoder, drain, send
 from ..canbus.secoc import Authentication, AuthenticatedRx
-from ..canbus.messages import COMMAND, STATUS, MachineInputs, command_values, machine_inputs, status_values
+from ..canbus.messages import (COMMAND, LATE, LATE_IDS, STATUS, MachineInputs, command_values, late_values,
+                               machine_inputs, status_values)
 from ..timing import bus_time_base
 from .states import WATCHED_INPUTS, Fault, LoopSettings
 
-COUNTERS = ("tx_failed", "status_sent", "stale_flushed")
+COUNTERS = ("tx_failed", "status_sent", "stale_flushed", "inputs_late", "late_reports")
 
 
 class _BusRx:
     """``recv()`` of ``bus``: a frame put back (:meth:`unread`) first; every frame it returns is handed to the recorder
     (if any: a python-can ``Listener``, ``on_message_received``) as it is read, so the log holds every frame the
-    process received, what the authentication drops included."""
+    process received, what the authentication drops included.  A machine frame read from ``bus`` stamped at or before
+    ``late_before`` (s, the previous cycle's deadline; None: no check) is late: counted in ``late``, the first kept as
+    ``first_late``."""
 
     def __init__(self, bus, recorder):
         self.bus, self.recorder = bus, recorder
         self.back: can.Message | None = None
+        self.late_before: float | None = None
+        self.late = 0
+        self.first_late: can.Message | None = None
 
     def unread(self, msg: can.Message) -> None:
         self.back = msg
@@ -54,6 +65,10 @@ class _BusRx:
         msg, self.back = self.back, None
         if msg is None:
             msg = self.bus.recv(timeout)
+            if (msg is not None and self.late_before is not None and msg.timestamp <= self.late_before
+                    and msg.arbitration_id in LATE_IDS):
+                self.late += 1
+                self.first_late = self.first_late or msg
         if msg is not None and self.recorder is not None:
             self.recorder.on_message_received(msg)
         return msg
@@ -102,7 +117,7 @@ class MachineIO:
                  recorder=None, clock=None, auth: Authentication | None = None):
         self.bus = bus
         self.settings = settings
-        self.decoder = decoder if decoder is not None else Decoder(own=OUTPUT_MESSAGES)
+        self.decoder = decoder if decoder is not None else Decoder(own=CONTROLLER_SENDS)
         self.encoder = encoder if encoder is not None else Encoder()
         self.recorder = recorder
         self.auth = auth
@@ -121,6 +136,8 @@ class MachineIO:
         self._rx: _SampledRx | None = None
         self._rx_of = None
         self._offset: float | None = None  # s, log_offset (sync_time_base)
+        self._until: float | None = None  # s, the previous read's sampling instant
+        self._late: tuple[int, int, can.Message | None] | None = None  # InputsLate to send: (slot, count, first)
 
     def sync_time_base(self) -> float:
         """Read the offset from the loop's clock to the frames' time base (:func:`~wlctl.timing.bus_time_base`) and keep
@@ -161,9 +178,15 @@ class MachineIO:
         stamps.clear()
         rx = self._rx_bus()
         rx.until = until
+        bus_rx = self._bus_rx
+        bus_rx.late_before, bus_rx.late, bus_rx.first_late = self._until, 0, None
         for name, values, stamp in drain(rx, self.decoder):
             latest[name], stamps[name] = values, stamp
+        if until is not None and (self._until is None or bus_rx.late):  # a first cycle, or one that read late
+            self._late = (round(until / self.settings.period), bus_rx.late, bus_rx.first_late)
+        self._until = until
         self.counters["stale_flushed"] += rx.take_stale()
+        self.counters["inputs_late"] += bus_rx.late
         for name in self._missing:
             if name in latest:
                 self._seen[name] = True
@@ -176,6 +199,7 @@ class MachineIO:
         """Read and drop what is queued up to ``until`` (recorded; the wind-down after a stop request)."""
         rx = self._rx_bus()
         rx.until = until
+        self._bus_rx.late_before, self._late = None, None
         for _ in drain(rx, self.decoder):
             pass
 
@@ -252,11 +276,26 @@ class MachineIO:
         if self.auth is not None:
             self.auth.signer.add(msg)
             self._send_authenticator(now)
+        if self._late is not None:
+            self._report_late(now)
 
     def _send_authenticator(self, now: float) -> None:
         """ControllerAuth over the frames sent since the last one (their freshness: ``now`` in the log's time base)."""
         msg = self.auth.signer.seal(now + self.log_offset)
         if send(self.bus, msg):
+            self._record_sent(msg, now)
+        else:
+            self.counters["tx_failed"] += 1
+
+    def _report_late(self, now: float) -> None:
+        """InputsLate for this cycle (once, after its command): its deadline, how many frames it read late, the first
+        one's message and timestamp (module docstring)."""
+        (slot, count, first), self._late = self._late, None
+        values = late_values(slot, count, LATE_IDS[first.arbitration_id], first.timestamp) if count else late_values(slot)
+        msg = self.encoder.encode(LATE, values)
+        msg.timestamp = now
+        if send(self.bus, msg):
+            self.counters["late_reports"] += 1
             self._record_sent(msg, now)
         else:
             self.counters["tx_failed"] += 1

@@ -14,7 +14,9 @@ controller's identifiers in a controller's own log (the live controller received
   cycles' deadlines by the frames' timestamps: the live controller read the frames stamped up to its cycle's
   deadline (with keys: whose authenticator was), and the deadlines follow from the commands' times
   (docs/control.md "Input sampling"), so each group is exactly what the live controller read in that cycle; its
-  own log also shows a frame it read a cycle late (logged after that cycle's command, stamped before its deadline).
+  own log also shows a frame it read a cycle late (logged after that cycle's command, stamped before its deadline), and
+  a bus recording the controller's InputsLate frames (the first frame a cycle read late: it and every later frame were
+  read by that cycle or a later one; :func:`_late_reads`, counted in ``log.late_reports``).
   The controller's frames are told by their CAN identifiers, not by the log's R/T flag (:func:`_recorded_cycles`);
 * any other log (a machine recorded by candump) is cut on a grid of the loop period from its first
   input frame: each group is the input frames with a timestamp in [t_k, t_k + period) (to 1 ns).
@@ -70,7 +72,8 @@ import can
 
 from ..canbus import INPUT_MESSAGES, Decoder, checksum, frame_id, load_database
 from ..canbus.secoc import SENDERS, sealed_at
-from ..canbus.messages import COMMAND, STATUS, command_of, status_state
+from ..canbus.messages import (COMMAND, LATE, LATE_COUNT_MAX, LATE_IDS, LATE_SLOTS, LATE_STAMP_CODES, LATE_STAMP_MODULUS_S,
+                               STATUS, command_of, late_of, late_stamp_code, status_state)
 from ..timing import VirtualClock
 from .dig import own_conditions
 from .loop import ControlLoop
@@ -84,6 +87,9 @@ log = logging.getLogger(__name__)
 RESTART_GAP_S = 0.5
 #: s: a frame stamped within this of a deadline is at it (a virtual-time run stamps on the deadline; float grid).
 SAME_TIME_S = 1e-9
+#: s: candump writes stamps to the microsecond; the controller compared the kernel's (nanoseconds) with its deadline, so
+#: a recorded frame within this of a deadline may have been on either side of it (InputsLate's count allows for it).
+LOG_STAMP_RESOLUTION_S = 1e-6
 
 @dataclass
 class Cycle:
@@ -96,6 +102,7 @@ class Cycle:
     due: float | None = None  # s, its deadline (the frames' time base: docs/control.md "Input sampling")
     first: bool = False  # the first cycle of a controller process (the log's first, or a restart's)
     mode: str | None = None  # that command's Mode (the DBC's name: "Off", "Manual", "Auto", "Rearm")
+    late_report: str | None = None  # its InputsLate in a bus recording: "used", "unmatched" or "inconsistent"
 
 
 def cycle_groups(frames: list[can.Message], period: float) -> tuple[list[Cycle], str]:
@@ -140,8 +147,14 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     after its own time is none of the controller's cycles (a third node's, or the process's last Mode Off, sent
     outside a cycle).  A process's first cycle read only the frames of its own period (the older ones it flushed as
     stale).  In a controller's own log the frames with its identifiers marked received are a third node's: inputs,
-    as they were live."""
-    command, status = frame_id(COMMAND), frame_id(STATUS)
+    as they were live.
+
+    A bus recording lists the frames in stamp order, which is the order the controller's socket queued them, and
+    cannot show that one was queued late.  A cycle that read frames stamped before the previous cycle's deadline sent
+    InputsLate after its command, naming the first of them: that frame and every later one were read by that cycle or
+    a later one (:func:`_late_reads`).  InputsLate also gives its cycle's deadline, the one a process's first cycle
+    needs when it overran (:func:`_reported_deadline`)."""
+    command, status, late = frame_id(COMMAND), frame_id(STATUS), frame_id(LATE)
     flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
     sent = {} if flagged else _sealed(frames)
     db, decoder = load_database(), Decoder()
@@ -149,10 +162,17 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     slot = 0
     fed = []
     read_in: dict[int, int] = {}  # id(frame): the cycle whose command follows it in the log (its read, in an own log)
-    for m in frames:
+    reports: list[tuple[int, int, tuple]] = []  # InputsLate: (its position in frames, the cycle it followed, late_of)
+    for at_pos, m in enumerate(frames):
         read_in[id(m)] = len(cycles)
-        foreign = flagged and m.is_rx and m.arbitration_id in (command, status)
-        if m.arbitration_id in inputs or foreign:
+        foreign = flagged and m.is_rx and m.arbitration_id in (command, status, late)
+        if m.arbitration_id == late and not flagged and cycles:
+            decoded = decoder.decode(m)
+            if decoded is not None:
+                report = late_of(decoded[1])
+                slot = _reported_deadline(cycles, report[0], period, slot)
+                reports.append((at_pos, len(cycles) - 1, report))
+        elif m.arbitration_id in inputs or foreign:
             fed.append(m)
         elif m.arbitration_id == command and len(m.data) == 8 and checksum(command, m.data) == m.data[7]:
             mode = command_of(db.decode_message(command, m.data, decode_choices=False))[1]
@@ -172,6 +192,8 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     if not cycles:
         return []
     deadlines = [cycle.due for cycle in cycles]
+    if reports:
+        read_in = _late_reads(frames, reports, cycles)
     late = Cycle()
     released = releases(frames)
     for m in fed:
@@ -180,12 +202,79 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
             continue
         at = by.timestamp
         k = bisect.bisect_left(deadlines, at - SAME_TIME_S)  # the first cycle due at or after the frame's time
-        if flagged:  # the controller's own log: a frame logged after a cycle's command was read by a later cycle
+        if flagged or reports:  # a frame logged after a cycle's command, or reported late, was read by a later cycle
             k = max(k, read_in[id(by)])
         if k < len(cycles) and cycles[k].first and at <= deadlines[k] - period:
             continue
         (cycles[k] if k < len(cycles) else late).frames.append(m)
     return cycles + ([late] if late.frames else [])
+
+
+def _reported_deadline(cycles: list[Cycle], reported: int, period: float, slot: int) -> int:
+    """The slot of the last cycle's deadline from its InputsLate's Slot (``reported``, modulo LATE_SLOTS): the latest
+    at or before its command with that residue.  The cycle is due then (``slot``, the running one, is returned as
+    that) if that is after the previous cycle's deadline, else the report is ``inconsistent`` and ``slot`` stays."""
+    cycle = cycles[-1]
+    sent = _slot(cycle.sent, period)
+    n = sent - (sent - reported) % LATE_SLOTS
+    if len(cycles) > 1 and n <= round(cycles[-2].due / period):
+        cycle.late_report = "inconsistent"
+        return slot
+    cycle.due = n * period
+    return n
+
+
+def _late_reads(frames: list[can.Message], reports: list[tuple[int, int, tuple]], cycles: list[Cycle]) -> dict[int, int]:
+    """{id(frame): the earliest cycle that can have read it} from the InputsLate frames of a bus recording (``reports``:
+    their positions in ``frames``, the cycles they followed, their :func:`~wlctl.canbus.messages.late_of`).  The frame one names is the newest before it of its
+    message with its Stamp code (to one code: the two clocks' float rounding); that frame and every later one were
+    read by that cycle or a later one (the socket's queue is first in, first out).  Each reporting cycle's
+    ``late_report`` says how it went: "unmatched" (no such frame in the recording), "inconsistent" (the machine frames
+    this gives it that were stamped at or before the previous cycle's deadline are not as many as it counted, those
+    within ``LOG_STAMP_RESOLUTION_S`` of it counted either way; a saturated count is a lower bound) or "used"."""
+    named_in = [0] * len(frames)  # the cycle an InputsLate says each position's frame was read in (0: none says)
+    counted: dict[int, int] = {}
+    for at, k, (_, count, source, code) in reports:
+        if cycles[k].late_report == "inconsistent":  # its deadline cannot be
+            continue
+        if count == 0:  # nothing late (a process's first cycle): its deadline was all it said
+            cycles[k].late_report = "used"
+            continue
+        named = _named_frame(frames, at, source, code) if k > 0 else None
+        if named is None:
+            cycles[k].late_report = "unmatched"
+            continue
+        named_in[named] = max(named_in[named], k)
+        counted[k] = count
+    deadlines = [cycle.due for cycle in cycles]
+    read_in, k = {}, 0
+    late = {k: [0, 0] for k in counted}  # per reporting cycle: frames surely late, and within LOG_STAMP_RESOLUTION_S
+    for i, m in enumerate(frames):
+        k = max(k, named_in[i])
+        read_in[id(m)] = k
+        if m.arbitration_id in LATE_IDS:
+            j = max(k, bisect.bisect_left(deadlines, m.timestamp - LOG_STAMP_RESOLUTION_S))
+            if j in late and m.timestamp <= deadlines[j - 1] + LOG_STAMP_RESOLUTION_S:
+                late[j][m.timestamp > deadlines[j - 1] - LOG_STAMP_RESOLUTION_S] += 1
+    for k, count in counted.items():
+        sure, maybe = late[k]
+        cycles[k].late_report = "used" if sure <= count <= sure + maybe or sure >= count == LATE_COUNT_MAX \
+            else "inconsistent"
+    return read_in
+
+
+def _named_frame(frames: list[can.Message], at: int, source: str, code: int) -> int | None:
+    """The position of the newest frame of message ``source`` before position ``at`` whose InputsLate Stamp code is
+    ``code`` (to one code), searched back over half the Stamp's period; None if there is none."""
+    ident, since = frame_id(source), frames[at].timestamp - 0.5 * LATE_STAMP_MODULUS_S
+    for i in range(at - 1, -1, -1):
+        m = frames[i]
+        if m.timestamp < since:
+            return None
+        if m.arbitration_id == ident and min((late_stamp_code(m.timestamp) - code) % LATE_STAMP_CODES,
+                                             (code - late_stamp_code(m.timestamp)) % LATE_STAMP_CODES) <= 1:
+            return i
+    return None
 
 
 def _sealed(frames: list[can.Message]) -> dict[int, float]:
@@ -352,7 +441,9 @@ def replay(source, soil, env, *, commands_path: str | Path | None = None, worker
     return {
         "log": {"files": [Path(f).name for f in report.files], "frames": report.frames, "inputs_fed": report.inputs,
                 "skipped": dict(sorted(report.skipped.items())), "skipped_detail": report.details,
-                "cycles": len(cycles), "cycles_from": cut},
+                "cycles": len(cycles), "cycles_from": cut,
+                "late_reports": {outcome: sum(1 for c in cycles if c.late_report == outcome)
+                                 for outcome in ("used", "unmatched", "inconsistent")}},
         "digs_found": last.dig_count,
         "recorded_dig_starts": sum(1 for state in entered.values() if state == State.APPROACH),
         "digs": [dig for loop in loops for dig in _digs(loop, worker)],
