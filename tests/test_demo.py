@@ -247,3 +247,13 @@ def test_the_demo_is_the_same_for_a_seed_however_loaded_the_machine_is():
     for a, b in zip(quiet["digs"], loaded["digs"], strict=True):
         assert {k: v for k, v in a.items() if k not in TIMING_KEYS} == {k: v for k, v in b.items() if k not in TIMING_KEYS}
     assert quiet["loop"]["counters"] == loaded["loop"]["counters"]
+
+
+def test_a_run_identifies_with_the_memory_it_is_given():
+    """run_once(memory=0.5) (tools/plot_estimates.py's second method): dig 1 is identified without a prior (there is
+    no earlier estimate: memory 0 used), dig 2 with dig 1's estimate as prior at λ = 0.5; the config's default (0)
+    uses none."""
+    given = demo.run_once(2, "sand", 1, memory=0.5)["digs"]
+    default = demo.run_once(2, "sand", 1)["digs"]
+    assert [r["memory"] for r in given] == [0.0, 0.5] and [r["memory"] for r in default] == [0.0, 0.0]
+    assert given[0]["theta"] == default[0]["theta"] and given[1]["theta"] != default[1]["theta"]

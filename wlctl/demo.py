@@ -13,7 +13,8 @@ The rig (:class:`wlctl.rig.VirtualRig`) runs ``node.tick()`` then ``loop.cycle()
 dig, back in IDLE, the demo waits (``PlanningWorker.settle``, at most ``wait_s``) for the worker's result without stepping, then
 steps once to hand it over, whether the worker was still busy or not: the run is the same however long the
 worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
-Per dig: the soil the worker identified from it, the force nRMSE the loop's soil estimate predicted
+Per dig: the soil the worker identified from it (with ``stderr``, ``flags`` and the prior's weight ``memory`` it used),
+the force nRMSE the loop's soil estimate predicted
 before the dig against what it measured, and the payload (kg), excavation energy (J), J/kg and spill
 (``spilled_kg``, over the bucket's lip while in the pile) the simulator metered for the bucket's fill (the plant
 digs that started between APPROACH and CARRY), the payload the controller weighed at the end of CARRY (``payload_weighed_kg``,
@@ -64,7 +65,7 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
-JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
+JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
                  "payload_weighed_kg", "plan_payload_kg", "placed_payload_kg", "fill_factor", "spilled_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
@@ -144,10 +145,11 @@ def _dug_path(results, source: str | None) -> str | None:
 
 def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
              run_dir: str | None = None, wait_s: float = WAIT_S, use_worker: bool = True, progress: Progress | None = None,
-             label: str = "", planner=None) -> dict:
+             label: str = "", planner=None, memory: float | None = None) -> dict:
     """One closed-loop run of ``digs`` digs in ``soil`` (:func:`wlctl.rig.soil_setup`) from soil ``estimate`` (None: its
     nominal), the worker's jobs returning ``worker_path`` ("optimal" or a comparison path), planned with ``planner``
-    (:class:`~wlctl.planning.settings.PlannerSettings`; None: configs/planner.toml).  ``{"digs": [row, ...],
+    (:class:`~wlctl.planning.settings.PlannerSettings`; None: configs/planner.toml), identified with ``memory`` (the
+    MAP fit's λ, :mod:`wlctl.soil.identify`; None: configs/controller.toml's).  ``{"digs": [row, ...],
     "loop": {...}}`` (rows: the module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines."""
     worker = recorder = None
     try:
@@ -157,7 +159,9 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             from .control.worker import PlanningWorker, WorkerConfig
 
             env = soil_setup(soil).env
-            worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path, planner=planner)).start()
+            identification = {} if memory is None else {"memory": memory}
+            worker = PlanningWorker(WorkerConfig.for_environment(env, path=worker_path, planner=planner,
+                                                                 **identification)).start()
             if not worker.wait_ready(60.0):  # the loop runs on (template plan, refusals counted); say why
                 log.warning("planning worker not ready after 60 s: %s", worker.last_error)
         rig = VirtualRig(soil, seed, worker=worker, digs=0, estimate=estimate, recorder=recorder, planner_settings=planner,
@@ -191,7 +195,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             theta = res.theta if res is not None else None
             ident = (res.identification if res is not None else None) or {}
             row = {"index": k, "theta": theta.as_dict() if theta is not None else None,
-                   "stderr": ident.get("stderr"), "flags": ident.get("flags"),
+                   "stderr": ident.get("stderr"), "flags": ident.get("flags"), "memory": ident.get("memory"),
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
                    **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, "spilled_kg": None, **metered(rig, k)},
                    **{key: entry.get(key) for key in ("payload_target_kg", "payload_weighed_kg", "plan_payload_kg",
