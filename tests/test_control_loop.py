@@ -710,6 +710,64 @@ def test_a_second_stale_flush_keeps_the_frame_the_first_put_back_if_it_is_not_st
         machine_bus.shutdown()
 
 
+def test_a_cycles_late_report_goes_with_its_own_command_or_not_at_all():
+    """InputsLate describes the cycle whose command it follows (wlctl replay reads it so).  A process's first cycle
+    has one (its deadline); if that cycle's ControlCommand cannot be sent, its report is not sent with the next
+    cycle's command either; a cycle that reads a frame stamped before the previous deadline reports it (Count 1)."""
+    import can
+
+    from wlctl.canbus import Encoder
+    from wlctl.control.io import MachineIO
+    from wlctl.control.states import LoopSettings
+
+    class FailingOnce:  # the controller's bus, whose first send fails
+        def __init__(self, bus):
+            self.bus, self.failed = bus, False
+
+        def send(self, msg, timeout=None):
+            if not self.failed:
+                self.failed = True
+                raise can.CanError("no buffer space")
+            return self.bus.send(msg, timeout)
+
+        def __getattr__(self, name):
+            return getattr(self.bus, name)
+
+    name = f"late-{uuid.uuid4()}"
+    machine_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), ("ControlCommand", "InputsLate"))
+    controller_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), INPUT_MESSAGES)
+    enc = Encoder()
+    io = MachineIO(FailingOnce(controller_bus), LoopSettings(), decoder=Decoder())
+
+    def joints(stamp: float) -> None:
+        msg = enc.encode("JointAngles", {"BoomAngle": 0.1, "BucketAngle": 0.0, "BoomRate": 0.0, "BucketRate": 0.0})
+        msg.timestamp = stamp
+        machine_bus.send(msg)
+
+    def sent():
+        frames = []
+        while (msg := machine_bus.recv(0.0)) is not None:
+            frames.append(msg.arbitration_id)
+        return frames
+
+    try:
+        joints(0.995)
+        io.read(until=1.00)  # the first cycle: a report is due
+        io.write_command((0.0, 0.0, 0.0), "Rearm", 1.00)  # fails: neither goes out
+        assert sent() == [] and io.counters["tx_failed"] == 1
+        joints(1.005)
+        io.read(until=1.01)  # nothing late
+        io.write_command((0.0, 0.0, 0.0), "Rearm", 1.01)
+        assert sent() == [frame_id("ControlCommand")] and io.counters["late_reports"] == 0
+        joints(1.008)  # stamped before deadline 1.01, read only by the cycle due at 1.02
+        io.read(until=1.02)
+        io.write_command((0.0, 0.0, 0.0), "Rearm", 1.02)
+        assert sent() == [frame_id("ControlCommand"), frame_id("InputsLate")] and io.counters["inputs_late"] == 1
+    finally:
+        machine_bus.shutdown()
+        controller_bus.shutdown()
+
+
 def test_one_cycle_without_an_input_then_two_frames_is_jitter_two_cycles_without_it_are_not():
     """The machine's frames at about the controller's deadline (aliasing, docs/control.md "Input sampling"): a cycle
     whose window holds no frame of a watched input, followed by one holding two, leaves the inputs ok (a re-arm, a

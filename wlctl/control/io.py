@@ -182,8 +182,10 @@ class MachineIO:
         bus_rx.late_before, bus_rx.late, bus_rx.first_late = self._until, 0, None
         for name, values, stamp in drain(rx, self.decoder):
             latest[name], stamps[name] = values, stamp
-        if until is not None and (self._until is None or bus_rx.late):  # a first cycle, or one that read late
-            self._late = (round(until / self.settings.period), bus_rx.late, bus_rx.first_late)
+        # this cycle's InputsLate (a first cycle, or one that read late), sent after its command: one left unsent with
+        # an unsent command is dropped, as it would be another cycle's
+        reports = until is not None and (self._until is None or bus_rx.late)
+        self._late = (round(until / self.settings.period), bus_rx.late, bus_rx.first_late) if reports else None
         self._until = until
         self.counters["stale_flushed"] += rx.take_stale()
         self.counters["inputs_late"] += bus_rx.late
