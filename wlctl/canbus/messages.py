@@ -1,8 +1,8 @@
 """wlctl's CAN messages as the rest of the code uses them: the DBC's message and signal names in one place.
 
 The machine ECU sends HydraulicPressures, JointAngles and MachineMotion; the controller sends
-ControlCommand and ControllerStatus, and for logs InputsLate (drivers/wlctl.dbc, drivers/README.md).  Outside :mod:`wlctl.canbus`
-nothing names a message or a signal:
+ControlCommand and ControllerStatus, and for logs InputsLate (drivers/wlctl.dbc, drivers/README.md).  Outside
+:mod:`wlctl.canbus` nothing names a message or a signal:
 
 * the controller turns one cycle's newest decoded values into :class:`MachineInputs`
   (:func:`machine_inputs`) and its command and status into signal values (:func:`command_values`,

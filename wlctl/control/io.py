@@ -293,7 +293,8 @@ class MachineIO:
         """InputsLate for this cycle (once, after its command): its deadline, how many frames it read late, the first
         one's message and timestamp (module docstring)."""
         (slot, count, first), self._late = self._late, None
-        values = late_values(slot, count, LATE_IDS[first.arbitration_id], first.timestamp) if count else late_values(slot)
+        values = late_values(slot, count, LATE_IDS[first.arbitration_id], first.timestamp) if count else \
+            late_values(slot)
         msg = self.encoder.encode(LATE, values)
         msg.timestamp = now
         if send(self.bus, msg):

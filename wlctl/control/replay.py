@@ -72,8 +72,8 @@ import can
 
 from ..canbus import INPUT_MESSAGES, Decoder, checksum, frame_id, load_database
 from ..canbus.secoc import SENDERS, sealed_at
-from ..canbus.messages import (COMMAND, LATE, LATE_COUNT_MAX, LATE_IDS, LATE_SLOTS, LATE_STAMP_CODES, LATE_STAMP_MODULUS_S,
-                               STATUS, command_of, late_of, late_stamp_code, status_state)
+from ..canbus.messages import (COMMAND, LATE, LATE_COUNT_MAX, LATE_IDS, LATE_SLOTS, LATE_STAMP_CODES,
+                               LATE_STAMP_MODULUS_S, STATUS, command_of, late_of, late_stamp_code, status_state)
 from ..timing import VirtualClock
 from .dig import own_conditions
 from .loop import ControlLoop
@@ -224,11 +224,13 @@ def _reported_deadline(cycles: list[Cycle], reported: int, period: float, slot: 
     return n
 
 
-def _late_reads(frames: list[can.Message], reports: list[tuple[int, int, tuple]], cycles: list[Cycle]) -> dict[int, int]:
+def _late_reads(frames: list[can.Message], reports: list[tuple[int, int, tuple]],
+                cycles: list[Cycle]) -> dict[int, int]:
     """{id(frame): the earliest cycle that can have read it} from the InputsLate frames of a bus recording (``reports``:
-    their positions in ``frames``, the cycles they followed, their :func:`~wlctl.canbus.messages.late_of`).  The frame one names is the newest before it of its
-    message with its Stamp code (to one code: the two clocks' float rounding); that frame and every later one were
-    read by that cycle or a later one (the socket's queue is first in, first out).  Each reporting cycle's
+    their positions in ``frames``, the cycles they followed, their :func:`~wlctl.canbus.messages.late_of`).  The frame
+    one names is the newest before it of its message with its Stamp code (to one code: the two clocks' float
+    rounding); that frame and every later one were read by that cycle or a later one (the socket's queue is first in,
+    first out).  Each reporting cycle's
     ``late_report`` says how it went: "unmatched" (no such frame in the recording), "inconsistent" (the machine frames
     this gives it that were stamped at or before the previous cycle's deadline are not as many as it counted, those
     within ``LOG_STAMP_RESOLUTION_S`` of it counted either way; a saturated count is a lower bound) or "used"."""
@@ -248,7 +250,7 @@ def _late_reads(frames: list[can.Message], reports: list[tuple[int, int, tuple]]
         counted[k] = count
     deadlines = [cycle.due for cycle in cycles]
     read_in, k = {}, 0
-    late = {k: [0, 0] for k in counted}  # per reporting cycle: frames surely late, and within LOG_STAMP_RESOLUTION_S
+    late = {cycle: [0, 0] for cycle in counted}  # per reporting cycle: frames surely late, within the resolution
     for i, m in enumerate(frames):
         k = max(k, named_in[i])
         read_in[id(m)] = k
