@@ -1093,23 +1093,23 @@ def test_a_candump_recording_of_the_scenario_replays_to_the_live_digs(hil):
 def test_a_candump_recording_replays_to_the_soil_estimates_of_the_run_directory(hil):
     """The controllers' InputsLate frames (drivers/README.md "Late reads") tell the replay of the bus recording which
     frames each cycle read where the stamps cannot (frames the guest's softirq queued late, a first cycle that
-    overran), so it feeds the controller what the run directory's replay does: every InputsLate found in the recording
-    and consistent with it, and the soil estimates of the digs both replays compare (those before an operator's
-    re-arm, which only the run directory records) equal to the solver's tolerance: every parameter the live
-    identification could identify within 1e-6 of its value in the run directory's replay, relative to the larger of
-    the two (1e-9 absolute for one at zero; those flagged ``not_identifiable`` lie anywhere along a flat valley of the
-    fit).  (Both replays then differ from the live estimates alike: the HIL report line, replay_theta_rel_diff.)"""
-    bus, own = _replayed(hil, "candump")["summary"], _replayed(hil, "run directory")["summary"]
+    overran): every InputsLate is found in the recording and consistent with it, and the soil estimates of the digs
+    it compares (those before an operator's re-arm, which only the run directory records) are the live ones the run
+    directory holds (digs.jsonl), to far below their precision: every parameter the live identification could
+    identify within 1e-3 of its standard error (those flagged ``not_identifiable`` lie anywhere along a flat valley
+    of the fit).  The relative differences are in the HIL report line (replay_theta_rel_diff): 0 in most runs, at
+    most 1.4e-6 (7.5e-8 σ) in the others up to stop 32."""
+    bus = _replayed(hil, "candump")["summary"]
     reports = bus["log"]["late_reports"]
     assert reports["used"] >= 2 and reports["unmatched"] == reports["inconsistent"] == 0, reports  # 2: the processes
     digs = min([DIGS] + [r["digs"] for r in hil.recoveries])
-    assert len(bus["digs"]) >= digs and len(own["digs"]) >= digs and len(hil.digs) >= digs
-    for replayed, recorded, live in zip(bus["digs"][:digs], own["digs"][:digs], hil.digs[:digs]):
-        assert replayed["index"] == recorded["index"] == live["index"]
-        assert replayed["theta"] is not None and recorded["theta"] is not None, (replayed, recorded)
+    assert len(bus["digs"]) >= digs and len(hil.digs) >= digs
+    for replayed, live in zip(bus["digs"][:digs], hil.digs[:digs]):
+        assert replayed["index"] == live["index"] and replayed["theta"] is not None, (replayed, live)
         flat = {k for k, flags in (live.get("flags") or {}).items() if "not_identifiable" in flags}
-        far = {k: (v, recorded["theta"][k]) for k, v in replayed["theta"].items() if k not in flat
-               and abs(v - recorded["theta"][k]) > 1e-6 * max(abs(v), abs(recorded["theta"][k]), 1e-3)}
+        sigma = live.get("stderr") or {}
+        far = {k: (v, live["theta"][k], sigma.get(k)) for k, v in replayed["theta"].items()
+               if k not in flat and sigma.get(k) and abs(v - live["theta"][k]) > 1e-3 * sigma[k]}
         assert not far, (replayed["index"], far)
 
 

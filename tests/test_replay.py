@@ -499,7 +499,9 @@ def test_a_first_cycle_that_overran_is_replayed_at_the_deadline_its_report_gives
     went out after two later deadlines, which were skipped.  Its InputsLate gives its deadline; the replay of the bus
     recording puts the cycle there (taken from the command's time it would be the last deadline before it, 20 ms
     later, and read two more periods of frames) and reproduces the run's commands; without the report it does
-    not put it there."""
+    not put it there.  The replay of the controller's own log takes the deadline from it too (ciJ4: the run
+    directory's replay of a first cycle that had overran differed from the live estimates by 2.5e-6, the candump's
+    not at all)."""
     from wlctl.control.logread import log_paths, read_log
     from wlctl.control.replay import cycle_groups
 
@@ -533,6 +535,8 @@ def test_a_first_cycle_that_overran_is_replayed_at_the_deadline_its_report_gives
     cycles = {path.name: cycle_groups(read_log([path])[0], period)[0] for path in (with_report, without)}
     assert cycles["candump.log"][0].due == pytest.approx(due, abs=1e-9)
     assert cycles["no-report.log"][0].due == pytest.approx(due + 2 * period, abs=1e-9)
+    own, _ = cycle_groups(read_log(log_paths(run_dir))[0], period)  # the controller's own log: the same deadline
+    assert own[0].due == pytest.approx(due, abs=1e-9)
     soil, env = config.load_soil("sand")
     summary = replay(with_report, soil, env, worker=None, commands_path=tmp_path / "cmds.log")
     assert summary["digs_found"] == 1 and summary["log"]["late_reports"]["used"] >= 1

@@ -153,7 +153,7 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     cannot show that one was queued late.  A cycle that read frames stamped before the previous cycle's deadline sent
     InputsLate after its command, naming the first of them: that frame and every later one were read by that cycle or
     a later one (:func:`_late_reads`).  InputsLate also gives its cycle's deadline, the one a process's first cycle
-    needs when it overran (:func:`_reported_deadline`)."""
+    needs when it overran (:func:`_reported_deadline`; in the controller's own log too)."""
     command, status, late = frame_id(COMMAND), frame_id(STATUS), frame_id(LATE)
     flagged = any(not m.is_rx for m in frames if m.arbitration_id == command)
     sent = {} if flagged else _sealed(frames)
@@ -166,12 +166,13 @@ def _recorded_cycles(frames: list[can.Message], period: float, inputs: set[int])
     for at_pos, m in enumerate(frames):
         read_in[id(m)] = len(cycles)
         foreign = flagged and m.is_rx and m.arbitration_id in (command, status, late)
-        if m.arbitration_id == late and not flagged and cycles:
+        if m.arbitration_id == late and not foreign and cycles:  # the controller's: after its cycle's command
             decoded = decoder.decode(m)
             if decoded is not None:
                 report = late_of(decoded[1])
                 slot = _reported_deadline(cycles, report[0], period, slot)
-                reports.append((at_pos, len(cycles) - 1, report))
+                if not flagged:  # in its own log the read order shows the late frames already
+                    reports.append((at_pos, len(cycles) - 1, report))
         elif m.arbitration_id in inputs or foreign:
             fed.append(m)
         elif m.arbitration_id == command and len(m.data) == 8 and checksum(command, m.data) == m.data[7]:
