@@ -472,6 +472,7 @@ class Scenario:
     attacks: dict[str, dict] = field(default_factory=dict)  # the third node's, by name (_third_node's record)
     third_node_rearms: list[str] = field(default_factory=list)  # the operator's re-arms in phase 5, why
     restart_recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl2 as it started (phase 4)
+    rearms_pressed_again: list[float] = field(default_factory=list)  # phase 3: s after sim2_up, a refused re-arm's
     # per simulator, the outcome of every re-arm handshake of a controller with it (_handshake): armed, unanswered
     handshakes: dict[str, list[str]] = field(default_factory=dict)
     recoveries: list[dict] = field(default_factory=list)  # operator re-arms of ctl1 (digging): when, after which FAULT
@@ -634,6 +635,14 @@ class Scenario:
         time.sleep(2.0)  # inputs back: the controller must stay in FAULT, Mode Off, until the operator re-arms
         self.t["ctl1_rearm"], rearmed = time.monotonic(), time.time()
         self.ctl1.popen.send_signal(signal.SIGUSR1)  # the operator's re-arm (systemctl kill -s USR1 wlctl)
+        # A stall of the guest as the re-arm arrives leaves the controller's inputs missing, and it refuses the re-arm
+        # (counted; hilD, stop 32: a 2.5 s stall): no Rearm on the bus, and the operator presses again (reported)
+        for _ in range(2):
+            if self.listener.wait_for_frame(lambda f: f.name == "ControlCommand" and f.stamp >= rearmed
+                                            and f.values["Mode"] == MODE["Rearm"], 5) is not None:
+                break
+            self.rearms_pressed_again.append(round(time.monotonic() - self.t["sim2_up"], 1))
+            self.ctl1.popen.send_signal(signal.SIGUSR1)
         self._handshake(self.sim2, rearmed)
         self._digs_on_then_stop(self.ctl1, self.t["ctl1_rearm"], 30, "the re-armed controller")
 
@@ -806,6 +815,7 @@ def hil(tmp_path_factory, request, warm_file_cache):
         spent = {k: round(v - scenario.t["start"], 1) for k, v in scenario.t.items()} if "start" in scenario.t else {}
         spent["operator_rearms_while_digging"] = scenario.recoveries
         spent["operator_rearms_of_the_restarted_controller"] = scenario.restart_recoveries
+        spent["operator_rearms_pressed_again_machine_back"] = scenario.rearms_pressed_again
         spent["rearm_handshakes"] = scenario.handshakes
         spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom"}
                                for name, a in scenario.attacks.items()}
@@ -982,8 +992,10 @@ def test_operator_rearm_sigusr1(hil):
     doc = hil.ctl1.doc
     assert hil.ctl1.code == 0 and doc is not None, hil.ctl1.tail()
     assert "ctl1_rearm_refused" in hil.t, "the controller never reached DIG: no re-arm sent outside FAULT"
-    assert doc["counters"]["rearms"] == 1 + len(hil.recoveries) and doc["counters"]["rearms_refused"] == 1, (
-        doc["counters"], hil.recoveries)
+    # the one while digging, and any the operator pressed again after a stall made the controller refuse it
+    assert doc["counters"]["rearms"] == 1 + len(hil.recoveries), (doc["counters"], hil.recoveries)
+    assert doc["counters"]["rearms_refused"] == 1 + len(hil.rearms_pressed_again), (
+        doc["counters"], hil.rearms_pressed_again)
     assert doc["last_fault"] in ("PRESSURES_MISSING", "JOINTS_MISSING", "BOTH_MISSING"), doc
     assert doc["stop_reason"] == "SIGTERM"
 
