@@ -9,7 +9,7 @@ import uuid
 
 import numpy as np
 import pytest
-from rigs import ENV, LOOP, MODEL, PERIOD, PLAN, PLANNER, SIM, SOIL, Rig, assert_within_limits
+from rigs import ENV, LOOP, MODEL, PERIOD, PLAN, PLANNER, SIM, SOIL, DroppingBus, Rig, assert_within_limits
 
 from wlctl import config
 from wlctl.canbus import INPUT_MESSAGES, BusConfig, Decoder, frame_id, open_bus
@@ -720,18 +720,14 @@ def test_a_cycles_late_report_goes_with_its_own_command_or_not_at_all():
     from wlctl.control.io import MachineIO
     from wlctl.control.states import LoopSettings
 
-    class FailingOnce:  # the controller's bus, whose first send fails
-        def __init__(self, bus):
-            self.bus, self.failed = bus, False
+    class FailingOnce(DroppingBus):  # the controller's bus, whose first send fails
+        failed = False
 
         def send(self, msg, timeout=None):
             if not self.failed:
                 self.failed = True
                 raise can.CanError("no buffer space")
-            return self.bus.send(msg, timeout)
-
-        def __getattr__(self, name):
-            return getattr(self.bus, name)
+            return super().send(msg, timeout)
 
     name = f"late-{uuid.uuid4()}"
     machine_bus = open_bus(BusConfig("virtual", name, options=VIRTUAL_OPTIONS), ("ControlCommand", "InputsLate"))

@@ -14,7 +14,7 @@ from wlctl.control.recorder import Recorder
 from wlctl.control.replay import replay
 from wlctl.rig import VirtualRig
 from wlctl.soil.params import PARAM_NAMES
-from rigs import dig_until, restart
+from rigs import DroppingBus, dig_until, restart
 
 DATA = Path(__file__).parent / "data"
 SAND_LOG = DATA / "sand-1dig.log"
@@ -391,14 +391,15 @@ def test_a_third_nodes_frame_with_the_controllers_identifier_is_an_input_of_the_
     assert attacked["controller"]["last_fault"] == "BUS_INTEGRITY"
 
 
-class StallingBus:
+class StallingBus(DroppingBus):
     """The machine's bus as a loaded kernel delivers it (hil2, ciH2 in stop 31: the network softirq queued frames to
     the controller's socket up to 38 ms after stamping them): the frames sent from a tick of ``stalls`` ({tick: ticks})
     on are held for that many ticks and delivered, oldest first, their stamps kept, before the first frame sent after;
     ``sent`` holds every frame as it was sent (time, identifier, data): the order a bus recording lists them in."""
 
     def __init__(self, bus, stalls: dict[int, int], period: float):
-        self.bus, self.stalls, self.period = bus, stalls, period
+        super().__init__(bus)
+        self.stalls, self.period = stalls, period
         self.held, self.until, self.sent = [], None, []
 
     def send(self, msg, timeout=None):
@@ -406,17 +407,14 @@ class StallingBus:
         tick = round(msg.timestamp / self.period)
         if self.until is not None and tick >= self.until:
             for held in self.held:
-                self.bus.send(held, timeout)
+                super().send(held, timeout)
             self.held, self.until = [], None
         if self.until is None and tick in self.stalls:
             self.until = tick + self.stalls[tick]
         if self.until is not None:
             self.held.append(msg)
             return None
-        return self.bus.send(msg, timeout)
-
-    def __getattr__(self, name):
-        return getattr(self.bus, name)
+        return super().send(msg, timeout)
 
 
 def _bus_recording(path: Path, machine: list[tuple], controller: list) -> Path:

@@ -231,8 +231,7 @@ def _late_reads(frames: list[can.Message], reports: list[tuple[int, int, tuple]]
     their positions in ``frames``, the cycles they followed, their :func:`~wlctl.canbus.messages.late_of`).  The frame
     one names is the newest before it of its message with its Stamp code (to one code: the two clocks' float
     rounding); that frame and every later one were read by that cycle or a later one (the socket's queue is first in,
-    first out).  Each reporting cycle's
-    ``late_report`` says how it went: "unmatched" (no such frame in the recording), "inconsistent" (the machine frames
+    first out).  Each reporting cycle's ``late_report`` says how it went: "unmatched" (no such frame in the recording), "inconsistent" (the machine frames
     this gives it that were stamped at or before the previous cycle's deadline are not as many as it counted, those
     within ``LOG_STAMP_RESOLUTION_S`` of it counted either way; a saturated count is a lower bound) or "used"."""
     named_in = [0] * len(frames)  # the cycle an InputsLate says each position's frame was read in (0: none says)
@@ -274,9 +273,10 @@ def _named_frame(frames: list[can.Message], at: int, source: str, code: int) -> 
         m = frames[i]
         if m.timestamp < since:
             return None
-        if m.arbitration_id == ident and min((late_stamp_code(m.timestamp) - code) % LATE_STAMP_CODES,
-                                             (code - late_stamp_code(m.timestamp)) % LATE_STAMP_CODES) <= 1:
-            return i
+        if m.arbitration_id == ident:
+            offset = (late_stamp_code(m.timestamp) - code) % LATE_STAMP_CODES
+            if min(offset, LATE_STAMP_CODES - offset) <= 1:
+                return i
     return None
 
 
