@@ -3,7 +3,11 @@
 import numpy as np
 import pytest
 
-from wlctl.machine.filters import joint_filter, load_settings, pressure_filter
+from filterpy import kalman
+from filterpy.common import Q_discrete_white_noise
+from scipy.linalg import block_diag
+
+from wlctl.machine.filters import ChannelFilter, joint_filter, load_settings, pressure_filter
 
 SETTINGS = load_settings()
 DT = SETTINGS.dt
@@ -14,7 +18,7 @@ def run(make, signal):
     out = []
     for z in signal:
         f.step(np.atleast_1d(z))
-        out.append(f.value.copy())
+        out.append(f.value)
     return np.array(out)
 
 
@@ -54,8 +58,7 @@ def test_joint_filter_uses_the_rate_measurement():
     f = joint_filter(SETTINGS)
     estimates = []
     for a, r in zip(angle, rate):
-        z = np.array([[0.0, 0.0], [a + rng.normal(0, SETTINGS.angle_noise), r + rng.normal(0, SETTINGS.rate_noise)],
-                      [0.0, 0.0]])
+        z = [(0.0, 0.0), (a + rng.normal(0, SETTINGS.angle_noise), r + rng.normal(0, SETTINGS.rate_noise)), (0.0, 0.0)]
         f.step(z)
         estimates.append([f.value[1], f.rate[1]])
     estimates = np.array(estimates)[200:]
@@ -68,13 +71,79 @@ def test_joint_filter_uses_the_rate_measurement():
 
 def test_missing_frames_are_predicted_and_first_frame_initialises():
     f = pressure_filter(SETTINGS, 2)
-    f.step(np.array([1e6, 2e6]), present=np.array([True, False]))
-    assert f.initialised.tolist() == [True, False]
+    f.step([1e6, None])
+    assert f.initialised == (True, False)
     assert f.value[0] == pytest.approx(1e6)
     for _ in range(10):  # channel 1 absent: only predicted, channel 0 keeps tracking
-        f.step(np.array([1e6, 0.0]), present=np.array([True, False]))
+        f.step([1e6, None])
     assert f.value[1] == 0.0
-    f.step(np.array([1e6, 3e6]))
-    assert f.initialised.all() and f.value[1] == pytest.approx(3e6)
+    f.step([1e6, 3e6])
+    assert all(f.initialised) and f.value[1] == pytest.approx(3e6)
     f.step(None)  # no frame at all this cycle
     assert np.all(np.isfinite(f.value))
+
+
+class MatrixFilter:
+    """The reference: one block-diagonal filter over all channels with filterpy's matrix ``kalman.predict`` and
+    ``kalman.update`` (the form the input side used before its scalar code), from the same settings."""
+
+    def __init__(self, dt, value_noise, accel_psd, rate_noise=None):
+        value_noise = np.asarray(value_noise, dtype=float)
+        self.n, self.measure_rate = len(value_noise), rate_noise is not None
+        self.F = block_diag(*[np.array([[1.0, dt], [0.0, 1.0]])] * self.n)
+        self.Q = block_diag(*[Q_discrete_white_noise(2, dt, q) for q in accel_psd])
+        if self.measure_rate:
+            self.H = np.eye(2 * self.n)
+            self.R = np.diag(np.column_stack([value_noise, rate_noise]).ravel() ** 2)
+            start = np.column_stack([value_noise**2, np.asarray(rate_noise) ** 2])
+        else:
+            self.H = np.kron(np.eye(self.n), [[1.0, 0.0]])
+            self.R = np.diag(value_noise**2)
+            start = np.column_stack([value_noise**2, (1e3 * value_noise) ** 2])
+        self.start = start
+        self.x, self.P = np.zeros((2 * self.n, 1)), np.diag(start.ravel())
+        self.initialised = np.zeros(self.n, dtype=bool)
+
+    def step(self, z):
+        self.x, self.P = kalman.predict(self.x, self.P, self.F, self.Q)
+        if z is None:
+            return
+        present = np.array([zi is not None for zi in z])
+        values = np.array([(zi if zi is not None else (0.0, 0.0)) if self.measure_rate else (zi or 0.0) for zi in z],
+                          dtype=float).reshape(self.n, -1)
+        for i in np.flatnonzero(present & ~self.initialised):
+            block = slice(2 * i, 2 * i + 2)
+            self.x[block, 0] = [values[i, 0], values[i, 1] if self.measure_rate else 0.0]
+            self.P[block, :] = 0.0
+            self.P[:, block] = 0.0
+            self.P[block, block] = np.diag(self.start[i])
+        update = present & self.initialised
+        self.initialised |= present
+        if update.any():
+            rows = np.repeat(update, 2 if self.measure_rate else 1)
+            self.x, self.P = kalman.update(self.x, self.P, values[update].reshape(-1, 1), self.R[np.ix_(rows, rows)],
+                                           self.H[rows])
+
+
+@pytest.mark.parametrize("rate_measured", [True, False])
+def test_the_scalar_filter_is_filterpys_block_diagonal_filter(rate_measured):
+    """Random measurements with channels missing at random (and whole cycles without a frame): the per-channel scalar
+    code gives filterpy's matrix predict/update of the block-diagonal filter, state and covariance, to round-off."""
+    rng = np.random.default_rng(7)
+    noise, psd, rate_noise = [0.02, 0.5, 3.0], [4.0, 0.3, 20.0], ([0.1, 0.05, 0.7] if rate_measured else None)
+    scalar = ChannelFilter(DT, noise, psd, rate_noise)
+    matrix = MatrixFilter(DT, noise, psd, rate_noise)
+    for k in range(600):
+        if rng.uniform() < 0.05:
+            z = None
+        else:
+            z = [None if rng.uniform() < 0.2 else ((float(rng.normal(np.sin(0.01 * k), 0.1)), float(rng.normal(0, 1)))
+                                                   if rate_measured else float(rng.normal(np.sin(0.01 * k), 0.1)))
+                 for _ in range(3)]
+        scalar.step(z)
+        matrix.step(z)
+        np.testing.assert_allclose(scalar.value, matrix.x[0::2, 0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(scalar.rate, matrix.x[1::2, 0], rtol=1e-9, atol=1e-9)
+        assert scalar.initialised == tuple(matrix.initialised)
+    blocks = [matrix.P[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(3)]
+    np.testing.assert_allclose([[b[0, 0], b[0, 1], b[1, 1]] for b in blocks], scalar._P, rtol=1e-9)

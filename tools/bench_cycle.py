@@ -4,7 +4,9 @@
 Per cycle: decode the three input frames (HydraulicPressures, JointAngles, MachineMotion; fresh
 alive counters, full checks), run the joint and pressure Kalman filters, the kinematics and the
 statics (``InputEstimator.update``).  The frames are pre-encoded from a digging pose with noisy
-pressures, so only the cycle's own work is timed.  Target: under 1 ms per cycle.
+pressures, so only the cycle's own work is timed, under the interpreter set-up of the control loop
+(:func:`wlctl.realtime.realtime_process`: the start-up heap frozen out of the garbage collector).
+Target (issue 18): the whole input side ≤ 100 µs p99.
 
     python tools/bench_cycle.py [--cycles 5000]
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import signal
 import time
 
 import numpy as np
@@ -23,6 +26,7 @@ from wlctl.machine import load_loader, statics
 from wlctl.canbus.messages import PRESSURE_SIGNALS, machine_inputs
 from wlctl.machine.estimator import InputEstimator
 from wlctl.machine.filters import load_settings
+from wlctl.realtime import realtime_process
 
 
 def main() -> None:
@@ -40,10 +44,21 @@ def main() -> None:
         cycles.append([
             enc.encode("HydraulicPressures", dict(zip(PRESSURE_SIGNALS, p))),
             enc.encode("JointAngles", {"BoomAngle": th1, "BucketAngle": th2, "BoomRate": 0.0, "BucketRate": 0.0}),
-            enc.encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": s}),
+            enc.encode("MachineMotion", {"TravelSpeed": 0.0, "TravelDistance": s, "Latched": 0}),
         ])
     decoder, estimator = Decoder(), InputEstimator(model, settings)
     decode_us, total_us = [], []
+    with realtime_process(None, on_stop=signal.default_int_handler):
+        _timed_cycles(cycles, decoder, estimator, decode_us, total_us)
+    assert decoder.rejected == 0
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; {args.cycles} cycles")
+    for label, values in (("decode 3 frames", decode_us), ("filters + kinematics + statics",
+                                                            np.subtract(total_us, decode_us)), ("whole input side", total_us)):
+        print(f"{label:<32} median {np.median(values):8.1f} µs   p99 {np.percentile(values, 99):8.1f} µs")
+
+
+def _timed_cycles(cycles, decoder, estimator, decode_us: list, total_us: list) -> None:
+    """Run the input side on each cycle's frames, appending the decode time and the whole time (µs)."""
     for msgs in cycles:
         t0 = time.perf_counter_ns()
         frames = {}
@@ -56,11 +71,6 @@ def main() -> None:
         t2 = time.perf_counter_ns()
         decode_us.append((t1 - t0) / 1e3)
         total_us.append((t2 - t0) / 1e3)
-    assert decoder.rejected == 0
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}; {args.cycles} cycles")
-    for label, values in (("decode 3 frames", decode_us), ("filters + kinematics + statics",
-                                                            np.subtract(total_us, decode_us)), ("whole input side", total_us)):
-        print(f"{label:<32} median {np.median(values):8.1f} µs   p99 {np.percentile(values, 99):8.1f} µs")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 
 from ..canbus.messages import MachineInputs
 from . import kinematics, statics
@@ -46,8 +45,6 @@ class InputEstimator:
         self.model = model
         self.joints = joint_filter(settings)
         self.pressures = pressure_filter(settings)
-        self._joint_z = np.zeros((3, 2))
-        self._pressure_z = np.zeros(4)
         self._last: Estimate | None = None
         self.statics_errors = 0  # cycles whose joint estimate did not close the linkage (last estimate kept)
 
@@ -58,37 +55,30 @@ class InputEstimator:
         ``payload`` (kg) is the soil mass assumed in the bucket for the tip-force solve (the
         statics has two equations, so tip force and payload cannot both be unknown).
         """
-        present = np.array([joint is not None for joint in inputs.joints])
-        for i, joint in enumerate(inputs.joints):
-            if joint is not None:
-                self._joint_z[i] = joint
-        self.joints.step(self._joint_z, present)
-        if inputs.pressures is not None:
-            self._pressure_z[:] = inputs.pressures
-            self.pressures.step(self._pressure_z)
-        else:
-            self.pressures.step(None)
+        self.joints.step(inputs.joints)
+        self.pressures.step(inputs.pressures)
         return self.estimate(payload)
 
     def estimate(self, payload: float = 0.0) -> Estimate:
         """The estimate from the filters' current state."""
         m = self.model
-        s, theta1, theta2 = (float(v) for v in self.joints.value)
-        rates = tuple(float(v) for v in self.joints.rate)
-        p = tuple(float(v) for v in self.pressures.value)
+        s, theta1, theta2 = self.joints.value
+        rates = self.joints.rate
+        p = self.pressures.value
         try:  # a filtered pose may overshoot a cylinder stop slightly: no stroke check here
-            force = statics.tip_force_from_pressures(m, theta1, theta2, *p, payload=payload, check=False)
+            bal = statics.balance(m, theta1, theta2, kinematics.linkage(m, theta1, theta2, check=False))
+            force = statics.tip_force_at(m, bal, *statics.cylinder_forces(m, *p), payload=payload)
         except ValueError:
             self.statics_errors += 1
             if self._last is None:
                 raise
             return self._last
-        hanging = statics.estimate_payload(m, theta1, theta2, force.F_lift, force.F_tilt, check=False)
+        hanging = statics.payload_at(bal, force.F_lift, force.F_tilt)
         self._last = Estimate(
             joints=(s, theta1, theta2), joint_rates=rates, pose=kinematics.forward(m, s, theta1, theta2),
             tip_rates=kinematics.tip_rates(m, theta1, theta2, *rates), pressures=p,
             F_T=float(force.F_T), F_N=float(force.F_N), F_H1=force.F_H1, F_H2=force.F_H2,
             payload_hanging=float(hanging.mass), force_conditioning=abs(float(force.sin_HEA)),
-            ready=bool(self.joints.initialised.all() and self.pressures.initialised.all()),
+            ready=all(self.joints.initialised) and all(self.pressures.initialised),
         )
         return self._last

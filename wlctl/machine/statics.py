@@ -170,8 +170,14 @@ def tip_force(model: LoaderModel, theta1, theta2, F_lift, F_tilt, payload=0.0, c
     ``check=False`` accepts a pose slightly past the cylinder strokes (a filtered estimate can
     overshoot a stop); a pose where the linkage does not close still raises ``ValueError``.
     """
+    return tip_force_at(model, balance(model, theta1, theta2, linkage(model, theta1, theta2, check=check)), F_lift,
+                        F_tilt, payload)
+
+
+def tip_force_at(model: LoaderModel, bal: Balance, F_lift, F_tilt, payload=0.0) -> TipForce:
+    """:func:`tip_force` at the pose of the moment balances ``bal`` (:func:`balance`), for a caller that uses them
+    twice in one cycle."""
     _check_payload(payload)
-    bal = balance(model, theta1, theta2, linkage(model, theta1, theta2, check=check))
     ra = bal.a_tilt * F_tilt + bal.a0 + payload * bal.ap
     rb = bal.b_lift * F_lift + bal.b_tilt * F_tilt + bal.b0 + payload * bal.bp
     (a1, a2), (b1, b2) = bal.aE, bal.bE
@@ -238,7 +244,11 @@ def estimate_payload(model: LoaderModel, theta1, theta2, F_lift, F_tilt, check: 
     residuals at m_p = 0.  Large residuals mean a tip force or a model error.  ``check`` as in
     :func:`tip_force`.
     """
-    bal = balance(model, theta1, theta2, linkage(model, theta1, theta2, check=check))
+    return payload_at(balance(model, theta1, theta2, linkage(model, theta1, theta2, check=check)), F_lift, F_tilt)
+
+
+def payload_at(bal: Balance, F_lift, F_tilt) -> PayloadEstimate:
+    """:func:`estimate_payload` at the pose of the moment balances ``bal`` (:func:`balance`)."""
     ra = bal.a_tilt * F_tilt + bal.a0
     rb = bal.b_lift * F_lift + bal.b_tilt * F_tilt + bal.b0
     mass = -(bal.ap * ra + bal.bp * rb) / (bal.ap**2 + bal.bp**2)
