@@ -5,7 +5,7 @@ import pytest
 
 from conftest import MACHINE, PAPER_ENV, PAPER_SOIL
 from wlctl.soil import synthetic
-from wlctl.soil.derivatives import MappedModel, Output
+from wlctl.soil.derivatives import INPUT_FIELDS, MappedModel, Output, _output_jacobian, _rule_curvature
 from wlctl.soil.params import PARAM_NAMES, Environment
 
 
@@ -59,3 +59,30 @@ def test_the_named_rows_are_the_forces_they_name():
     np.testing.assert_allclose(values[Output.F_N], record.F_N, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(values[Output.F_WEDGE] * np.cos(PAPER_SOIL.delta), record.F_N, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(values[Output.F_T_STAGE1], record.F_T, rtol=1e-12, atol=1e-9)
+
+
+def test_the_buffered_evaluation_is_the_mapped_function_called_with_numpy_arguments():
+    """MappedModel evaluates CasADi's map through a buffer, θ and (w, b) shared by all samples: every output equals
+    CasADi's own map(n) called with numpy arguments (θ repeated per sample), exactly; and an array it returned stays
+    as it was when the model is evaluated at another θ."""
+    rule, alpha, changes = CASES["S-margin"]
+    env = Environment(w=PAPER_ENV.w, b=PAPER_ENV.b, alpha=alpha)
+    soil = PAPER_SOIL.replace(**changes)
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, MACHINE, n=60, rule=rule)
+    data = {**record.sample, "F_N_obs": record.F_N}
+    model = MappedModel(data, env.w, env.b, rule)
+    theta = soil.as_array()
+    model.values(theta)
+    beta = model._beta.beta
+    matrix = np.vstack([np.asarray(data[k], dtype=float) for k in INPUT_FIELDS])
+    args = (np.repeat(theta[:, None], model.n, axis=1), beta[None, :], matrix, np.repeat([[env.w], [env.b]], model.n, 1))
+    for row, mapped in zip(Output, model._row_jacobians):
+        expected = _output_jacobian(row).map(model.n)(*args)
+        for got, want in zip(mapped(theta, beta), expected):
+            assert np.array_equal(got, np.asarray(want).ravel(order="F")), row.name
+    for got, want in zip(model._curvature(theta, beta), _rule_curvature(rule).map(model.n)(*args)):
+        assert np.array_equal(got, np.asarray(want).ravel(order="F"))
+    first = model.jacobian(theta, Output.F_T_STAGE1)
+    kept = first.copy()
+    model.jacobian(theta * 1.1, Output.F_T_STAGE1)
+    assert np.array_equal(first, kept)

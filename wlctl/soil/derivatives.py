@@ -59,7 +59,7 @@ def _output_jacobian(row: Output) -> ca.Function:
     """Per-sample (dy/dθ, dy/dβ) of output ``row``."""
     inputs, theta, sample, w, b = _symbols()
     y = _values(sample, theta, w, b, inputs[1])[row]
-    return ca.Function(f"d_{row.name}", inputs, [ca.jacobian(y, inputs[0]), ca.jacobian(y, inputs[1])],
+    return ca.Function(f"d_{row.name}", inputs, [ca.densify(ca.jacobian(y, inputs[0])), ca.densify(ca.jacobian(y, inputs[1]))],
                        _INPUT_NAMES, ["dy_dtheta", "dy_dbeta"])
 
 
@@ -68,8 +68,37 @@ def _rule_curvature(rule: str) -> ca.Function:
     """Per-sample (g_ββ, g_βθ) of the rule objective g, for the implicit derivative of an interior β*."""
     inputs, theta, sample, w, _ = _symbols()
     g_beta = ca.jacobian(beta_mod.rule_objective(rule, inputs[1], sample, theta, w), inputs[1])
-    return ca.Function(f"curvature_{rule}", inputs, [ca.jacobian(g_beta, inputs[1]), ca.jacobian(g_beta, inputs[0])],
+    return ca.Function(f"curvature_{rule}", inputs,
+                       [ca.densify(ca.jacobian(g_beta, inputs[1])), ca.densify(ca.jacobian(g_beta, inputs[0]))],
                        _INPUT_NAMES, ["g_bb", "g_btheta"])
+
+
+class _MappedCall:
+    """A per-sample function of :func:`_symbols`' inputs mapped over a dig's n samples and evaluated in place through a
+    CasADi buffer (``Function.buffer``): θ and (w, b) are shared by every sample (the map's non-repeated inputs), the
+    per-sample data are set once, and each output is written into a numpy array of its values, sample after sample.
+    The numbers are those of calling the map with numpy arguments; the buffer only saves the conversions, which cost
+    more than the evaluation (tools/bench_identify.py)."""
+
+    def __init__(self, per_sample: ca.Function, n: int, data: np.ndarray, consts: tuple[float, float]):
+        self._map = per_sample.map(f"{per_sample.name()}_map", "serial", n, [0, 3], [])
+        self._theta = np.zeros(len(PARAM_NAMES))
+        self._beta = np.zeros(n)
+        self._data = np.ascontiguousarray(data.T).ravel()  # column-major [fields, n]: sample after sample
+        self._consts = np.array(consts, dtype=float)
+        self.out = [np.zeros(self._map.nnz_out(i)) for i in range(self._map.n_out())]
+        self._buffer, self._evaluate = self._map.buffer()
+        for i, array in enumerate((self._theta, self._beta, self._data, self._consts)):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self.out):
+            self._buffer.set_res(i, memoryview(array))
+
+    def __call__(self, theta: np.ndarray, beta: np.ndarray) -> list[np.ndarray]:
+        """The outputs at θ [8] and β [n] (arrays owned by this object, overwritten by the next call)."""
+        self._theta[:] = theta
+        self._beta[:] = beta
+        self._evaluate()
+        return self.out
 
 
 class MappedModel:
@@ -81,9 +110,10 @@ class MappedModel:
         self.w, self.b = float(w), float(b)
         self.data = {k: np.asarray(data[k], dtype=float) for k in INPUT_FIELDS}
         self.n = len(self.data["d"])
-        self._matrix = np.vstack([self.data[k] for k in INPUT_FIELDS])
-        self._row_jacobians = [_output_jacobian(row).map(self.n) for row in Output]
-        self._curvature = _rule_curvature(rule).map(self.n)
+        matrix = np.vstack([self.data[k] for k in INPUT_FIELDS])
+        consts = (self.w, self.b)
+        self._row_jacobians = [_MappedCall(_output_jacobian(row), self.n, matrix, consts) for row in Output]
+        self._curvature = _MappedCall(_rule_curvature(rule), self.n, matrix, consts)
         self._key: bytes | None = None
 
     def _at(self, theta: np.ndarray) -> None:
@@ -94,9 +124,6 @@ class MappedModel:
             self._beta = beta_mod.solve(self.rule, self.data, soil, self.w)
             self._y = np.vstack(_values(self.data, soil, self.w, self.b, self._beta.beta))
 
-    def _args(self):
-        return self._theta, self._beta.beta[None, :], self._matrix, [self.w, self.b]
-
     def values(self, theta: np.ndarray) -> np.ndarray:
         """values[4, N] (rows :class:`Output`) at θ (SI, :data:`PARAM_NAMES` order), numpy; memoised on θ."""
         self._at(np.asarray(theta, dtype=float))
@@ -106,10 +133,12 @@ class MappedModel:
         """Total Jacobian [N, 8] of output ``row`` in θ, β's dependence on θ included; memoised on θ."""
         self._at(np.asarray(theta, dtype=float))
         if row not in self._jac:
-            dy_dth, dy_db = self._row_jacobians[row](*self._args())
-            jac = np.asarray(dy_dth).reshape(self.n, len(PARAM_NAMES))
+            dy_dth, dy_db = self._row_jacobians[row](self._theta, self._beta.beta)
+            jac = dy_dth.reshape(self.n, len(PARAM_NAMES))
             if row != Output.F_T_STAGE1:  # that one does not depend on β
-                jac = jac + np.asarray(dy_db).reshape(self.n, 1) * self._beta_gradient()
+                jac = jac + dy_db.reshape(self.n, 1) * self._beta_gradient()
+            else:
+                jac = jac.copy()
             self._jac[row] = jac
         return self._jac[row]
 
@@ -117,8 +146,8 @@ class MappedModel:
         if self._dbeta is None:
             g_bb = g_bth = None
             if np.any((self._beta.upper == 0) & ~self._beta.lower):
-                g_bb, g_bth = (np.asarray(v) for v in self._curvature(*self._args()))
-                g_bb, g_bth = g_bb.ravel(), g_bth.reshape(self.n, len(PARAM_NAMES))
+                g_bb, g_bth = self._curvature(self._theta, self._beta.beta)
+                g_bth = g_bth.reshape(self.n, len(PARAM_NAMES))
             self._dbeta = self.beta_gradient(self._beta, g_bb, g_bth, self.n)
         return self._dbeta
 
