@@ -85,6 +85,27 @@ def test_warm_replan_for_a_new_soil(planner):
     np.testing.assert_allclose(warm.x, fresh.x, atol=1e-4)  # the same optimum either way
 
 
+def test_a_failed_warm_start_falls_back_to_the_cold_start(planner, monkeypatch):
+    """The warm solver's run is reported failed: the plan is the cold solve's from the zero-input trajectory, bit for
+    bit the plan of a cold start, and counts the iterations of both runs."""
+    planner.plan(SOIL, ENV.alpha, warm_start=False)
+    new_soil = SOIL.replace(k_c=1.2 * SOIL.k_c, n=0.97, C=600.0)
+    real_solve, warm_runs = planner.warm.solve, []
+
+    def failing(*args):
+        result = real_solve(*args)
+        warm_runs.append(result["iterations"])
+        return {**result, "success": False, "status": "failed by the test"}
+
+    monkeypatch.setattr(planner.warm, "solve", failing)
+    plan = planner.plan(new_soil, ENV.alpha)
+    monkeypatch.undo()
+    cold = planner.plan(new_soil, ENV.alpha, warm_start=False)
+    assert len(warm_runs) == 1 and plan.success and not plan.warm
+    assert plan.x.tobytes() == cold.x.tobytes() and plan.u.tobytes() == cold.u.tobytes()
+    assert plan.iterations == warm_runs[0] + cold.iterations
+
+
 def test_both_solvers_find_the_same_optimum():
     plans = [Planner(SETTINGS, ENV.w, ENV.b, s).plan(SOIL, ENV.alpha) for s in ("fatrop", "ipopt")]
     assert all(p.success for p in plans)

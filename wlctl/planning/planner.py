@@ -93,14 +93,19 @@ class Planner:
                                   f"+ phi too large: the S-margin needs a slope of {raised:.3f} rad > {SLOPE_MAX})",
                                   solve_time=0.0, iterations=0, warm=False)
         params = self.cold.parameters(theta, settings.x0, profile, settings.m_min)
+
+        def cold_start():  # the zero-input trajectory, simulated only when the cold solve runs
+            guess_u = np.zeros((settings.N, NU))
+            return self.cold.pack(simulate(settings.x0, guess_u, scenario, settings), guess_u), None, None
+
         attempts = []
         if warm_start and self._last is not None:
             last = self._last
-            attempts.append((self.warm, last["z"], last["lam_x"], last["lam_g"], True))
-        guess_u = np.zeros((settings.N, NU))
-        attempts.append((self.cold, self.cold.pack(simulate(settings.x0, guess_u, scenario, settings), guess_u), None, None, False))
+            attempts.append((self.warm, lambda: (last["z"], last["lam_x"], last["lam_g"]), True))
+        attempts.append((self.cold, cold_start, False))
         total_time, total_iter, reasons = 0.0, 0, []
-        for nlp, z0, lam_x, lam_g, is_warm in attempts:
+        for nlp, start, is_warm in attempts:
+            z0, lam_x, lam_g = start()
             result = nlp.solve(z0, params, lam_x, lam_g)
             total_time += result["solve_time"]
             total_iter += result["iterations"]
