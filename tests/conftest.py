@@ -1,12 +1,20 @@
 """Shared fixtures: the paper's soil and environment, and synthetic dig records."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import pytest
 
 from wlctl.machine.model import load_loader
 from wlctl.soil import synthetic
 from wlctl.soil.params import Environment, SoilParams
+
+if not os.environ.get("WLCTL_CACHE_DIR"):  # compiled libraries (wlctl.compiled) of this session, not the user's cache;
+    _CACHE = tempfile.mkdtemp(prefix="wlctl-test-cache-")  # inherited by the workers and tools the tests start
+    os.environ["WLCTL_CACHE_DIR"] = _CACHE
+    atexit.register(shutil.rmtree, _CACHE, True)
 
 PAPER_SOIL = SoilParams(gamma=1850.0, C=518.0, C_a=53.8, phi=0.075, delta=0.609, k_c=1930.0, k_phi=190.0, n=0.94)
 PAPER_ENV = Environment(w=1.69, b=0.03, alpha=0.785)

@@ -20,7 +20,7 @@ from wlctl.control.worker import COUNTERS, PlanningWorker, Result, WorkerConfig
 from wlctl.control.worker.job import JobContext, run
 from wlctl.control.worker.protocol import frame, job_message, split_frames
 from wlctl.planning import settings as planner_settings
-from wlctl.soil import synthetic
+from wlctl.soil import derivatives, synthetic
 from wlctl.soil.identify import identify
 from wlctl.soil.params import SoilParams
 
@@ -91,6 +91,7 @@ def test_noisy_dig_is_identified_and_planned(worker):
     np.testing.assert_array_equal(result.theta.as_array(), local.theta.as_array())
     assert result.identification["success"] and result.identification["n_samples"] == len(RECORD)
     assert result.identify_s > 0 and result.plan_s > 0 and result.total_s >= result.identify_s + result.plan_s
+    assert worker.info["identify_evaluation"] == derivatives.evaluation()  # this process's library, or its reason
     after = worker.counters
     assert after["submitted"] == before["submitted"] + 1 and after["completed"] == before["completed"] + 1
     assert after["job_failed"] == before["job_failed"] and after["plan_failed"] == before["plan_failed"]

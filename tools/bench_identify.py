@@ -2,7 +2,8 @@
 """Benchmark: median wall time of soil identification on a 500-sample dig, beside the paper's figures.
 
 Cases: full model and ROM φ*+γ*; single start and 12 starts; three stages (the paper's method)
-and with stage 4.  The dig is the synthetic reference dig in the paper's soil with 3 % noise;
+and with stage 4; each with the compiled per-sample Jacobians (:mod:`wlctl.compiled`) and with CasADi's own
+evaluation of them, alternating in the same process.  The dig is the synthetic reference dig in the paper's soil with 3 % noise;
 the first guess is a deliberately wrong soil.  Paper (14th-gen i9): 39 s full, 29 s ROM φ*+γ*.
 
 With ``--run-dir DIR`` (a ``wlctl demo --run-dir`` or ``wlctl run --run-dir`` directory) it times instead the
@@ -28,7 +29,7 @@ from wlctl import config
 from wlctl.control import rundir
 from wlctl.machine.model import load_loader
 from wlctl.soil import record as record_io
-from wlctl.soil import synthetic
+from wlctl.soil import derivatives, synthetic
 from wlctl.soil.identify import IdentifyOptions, identify
 from wlctl.soil.params import Environment, SoilParams
 
@@ -52,25 +53,33 @@ def main() -> None:
                 json.dump(rows, fh, indent=2)
         return
     record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, TRUTH, ENV, load_loader(), n=500), 0.03, seed=1)
-    identify(record, ENV.w, ENV.b, GUESS)  # warm-up: builds the CasADi functions once per process
+    identify(record, ENV.w, ENV.b, GUESS)  # warm-up: builds the CasADi functions (and loads the library) once
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
-    print(f"dig: {len(record)} samples, 3 % noise; median of {args.repeats} runs")
-    print(f"{'model':<10} {'starts':>6} {'stages 1-3 [s]':>15} {'+ stage 4 [s]':>14} {'paper [s]':>10} {'speed-up':>9}")
+    print(f"dig: {len(record)} samples, 3 % noise; median of {args.repeats} runs, the two evaluations alternating; "
+          f"compiled: {derivatives.evaluation()}")
+    print(f"{'model':<10} {'starts':>6} {'evaluation':<10} {'stages 1-3 [s]':>15} {'1-4 [s]':>8} {'paper [s]':>10} "
+          f"{'speed-up':>9}")
     rows = []
     for rom, fixed in (("full", ()), ("phi,gamma", ("phi", "gamma"))):
         for starts in (1, 12):
             times = {}
             for refine in (False, True):
-                options = IdentifyOptions(fixed=fixed, starts=starts, refine=refine)
-                samples = []
+                samples = {True: [], False: []}
                 for _ in range(args.repeats):
-                    t0 = time.perf_counter()
-                    identify(record, ENV.w, ENV.b, GUESS, options)
-                    samples.append(time.perf_counter() - t0)
-                times[refine] = statistics.median(samples)
+                    for compiled in (True, False):
+                        options = IdentifyOptions(fixed=fixed, starts=starts, refine=refine, compiled=compiled)
+                        t0 = time.perf_counter()
+                        identify(record, ENV.w, ENV.b, GUESS, options)
+                        samples[compiled].append(time.perf_counter() - t0)
+                for compiled, values in samples.items():
+                    times[compiled, refine] = statistics.median(values)
             paper = PAPER_SECONDS[rom]
-            rows.append({"model": rom, "starts": starts, "staged_s": times[False], "refined_s": times[True], "paper_s": paper})
-            print(f"{rom:<10} {starts:>6} {times[False]:15.3f} {times[True]:14.3f} {paper:10.0f} {paper / times[False]:8.0f}x")
+            for compiled, label in ((True, "compiled"), (False, "casadi")):
+                staged, refined = times[compiled, False], times[compiled, True]
+                rows.append({"model": rom, "starts": starts, "evaluation": label, "staged_s": staged,
+                             "refined_s": refined, "paper_s": paper})
+                print(f"{rom:<10} {starts:>6} {label:<10} {staged:15.3f} {refined:8.3f} {paper:10.0f} "
+                      f"{paper / staged:8.0f}x")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=2)

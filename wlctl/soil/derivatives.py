@@ -14,6 +14,7 @@ import functools
 import casadi as ca
 import numpy as np
 
+from .. import compiled
 from . import beta as beta_mod
 from .backend import ops
 from .fee import blade_forces
@@ -73,6 +74,32 @@ def _rule_curvature(rule: str) -> ca.Function:
                        _INPUT_NAMES, ["g_bb", "g_btheta"])
 
 
+def library() -> compiled.Library:
+    """Every per-sample function of the identification (each :class:`Output`'s Jacobian, each rule's curvature) as
+    one compiled library (:mod:`wlctl.compiled`)."""
+    return compiled.Library("identification", [*(_output_jacobian(row) for row in Output),
+                                                *(_rule_curvature(rule) for rule in beta_mod.RULES)])
+
+
+@functools.lru_cache(maxsize=1)
+def _loaded() -> tuple[dict[str, ca.Function] | None, compiled.Library]:
+    lib = library()
+    return lib.load(), lib
+
+
+def evaluation() -> str:
+    """How this process evaluates the per-sample functions: "compiled <library path>", or "casadi (<why not
+    compiled>)".  The first call loads the compiled library, building it if the cache has none (:mod:`wlctl.compiled`);
+    the planning worker calls it during its set-up."""
+    functions, lib = _loaded()
+    return f"compiled {lib.path}" if functions is not None else f"casadi ({lib.error})"
+
+
+def _per_sample(f: ca.Function, use_compiled: bool) -> ca.Function:
+    functions = _loaded()[0] if use_compiled else None
+    return f if functions is None else functions[f.name()]
+
+
 class _MappedCall:
     """A per-sample function of :func:`_symbols`' inputs mapped over a dig's n samples and evaluated in place through a
     CasADi buffer (``Function.buffer``): θ and (w, b) are shared by every sample (the map's non-repeated inputs), the
@@ -102,9 +129,10 @@ class _MappedCall:
 
 
 class MappedModel:
-    """The model (numpy) and its CasADi Jacobians over one dig's samples (``data``: dict of arrays of length N)."""
+    """The model (numpy) and its CasADi Jacobians over one dig's samples (``data``: dict of arrays of length N); the
+    Jacobians from the compiled library (:func:`evaluation`) unless ``compiled`` is False or it is not available."""
 
-    def __init__(self, data: dict[str, np.ndarray], w: float, b: float, rule: str):
+    def __init__(self, data: dict[str, np.ndarray], w: float, b: float, rule: str, compiled: bool = True):
         beta_mod.check_rule(rule)
         self.rule = rule
         self.w, self.b = float(w), float(b)
@@ -112,8 +140,9 @@ class MappedModel:
         self.n = len(self.data["d"])
         matrix = np.vstack([self.data[k] for k in INPUT_FIELDS])
         consts = (self.w, self.b)
-        self._row_jacobians = [_MappedCall(_output_jacobian(row), self.n, matrix, consts) for row in Output]
-        self._curvature = _MappedCall(_rule_curvature(rule), self.n, matrix, consts)
+        self._row_jacobians = [_MappedCall(_per_sample(_output_jacobian(row), compiled), self.n, matrix, consts)
+                               for row in Output]
+        self._curvature = _MappedCall(_per_sample(_rule_curvature(rule), compiled), self.n, matrix, consts)
         self._key: bytes | None = None
 
     def _at(self, theta: np.ndarray) -> None:

@@ -85,6 +85,7 @@ class IdentifyOptions:
     refine: bool = True
     memory: float = 0.0  # λ of stage 5 (module docstring), in [0, 1]; 0 = no prior is used
     bounds: dict[str, tuple[float, float]] = field(default_factory=lambda: dict(BOUNDS))
+    compiled: bool = True  # Jacobians from the compiled library when this process has it (derivatives.evaluation)
 
     def __post_init__(self) -> None:
         check_rule(self.rule)
@@ -193,7 +194,7 @@ class _Problem:
     def __init__(self, record: DigRecord, w: float, b: float, options: IdentifyOptions):
         self.record = record
         self.options = options
-        self.model = MappedModel({**record.sample, "F_N_obs": record.F_N}, w, b, options.rule)
+        self.model = MappedModel({**record.sample, "F_N_obs": record.F_N}, w, b, options.rule, options.compiled)
         self.peak_t = max(float(np.max(np.abs(record.F_T))), 1e-9)
         self.peak_n = max(float(np.max(np.abs(record.F_N))), 1e-9)
         self.lo = np.array([options.bounds[n][0] for n in PARAM_NAMES])

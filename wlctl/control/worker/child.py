@@ -25,7 +25,8 @@ Before importing numpy the worker sets OPENBLAS/OMP/MKL_NUM_THREADS to ``blas_th
 process may run under SCHED_FIFO), lowers its priority by ``nice`` (default 10) and, if ``cpus`` is given, pins itself to
 those cores, so that on the 2-core gateway it competes with the loop as little as possible.  It
 ignores SIGINT: Ctrl-C goes to the control process, whose clean shutdown calls ``stop()``.  Then it
-imports the job function, builds the Planner and reports ``ready`` (or ``fatal``, and exits with 1).
+imports the job function, builds the Planner, loads the identification's compiled library (building it if the cache
+has none: about 0.4 s, :mod:`wlctl.compiled`) and reports ``ready`` (or ``fatal``, and exits with 1).
 
 Jobs
 ----
@@ -83,15 +84,18 @@ def load_job(name: str) -> Callable:
 
 
 def _context(cfg: dict):
-    """The process's :class:`~wlctl.control.worker.job.JobContext`: the Planner (CasADi build) and the options."""
+    """The process's :class:`~wlctl.control.worker.job.JobContext` (the Planner, a CasADi build, and the options), and
+    how it evaluates the identification's Jacobians: its compiled library is loaded here, built first if the cache
+    has none (:mod:`wlctl.compiled`), so that no job waits for a compiler."""
     from ...planning.planner import Planner
+    from ...soil import derivatives
     from .job import JobContext
 
     options = WorkerConfig(w=cfg["w"], b=cfg["b"], alpha=cfg["alpha"], rule=cfg["rule"], fixed=tuple(cfg["fixed"]),
                            starts=cfg["starts"], seed=cfg["seed"], refine=cfg["refine"],
                            memory=cfg["memory"]).identify_options()
     planner = Planner(settings_from_plain(cfg["planner"]), cfg["w"], cfg["b"], cfg["solver"])
-    return JobContext(planner=planner, options=options, w=cfg["w"], b=cfg["b"])
+    return JobContext(planner=planner, options=options, w=cfg["w"], b=cfg["b"]), derivatives.evaluation()
 
 
 def _result_frame(job: Callable, context, message: dict) -> bytes:
@@ -129,7 +133,7 @@ def main(cfg: dict, jobs_conn, results_conn) -> None:
     os.set_blocking(results_fd, True)
     try:
         job = load_job(cfg["job"])
-        context = _context(cfg)
+        context, evaluation = _context(cfg)
     except Exception as exc:  # noqa: BLE001 - report why, then exit non-zero
         try:
             protocol.send(results_fd, {"type": "fatal", "error": f"{type(exc).__name__}: {exc}",
@@ -140,7 +144,7 @@ def main(cfg: dict, jobs_conn, results_conn) -> None:
     try:
         protocol.send(results_fd, {"type": "ready", "pid": os.getpid(), "build_s": float(context.planner.build_time_s),
                                    "startup_s": time.perf_counter() - t_start, "solver": context.planner.solver,
-                                   "blas_threads_applied": blas_applied})
+                                   "blas_threads_applied": blas_applied, "identify_evaluation": evaluation})
         _serve(job, context, jobs_fd, results_fd)
     except BrokenPipeError:
         pass  # the parent is gone: nothing left to report to

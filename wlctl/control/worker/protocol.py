@@ -20,7 +20,8 @@ message                  direction  fields
                                     the caller's, for the job function as they are)
 ``stop``                 → worker   (none): finish the current job, exit with code 0
 ``ready``                ← worker   pid, build_s (Planner build), startup_s (process start → ready),
-                                    solver, blas_threads_applied
+                                    solver, blas_threads_applied, identify_evaluation (how the
+                                    identification's Jacobians are evaluated: derivatives.evaluation())
 ``fatal``                ← worker   error, traceback: start-up failed (the worker then exits with 1)
 ``started``              ← worker   job_id: the worker took the job off the pipe
 ``result``               ← worker   job_id, theta {name: float} | None, identification (IdentificationResult

@@ -1,0 +1,117 @@
+"""The compiled identification library (wlctl.compiled): the same numbers as CasADi's evaluation, built once into the
+cache and found by the next process, and a clean fallback when there is no compiler, it fails, or the cache cannot
+be written."""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from conftest import GUESS, MACHINE, PAPER_ENV, PAPER_SOIL
+from wlctl import compiled
+from wlctl.soil import derivatives, synthetic
+from wlctl.soil.identify import IdentifyOptions, identify
+
+needs_cc = pytest.mark.skipif(shutil.which(os.environ.get("CC") or "cc") is None, reason="no C compiler on this machine")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty cache directory of this test's own."""
+    monkeypatch.setenv("WLCTL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("WLCTL_COMPILE", raising=False)
+    return tmp_path / "cache"
+
+
+def leftovers(directory) -> list[str]:
+    """Anything in the cache but finished libraries: build directories, partial files."""
+    return [p.name for p in directory.iterdir() if not p.name.endswith(".so")] if directory.exists() else []
+
+
+@needs_cc
+def test_the_compiled_functions_return_what_casadi_evaluates(cache):
+    """Every per-sample function, compiled and mapped over a dig, against CasADi's own evaluation at the same inputs:
+    equal to 1e-12 (the build keeps IEEE order: no fast-math)."""
+    lib = derivatives.library()
+    functions = lib.load()
+    assert functions is not None, lib.error
+    record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=120)
+    model = derivatives.MappedModel({**record.sample, "F_N_obs": record.F_N}, PAPER_ENV.w, PAPER_ENV.b, "min_n_gamma",
+                                    compiled=False)
+    theta = PAPER_SOIL.as_array()
+    model.values(theta)
+    matrix = np.vstack([np.asarray(model.data[k]) for k in derivatives.INPUT_FIELDS])
+    for f in lib.functions:
+        native = derivatives._MappedCall(f, model.n, matrix, (PAPER_ENV.w, PAPER_ENV.b))(theta, model._beta.beta)
+        native = [a.copy() for a in native]
+        built = derivatives._MappedCall(functions[f.name()], model.n, matrix, (PAPER_ENV.w, PAPER_ENV.b))(
+            theta, model._beta.beta)
+        assert any(np.any(a != 0.0) for a in native), f.name()  # a function with something to compare
+        for a, b in zip(native, built):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)), err_msg=f.name())
+
+
+@needs_cc
+def test_identification_with_the_library_equals_identification_without_it():
+    record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=300),
+                                 0.03, seed=4)
+    assert derivatives.evaluation().startswith("compiled ")  # this process has the library (the session's cache)
+    with_lib = identify(record, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(compiled=True))
+    without = identify(record, PAPER_ENV.w, PAPER_ENV.b, GUESS, IdentifyOptions(compiled=False))
+    np.testing.assert_allclose(with_lib.theta.as_array(), without.theta.as_array(), rtol=1e-9)
+    for name, se in without.stderr.items():
+        assert (se is None) == (with_lib.stderr[name] is None)
+        if se is not None:
+            assert with_lib.stderr[name] == pytest.approx(se, rel=1e-6)
+    assert [s.nfev for s in with_lib.stages] == [s.nfev for s in without.stages]
+
+
+@needs_cc
+def test_a_library_is_built_once_and_the_next_process_finds_it(cache):
+    lib = derivatives.library()
+    assert lib.load() is not None, lib.error
+    assert lib.build_s is not None and lib.path.parent == cache and lib.path.exists()
+    assert leftovers(cache) == []
+    built = lib.path.stat().st_mtime_ns
+    again = derivatives.library()
+    assert again.path == lib.path and again.load() is not None and again.build_s is None  # found, not built
+    other = subprocess.run([sys.executable, "-c", "from wlctl.soil import derivatives; print(derivatives.evaluation())"],
+                           capture_output=True, text=True, check=True, env=os.environ.copy())
+    assert other.stdout.strip() == f"compiled {lib.path}"
+    assert lib.path.stat().st_mtime_ns == built and sorted(p.name for p in cache.iterdir()) == [lib.path.name]
+
+
+def test_the_key_follows_the_functions_and_the_compiler(cache, monkeypatch):
+    x = ca.SX.sym("x")
+    one = compiled.Library("probe", [ca.Function("f", [x], [2 * x])])
+    assert compiled.Library("probe", [ca.Function("f", [x], [2 * x])]).key == one.key
+    assert compiled.Library("probe", [ca.Function("f", [x], [3 * x])]).key != one.key
+    monkeypatch.setenv("CC", "cc -march=x86-64")
+    assert compiled.Library("probe", [ca.Function("f", [x], [2 * x])]).key != one.key
+    with pytest.raises(ValueError, match="repeated"):
+        compiled.Library("probe", [ca.Function("f", [x], [x]), ca.Function("f", [x], [x])])
+
+
+@pytest.mark.parametrize("case", ["no compiler", "compiler fails", "cache not writable", "switched off"])
+def test_without_a_library_the_caller_is_told_why_and_nothing_is_left(cache, monkeypatch, tmp_path, case):
+    if case == "no compiler":
+        monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    elif case == "compiler fails":
+        monkeypatch.setenv("CC", "false")  # exists, exits with 1
+    elif case == "cache not writable":
+        cache.parent.mkdir(exist_ok=True)
+        cache.write_text("a file where the cache directory should be")
+    else:
+        monkeypatch.setenv("WLCTL_COMPILE", "0")
+    lib = derivatives.library()
+    assert lib.load() is None
+    expected = {"no compiler": "no C compiler", "compiler fails": "exited with 1", "cache not writable": "Error",
+                "switched off": "WLCTL_COMPILE=0"}[case]
+    assert expected in lib.error
+    assert not lib.path.exists()
+    if cache.is_dir():
+        assert leftovers(cache) == []
