@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import casadi as ca
 import numpy as np
@@ -16,7 +17,8 @@ from wlctl import compiled
 from wlctl.soil import derivatives, synthetic
 from wlctl.soil.identify import IdentifyOptions, identify
 
-needs_cc = pytest.mark.skipif(shutil.which(os.environ.get("CC") or "cc") is None, reason="no C compiler on this machine")
+needs_cc = pytest.mark.skipif(shutil.which(os.environ.get("CC") or "cc") is None,
+                              reason="no C compiler on this machine")
 
 
 @pytest.fixture
@@ -41,7 +43,7 @@ def test_the_compiled_functions_return_what_casadi_evaluates(cache):
     assert functions is not None, lib.error
     record = synthetic.dig_record(synthetic.REFERENCE_PATH, PAPER_SOIL, PAPER_ENV, MACHINE, n=120)
     model = derivatives.MappedModel({**record.sample, "F_N_obs": record.F_N}, PAPER_ENV.w, PAPER_ENV.b, "min_n_gamma",
-                                    compiled=False)
+                                    use_library=False)
     theta = PAPER_SOIL.as_array()
     model.values(theta)
     matrix = np.vstack([np.asarray(model.data[k]) for k in derivatives.INPUT_FIELDS])
@@ -79,10 +81,32 @@ def test_a_library_is_built_once_and_the_next_process_finds_it(cache):
     built = lib.path.stat().st_mtime_ns
     again = derivatives.library()
     assert again.path == lib.path and again.load() is not None and again.build_s is None  # found, not built
-    other = subprocess.run([sys.executable, "-c", "from wlctl.soil import derivatives; print(derivatives.evaluation())"],
+    script = "from wlctl.soil import derivatives; print(derivatives.evaluation())"
+    other = subprocess.run([sys.executable, "-c", script],
                            capture_output=True, text=True, check=True, env=os.environ.copy())
     assert other.stdout.strip() == f"compiled {lib.path}"
     assert lib.path.stat().st_mtime_ns == built and sorted(p.name for p in cache.iterdir()) == [lib.path.name]
+
+
+@needs_cc
+def test_a_corrupted_library_in_the_cache_is_built_again(cache):
+    lib = derivatives.library()
+    lib.path.parent.mkdir(parents=True)
+    lib.path.write_bytes(b"not a shared library")
+    assert lib.load() is not None, lib.error
+    assert lib.build_s is not None and lib.path.stat().st_size > 1000 and leftovers(cache) == []
+
+
+def test_a_build_directory_left_by_a_killed_builder_is_removed_by_the_next_build(cache, monkeypatch):
+    stale, fresh = cache / ".identification-build-stale", cache / ".identification-build-fresh"
+    for d in (stale, fresh):
+        d.mkdir(parents=True)
+        (d / "identification.c").write_text("/* cut short */")
+    old = time.time() - compiled.STALE_BUILD_S - 60
+    os.utime(stale, (old, old))
+    monkeypatch.setenv("CC", "false")  # the build itself fails: only the clean-up is looked at
+    assert derivatives.library().load() is None
+    assert not stale.exists() and fresh.exists()  # a build younger than STALE_BUILD_S may still be running
 
 
 def test_the_key_follows_the_functions_and_the_compiler(cache, monkeypatch):
@@ -96,10 +120,12 @@ def test_the_key_follows_the_functions_and_the_compiler(cache, monkeypatch):
         compiled.Library("probe", [ca.Function("f", [x], [x]), ca.Function("f", [x], [x])])
 
 
-@pytest.mark.parametrize("case", ["no compiler", "compiler fails", "cache not writable", "switched off"])
+@pytest.mark.parametrize("case", ["no compiler", "empty CC", "compiler fails", "cache not writable", "switched off"])
 def test_without_a_library_the_caller_is_told_why_and_nothing_is_left(cache, monkeypatch, tmp_path, case):
     if case == "no compiler":
         monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    elif case == "empty CC":
+        monkeypatch.setenv("CC", "  ")
     elif case == "compiler fails":
         monkeypatch.setenv("CC", "false")  # exists, exits with 1
     elif case == "cache not writable":
@@ -109,7 +135,8 @@ def test_without_a_library_the_caller_is_told_why_and_nothing_is_left(cache, mon
         monkeypatch.setenv("WLCTL_COMPILE", "0")
     lib = derivatives.library()
     assert lib.load() is None
-    expected = {"no compiler": "no C compiler", "compiler fails": "exited with 1", "cache not writable": "Error",
+    expected = {"no compiler": "no C compiler", "empty CC": "no C compiler", "compiler fails": "exited with 1",
+                "cache not writable": "Error",
                 "switched off": "WLCTL_COMPILE=0"}[case]
     assert expected in lib.error
     assert not lib.path.exists()

@@ -70,12 +70,13 @@ def test_the_buffered_evaluation_is_the_mapped_function_called_with_numpy_argume
     soil = PAPER_SOIL.replace(**changes)
     record = synthetic.dig_record(synthetic.REFERENCE_PATH, soil, env, MACHINE, n=60, rule=rule)
     data = {**record.sample, "F_N_obs": record.F_N}
-    model = MappedModel(data, env.w, env.b, rule)
+    model = MappedModel(data, env.w, env.b, rule, use_library=False)  # CasADi's evaluation (compiled: test_compiled)
     theta = soil.as_array()
     model.values(theta)
     beta = model._beta.beta
     matrix = np.vstack([np.asarray(data[k], dtype=float) for k in INPUT_FIELDS])
-    args = (np.repeat(theta[:, None], model.n, axis=1), beta[None, :], matrix, np.repeat([[env.w], [env.b]], model.n, 1))
+    consts = np.repeat([[env.w], [env.b]], model.n, 1)
+    args = (np.repeat(theta[:, None], model.n, axis=1), beta[None, :], matrix, consts)
     for row, mapped in zip(Output, model._row_jacobians):
         expected = _output_jacobian(row).map(model.n)(*args)
         for got, want in zip(mapped(theta, beta), expected):

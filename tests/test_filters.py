@@ -147,3 +147,13 @@ def test_the_scalar_filter_is_filterpys_block_diagonal_filter(rate_measured):
         assert scalar.initialised == tuple(matrix.initialised)
     blocks = [matrix.P[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(3)]
     np.testing.assert_allclose([[b[0, 0], b[0, 1], b[1, 1]] for b in blocks], scalar._P, rtol=1e-9)
+
+
+def test_a_measurement_of_the_wrong_length_is_refused_and_the_filter_is_unchanged():
+    f = pressure_filter(SETTINGS, 2)
+    f.step([1e6, 2e6])
+    before = (f.value, f.rate, f.initialised)
+    for z in ([1e6], [1e6, 2e6, 3e6]):
+        with pytest.raises(ValueError, match="2 channel measurements expected"):
+            f.step(z)
+        assert (f.value, f.rate, f.initialised) == before

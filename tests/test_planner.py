@@ -12,6 +12,7 @@ from wlctl import cli, config
 from wlctl.soil import beta, geometry
 from wlctl.planning import settings as planner_settings
 from wlctl.planning import dynamics
+from wlctl.planning import planner as planner_module
 from wlctl.planning.planner import Planner
 from wlctl.planning.template import fallback
 from wlctl.planning.trajectory import Scenario, violations
@@ -104,6 +105,17 @@ def test_a_failed_warm_start_falls_back_to_the_cold_start(planner, monkeypatch):
     assert len(warm_runs) == 1 and plan.success and not plan.warm
     assert plan.x.tobytes() == cold.x.tobytes() and plan.u.tobytes() == cold.u.tobytes()
     assert plan.iterations == warm_runs[0] + cold.iterations
+
+
+def test_a_successful_warm_start_does_not_simulate_the_cold_start(planner, monkeypatch):
+    planner.plan(SOIL, ENV.alpha, warm_start=False)
+    calls = []
+    real = planner_module.simulate
+    monkeypatch.setattr(planner_module, "simulate", lambda *args: calls.append(1) or real(*args))
+    warm = planner.plan(SOIL.replace(k_c=1.2 * SOIL.k_c), ENV.alpha)
+    assert warm.success and warm.warm and calls == []
+    planner.plan(SOIL, ENV.alpha, warm_start=False)
+    assert calls == [1]  # the cold start is simulated when the cold solve runs
 
 
 def test_both_solvers_find_the_same_optimum():

@@ -5,6 +5,7 @@ No assertions on speed (shared, noisy machine): results are awaited by polling e
 
 import dataclasses
 import os
+import shutil
 import signal
 import time
 from types import SimpleNamespace
@@ -92,6 +93,8 @@ def test_noisy_dig_is_identified_and_planned(worker):
     assert result.identification["success"] and result.identification["n_samples"] == len(RECORD)
     assert result.identify_s > 0 and result.plan_s > 0 and result.total_s >= result.identify_s + result.plan_s
     assert worker.info["identify_evaluation"] == derivatives.evaluation()  # this process's library, or its reason
+    if shutil.which(os.environ.get("CC") or "cc"):
+        assert worker.info["identify_evaluation"].startswith("compiled ")
     after = worker.counters
     assert after["submitted"] == before["submitted"] + 1 and after["completed"] == before["completed"] + 1
     assert after["job_failed"] == before["job_failed"] and after["plan_failed"] == before["plan_failed"]

@@ -3,8 +3,8 @@
 
 Cases: full model and ROM φ*+γ*; single start and 12 starts; three stages (the paper's method)
 and with stage 4; each with the compiled per-sample Jacobians (:mod:`wlctl.compiled`) and with CasADi's own
-evaluation of them, alternating in the same process.  The dig is the synthetic reference dig in the paper's soil with 3 % noise;
-the first guess is a deliberately wrong soil.  Paper (14th-gen i9): 39 s full, 29 s ROM φ*+γ*.
+evaluation of them, alternating in the same process.  The dig is the synthetic reference dig in the paper's soil
+with 3 % noise; the first guess is a deliberately wrong soil.  Paper (14th-gen i9): 39 s full, 29 s ROM φ*+γ*.
 
 With ``--run-dir DIR`` (a ``wlctl demo --run-dir`` or ``wlctl run --run-dir`` directory) it times instead the
 worker's identification of each recorded dig as the controller runs it (γ fixed, one start, stage 4), each from
@@ -55,9 +55,9 @@ def main() -> None:
     record = synthetic.add_noise(synthetic.dig_record(synthetic.REFERENCE_PATH, TRUTH, ENV, load_loader(), n=500), 0.03, seed=1)
     identify(record, ENV.w, ENV.b, GUESS)  # warm-up: builds the CasADi functions (and loads the library) once
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
-    print(f"dig: {len(record)} samples, 3 % noise; median of {args.repeats} runs, the two evaluations alternating; "
-          f"compiled: {derivatives.evaluation()}")
-    print(f"{'model':<10} {'starts':>6} {'evaluation':<10} {'stages 1-3 [s]':>15} {'1-4 [s]':>8} {'paper [s]':>10} "
+    print(f"dig: {len(record)} samples, 3 % noise; median of {args.repeats} runs, the two evaluations alternating "
+          f"(and which goes first); compiled: {derivatives.evaluation()}")
+    print(f"{'model':<10} {'starts':>6} {'evaluation':<19} {'stages 1-3 [s]':>15} {'1-4 [s]':>8} {'paper [s]':>10} "
           f"{'speed-up':>9}")
     rows = []
     for rom, fixed in (("full", ()), ("phi,gamma", ("phi", "gamma"))):
@@ -65,8 +65,8 @@ def main() -> None:
             times = {}
             for refine in (False, True):
                 samples = {True: [], False: []}
-                for _ in range(args.repeats):
-                    for compiled in (True, False):
+                for repeat in range(args.repeats):
+                    for compiled in ((True, False) if repeat % 2 == 0 else (False, True)):
                         options = IdentifyOptions(fixed=fixed, starts=starts, refine=refine, compiled=compiled)
                         t0 = time.perf_counter()
                         identify(record, ENV.w, ENV.b, GUESS, options)
@@ -74,11 +74,12 @@ def main() -> None:
                 for compiled, values in samples.items():
                     times[compiled, refine] = statistics.median(values)
             paper = PAPER_SECONDS[rom]
-            for compiled, label in ((True, "compiled"), (False, "casadi")):
+            library = "compiled" if derivatives.evaluation().startswith("compiled ") else "casadi (no library)"
+            for compiled, label in ((True, library), (False, "casadi")):
                 staged, refined = times[compiled, False], times[compiled, True]
                 rows.append({"model": rom, "starts": starts, "evaluation": label, "staged_s": staged,
                              "refined_s": refined, "paper_s": paper})
-                print(f"{rom:<10} {starts:>6} {label:<10} {staged:15.3f} {refined:8.3f} {paper:10.0f} "
+                print(f"{rom:<10} {starts:>6} {label:<19} {staged:15.3f} {refined:8.3f} {paper:10.0f} "
                       f"{paper / staged:8.0f}x")
     if args.json:
         with open(args.json, "w") as fh:

@@ -1,29 +1,36 @@
 """CasADi functions compiled to C once and cached on disk (issue 18), with CasADi's own evaluation as the fallback.
 
 A :class:`Library` is a set of CasADi functions generated as C (``casadi.CodeGenerator``) and compiled into one
-shared library by the C compiler ``$CC`` (default ``cc``; ``-O2``, no fast-math: IEEE order kept, so the compiled
-functions return what CasADi's virtual machine returns, tested to 1e-12).  It is loaded with ``casadi.external``.
+shared library by the C compiler ``$CC`` (default ``cc``; ``-O2``, no fast-math and no fused multiply-adds
+(``-ffp-contract=off``): the operations of CasADi's virtual machine in its order, so the compiled functions return
+what it returns, tested to 1e-12).  It is loaded with ``casadi.external``.
 
 * **Cache**: ``$WLCTL_CACHE_DIR``, else ``$XDG_CACHE_HOME/wlctl``, else ``~/.cache/wlctl``.  A library's file is
   ``<name>-<key>.so``, the key a SHA-256 over each function's serialization (every constant of the model is in it),
-  the CasADi version and the compiler command: a change of any of them builds a new library; nothing is invalidated
-  by hand.
+  the CasADi version, the platform and the compiler command: a change of any of them builds a new library; nothing
+  is invalidated by hand.
 * **Building**: :meth:`Library.load` builds a library that is not in the cache, in the calling process, at nice 19
-  (the identification's: about 0.4 s on the development machine).  The C file and the library are written in a
-  private temporary directory in the cache and the library is moved into place by one rename, so a reader never sees
-  a partial file and two processes building the same key at once are harmless.  The control loop never builds: the
-  planning worker loads its libraries during its set-up, before it reports ready (:mod:`wlctl.control.worker.child`).
-* **Fallback**: no compiler, a failed compile, a cache that cannot be written, or ``WLCTL_COMPILE=0``: ``load``
-  returns None and :attr:`Library.error` says why; the caller evaluates with CasADi (same numbers, slower).
+  (the identification's: about 0.4 s on the development machine; a compiler that takes longer than
+  :data:`BUILD_TIMEOUT_S` is killed).  The C file and the library are written in a private temporary directory in the
+  cache and the library is moved into place by one rename, so a reader never sees a partial file and two processes
+  building the same key at once are harmless; build directories older than :data:`STALE_BUILD_S` (a builder killed
+  mid-build) are removed by the next build.  A cached file that does not load (corrupted) is built again, once.  The
+  control loop never builds: the planning worker loads its libraries during its set-up, before it reports ready
+  (:mod:`wlctl.control.worker.child`).
+* **Fallback**: no compiler, a failed or timed-out compile, a cache that cannot be written, a library that does not
+  load, or ``WLCTL_COMPILE=0``: ``load`` returns None and :attr:`Library.error` says why; the caller evaluates with
+  CasADi (same numbers, slower).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -31,8 +38,12 @@ from pathlib import Path
 
 import casadi as ca
 
-#: Flags of every build: optimised, position independent, no fast-math (results equal to CasADi's evaluation).
-CFLAGS = ("-O2", "-fPIC", "-shared")
+#: Flags of every build: optimised, position independent, no fast-math or FMA contraction (CasADi's results).
+CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+#: s: a compile that takes longer is killed (the worker's set-up must finish well within its 60 s start-up timeout).
+BUILD_TIMEOUT_S = 30.0
+#: s: a build directory this old belongs to a builder that was killed; the next build removes it.
+STALE_BUILD_S = 600.0
 
 
 def cache_dir() -> Path:
@@ -58,7 +69,8 @@ class Library:
         self.name = name
         self.functions = tuple(functions)
         digest = hashlib.sha256()
-        for part in (ca.__version__, " ".join(compiler() + list(CFLAGS)), *(f.serialize() for f in self.functions)):
+        for part in (ca.__version__, sys.platform, platform.machine(), " ".join(compiler() + list(CFLAGS)),
+                     *(f.serialize() for f in self.functions)):
             digest.update(part.encode())
             digest.update(b"\0")
         self.key = digest.hexdigest()[:24]
@@ -73,19 +85,29 @@ class Library:
             self.error = "WLCTL_COMPILE=0"
             return None
         try:
-            if not self.path.exists():
-                self._build()
-            return {f.name(): ca.external(f.name(), str(self.path)) for f in self.functions}
-        except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+            if self.path.exists():
+                try:
+                    return self._external()
+                except RuntimeError:  # corrupted, or cut short by a full disk: built again, once
+                    pass
+            self._build()
+            return self._external()
+        except Exception as exc:  # noqa: BLE001 - any failure to build or load falls back to CasADi's evaluation
             self.error = f"{type(exc).__name__}: {exc}"
             return None
 
+    def _external(self) -> dict[str, ca.Function]:
+        return {f.name(): ca.external(f.name(), str(self.path)) for f in self.functions}
+
     def _build(self) -> None:
         command = compiler()
-        if shutil.which(command[0]) is None:
-            raise OSError(f"no C compiler: {command[0]!r} not found (set CC)")
+        if not command or shutil.which(command[0]) is None:
+            raise OSError(f"no C compiler: {' '.join(command) or 'CC is empty'!r} not found (set CC)")
+        if shutil.which("nice"):
+            command = ["nice", "-n", "19", *command]
         t0 = time.perf_counter()
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_builds(self.path.parent, self.name)
         work = tempfile.mkdtemp(prefix=f".{self.name}-build-", dir=self.path.parent)
         try:
             source = f"{self.name}.c"
@@ -94,10 +116,21 @@ class Library:
                 generator.add(f)
             generator.generate(work + os.sep)
             done = subprocess.run([*command, *CFLAGS, source, "-o", "lib.so"], cwd=work, capture_output=True, text=True,
-                                  preexec_fn=lambda: os.nice(19))
+                                  errors="replace", timeout=BUILD_TIMEOUT_S)
             if done.returncode != 0:
                 raise RuntimeError(f"{' '.join(command)} exited with {done.returncode}: {done.stderr.strip()[-500:]}")
             os.replace(os.path.join(work, "lib.so"), self.path)
         finally:
             shutil.rmtree(work, ignore_errors=True)
         self.build_s = time.perf_counter() - t0
+
+
+def _remove_stale_builds(directory: Path, name: str) -> None:
+    """Remove the build directories of ``name`` older than :data:`STALE_BUILD_S` (their builder was killed)."""
+    now = time.time()
+    for leftover in directory.glob(f".{name}-build-*"):
+        try:
+            if now - leftover.stat().st_mtime > STALE_BUILD_S:
+                shutil.rmtree(leftover, ignore_errors=True)
+        except OSError:
+            pass

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-
 from ..canbus.messages import MachineInputs
 from . import kinematics, statics
 from .filters import FilterSettings, joint_filter, pressure_filter

@@ -1,4 +1,4 @@
-"""Kalman filters of the 100 Hz input side (filterpy): joint angles and rates, cylinder pressures.
+"""Kalman filters of the 100 Hz input side: joint angles and rates, cylinder pressures.
 
 Each channel is a constant-velocity model x = [value, rate], x_{k+1} = F x_k + w_k with white
 acceleration of spectral density q (filterpy's ``Q_discrete_white_noise``).  Joint channels
@@ -89,8 +89,10 @@ class ChannelFilter:
 
         ``z`` is None (no frame this cycle) or a sequence of n entries: a value (value-only filters) or a
         (value, rate) pair, or None for a channel absent this cycle (predicted only).  A channel's first
-        measurement initialises it.
+        measurement initialises it.  A ``z`` of another length raises ValueError, the filter unchanged.
         """
+        if z is not None and len(z) != self.n:
+            raise ValueError(f"{self.n} channel measurements expected, got {len(z)}")
         dt = self.dt
         for i in range(self.n):
             x, P = self._x[i], self._P[i]

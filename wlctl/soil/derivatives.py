@@ -95,8 +95,8 @@ def evaluation() -> str:
     return f"compiled {lib.path}" if functions is not None else f"casadi ({lib.error})"
 
 
-def _per_sample(f: ca.Function, use_compiled: bool) -> ca.Function:
-    functions = _loaded()[0] if use_compiled else None
+def _per_sample(f: ca.Function, use_library: bool) -> ca.Function:
+    functions = _loaded()[0] if use_library else None
     return f if functions is None else functions[f.name()]
 
 
@@ -113,26 +113,30 @@ class _MappedCall:
         self._beta = np.zeros(n)
         self._data = np.ascontiguousarray(data.T).ravel()  # column-major [fields, n]: sample after sample
         self._consts = np.array(consts, dtype=float)
-        self.out = [np.zeros(self._map.nnz_out(i)) for i in range(self._map.n_out())]
+        self.out = tuple(np.zeros(self._map.nnz_out(i)) for i in range(self._map.n_out()))
+        # CasADi keeps raw pointers to these arrays (written in place only, never rebound) and the evaluation holds a
+        # raw pointer to the buffer: all of them live as long as this object
         self._buffer, self._evaluate = self._map.buffer()
         for i, array in enumerate((self._theta, self._beta, self._data, self._consts)):
             self._buffer.set_arg(i, memoryview(array))
         for i, array in enumerate(self.out):
             self._buffer.set_res(i, memoryview(array))
 
-    def __call__(self, theta: np.ndarray, beta: np.ndarray) -> list[np.ndarray]:
+    def __call__(self, theta: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, ...]:
         """The outputs at θ [8] and β [n] (arrays owned by this object, overwritten by the next call)."""
         self._theta[:] = theta
         self._beta[:] = beta
         self._evaluate()
+        if self._buffer.ret() != 0:
+            raise RuntimeError(f"{self._map.name()}: the evaluation failed (return code {self._buffer.ret()})")
         return self.out
 
 
 class MappedModel:
     """The model (numpy) and its CasADi Jacobians over one dig's samples (``data``: dict of arrays of length N); the
-    Jacobians from the compiled library (:func:`evaluation`) unless ``compiled`` is False or it is not available."""
+    Jacobians from the compiled library (:func:`evaluation`) unless ``use_library`` is False or it is not available."""
 
-    def __init__(self, data: dict[str, np.ndarray], w: float, b: float, rule: str, compiled: bool = True):
+    def __init__(self, data: dict[str, np.ndarray], w: float, b: float, rule: str, use_library: bool = True):
         beta_mod.check_rule(rule)
         self.rule = rule
         self.w, self.b = float(w), float(b)
@@ -140,9 +144,9 @@ class MappedModel:
         self.n = len(self.data["d"])
         matrix = np.vstack([self.data[k] for k in INPUT_FIELDS])
         consts = (self.w, self.b)
-        self._row_jacobians = [_MappedCall(_per_sample(_output_jacobian(row), compiled), self.n, matrix, consts)
+        self._row_jacobians = [_MappedCall(_per_sample(_output_jacobian(row), use_library), self.n, matrix, consts)
                                for row in Output]
-        self._curvature = _MappedCall(_per_sample(_rule_curvature(rule), compiled), self.n, matrix, consts)
+        self._curvature = _MappedCall(_per_sample(_rule_curvature(rule), use_library), self.n, matrix, consts)
         self._key: bytes | None = None
 
     def _at(self, theta: np.ndarray) -> None:
