@@ -163,6 +163,29 @@ def test_a_job_submitted_while_the_worker_starts_is_held_and_delivered():
         assert not w.busy and w.counters["completed"] == 1
 
 
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler on this machine")
+def test_a_worker_that_builds_its_compiled_library_holds_the_job_and_the_caller_never_waits(tmp_path, monkeypatch):
+    """A fresh cache: the worker builds the identification's library in its set-up.  The compiler is held at a gate
+    the test opens: while it builds, every call of the caller's side returns at once (poll gives nothing, the job is
+    held, not refused), and once the gate opens the job is identified with the library the worker built."""
+    gate, building = tmp_path / "open", tmp_path / "building"
+    compiler = tmp_path / "gated-cc"
+    compiler.write_text(f"#!/bin/sh\ntouch {building}\nwhile [ ! -e {gate} ]; do sleep 0.02; done\nexec cc \"$@\"\n")
+    compiler.chmod(0o755)
+    monkeypatch.setenv("WLCTL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(compiler))
+    with PlanningWorker(config_for()) as w:
+        wait_until(w, building.exists)  # the worker's compiler runs, held at the gate
+        assert not w.ready and w.poll() is None
+        assert w.submit(1, RECORD, SOIL) and w.counters["held"] == 1 and w.counters["not_ready_refused"] == 0
+        assert w.poll() is None and not w.ready  # still building: the job waits in the supervisor, the caller does not
+        gate.touch()
+        result = wait_result(w)
+        assert_good(result, 1)
+        assert w.info["identify_evaluation"].startswith(f"compiled {tmp_path / 'cache'}")
+    assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".so"]
+
+
 def test_a_held_job_is_failed_by_stop():
     w = PlanningWorker(config_for()).start()
     assert w.submit(1, RECORD, SOIL)
