@@ -37,7 +37,8 @@ def input_frames(enc: Encoder, rng: np.random.Generator) -> list[can.Message]:
         enc.encode("HydraulicPressures", {"LiftHeadPressure": p[0], "LiftRodPressure": p[1],
                                           "TiltHeadPressure": p[2], "TiltRodPressure": p[3]}),
         enc.encode("JointAngles", {"BoomAngle": a[0], "BucketAngle": a[1], "BoomRate": r[0], "BucketRate": r[1]}),
-        enc.encode("MachineMotion", {"TravelSpeed": rng.uniform(-1.0, 1.0), "TravelDistance": rng.uniform(0.0, 500.0)}),
+        enc.encode("MachineMotion", {"TravelSpeed": rng.uniform(-1.0, 1.0), "TravelDistance": rng.uniform(0.0, 500.0),
+                                     "Latched": 0}),
     ]
 
 
