@@ -46,11 +46,11 @@ def test_the_compiled_functions_return_what_casadi_evaluates(cache):
                                     use_library=False)
     theta = PAPER_SOIL.as_array()
     model.values(theta)
-    matrix = np.vstack([np.asarray(model.data[k]) for k in derivatives.INPUT_FIELDS])
+    samples = np.column_stack([model.data[k] for k in derivatives.INPUT_FIELDS]).ravel()  # sample after sample
     for f in lib.functions:
-        native = derivatives._MappedCall(f, model.n, matrix, (PAPER_ENV.w, PAPER_ENV.b))(theta, model._beta.beta)
+        native = derivatives._MappedCall(f, model.n, samples, (PAPER_ENV.w, PAPER_ENV.b))(theta, model._beta.beta)
         native = [a.copy() for a in native]
-        built = derivatives._MappedCall(functions[f.name()], model.n, matrix, (PAPER_ENV.w, PAPER_ENV.b))(
+        built = derivatives._MappedCall(functions[f.name()], model.n, samples, (PAPER_ENV.w, PAPER_ENV.b))(
             theta, model._beta.beta)
         assert any(np.any(a != 0.0) for a in native), f.name()  # a function with something to compare
         for a, b in zip(native, built):

@@ -103,15 +103,16 @@ def _per_sample(f: ca.Function, use_library: bool) -> ca.Function:
 class _MappedCall:
     """A per-sample function of :func:`_symbols`' inputs mapped over a dig's n samples and evaluated in place through a
     CasADi buffer (``Function.buffer``): θ and (w, b) are shared by every sample (the map's non-repeated inputs), the
-    per-sample data are set once, and each output is written into a numpy array of its values, sample after sample.
-    The numbers are those of calling the map with numpy arguments; the buffer only saves the conversions, which cost
+    per-sample data (``samples``: :data:`INPUT_FIELDS` of each sample in turn, the column-major layout of a
+    [fields, n] matrix; read only, so one array serves every function of a dig) are set once, and each output is
+    written into a numpy array of its values, sample after sample.  The numbers are those of calling the map with numpy arguments; the buffer only saves the conversions, which cost
     more than the evaluation (tools/bench_identify.py)."""
 
-    def __init__(self, per_sample: ca.Function, n: int, data: np.ndarray, consts: tuple[float, float]):
+    def __init__(self, per_sample: ca.Function, n: int, samples: np.ndarray, consts: tuple[float, float]):
         self._map = per_sample.map(f"{per_sample.name()}_map", "serial", n, [0, 3], [])
         self._theta = np.zeros(len(PARAM_NAMES))
         self._beta = np.zeros(n)
-        self._data = np.ascontiguousarray(data.T).ravel()  # column-major [fields, n]: sample after sample
+        self._data = samples
         self._consts = np.array(consts, dtype=float)
         self.out = tuple(np.zeros(self._map.nnz_out(i)) for i in range(self._map.n_out()))
         # CasADi keeps raw pointers to these arrays (written in place only, never rebound) and the evaluation holds a
@@ -142,11 +143,11 @@ class MappedModel:
         self.w, self.b = float(w), float(b)
         self.data = {k: np.asarray(data[k], dtype=float) for k in INPUT_FIELDS}
         self.n = len(self.data["d"])
-        matrix = np.vstack([self.data[k] for k in INPUT_FIELDS])
+        samples = np.column_stack([self.data[k] for k in INPUT_FIELDS]).ravel()  # sample after sample (_MappedCall)
         consts = (self.w, self.b)
-        self._row_jacobians = [_MappedCall(_per_sample(_output_jacobian(row), use_library), self.n, matrix, consts)
+        self._row_jacobians = [_MappedCall(_per_sample(_output_jacobian(row), use_library), self.n, samples, consts)
                                for row in Output]
-        self._curvature = _MappedCall(_per_sample(_rule_curvature(rule), use_library), self.n, matrix, consts)
+        self._curvature = _MappedCall(_per_sample(_rule_curvature(rule), use_library), self.n, samples, consts)
         self._key: bytes | None = None
 
     def _at(self, theta: np.ndarray) -> None:
