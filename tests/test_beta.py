@@ -146,6 +146,49 @@ def test_min_n_gamma_vectorised_rows_match_their_scalar_solutions():
         assert batch.beta[i] == float(solve("min_n_gamma", row, theta, W).beta)
 
 
+def random_binding_rows(n, seed):
+    """n (sample, theta) rows drawn uniformly where the S-margin binds, theta anywhere in the bounds (arrays)."""
+    rng = np.random.default_rng(seed)
+    rows = {name: rng.uniform(*BOUNDS[name], 4 * n) for name in PARAM_NAMES}
+    alpha = rng.uniform(0.0, np.pi / 2 - BETA_MIN - 1e-3, 4 * n)
+    top = np.pi - SIN_MARGIN - BETA_MIN - 1e-3 - rows["phi"] - rows["delta"]
+    bottom = np.maximum(np.pi / 2 + alpha - SIN_MARGIN - rows["delta"] - rows["phi"] + 1e-6, 1e-3)
+    keep = np.flatnonzero(top > bottom)[:n]
+    rho = bottom[keep] + rng.uniform(0.0, 1.0, keep.size) * (top[keep] - bottom[keep])
+    sample = {"d": np.full(keep.size, 0.3), "L_t": np.full(keep.size, 0.2), "rho": rho, "alpha": alpha[keep],
+              "W_load": np.zeros(keep.size)}
+    return sample, SoilParams.unchecked([rows[name][keep] for name in PARAM_NAMES])
+
+
+def test_min_n_gamma_is_stationary_where_interior_and_never_above_golden_section():
+    """2000 random rows with the margin binding: an interior beta is a stationary point of ln N_gamma by central
+    differences (golden section's beta, good to about 4e-8 rad, misses this by about twice), and N_gamma there is
+    nowhere above the golden-section search's (a second method, 48 iterations)."""
+    sample, theta = random_binding_rows(2000, seed=3)
+    sol = solve("min_n_gamma", sample, theta, W)
+    lo, hi = np.full(sol.beta.size, BETA_MIN), hi_limits(sample, theta)[1]
+
+    def n_gamma(beta):
+        return n_factors(sample["alpha"], beta, sample["rho"], theta.delta, theta.phi)[0]
+
+    a, b = beta_mod.golden_section(n_gamma, lo, hi)
+    assert np.all(n_gamma(sol.beta) <= n_gamma(0.5 * (a + b)) * (1 + 1e-12))
+    interior = (sol.upper == 0) & ~sol.lower
+    assert np.count_nonzero(interior) > 1000
+    h = 1e-6
+    slope = (np.log(n_gamma(sol.beta + h)) - np.log(n_gamma(sol.beta - h))) / (2 * h)
+    assert np.max(np.abs(slope[interior])) <= 1e-6
+
+
+def test_min_n_gamma_rows_of_a_large_batch_equal_their_scalar_solutions():
+    """Each row stops its search on its own: 300 random rows give bit for bit the betas solved one at a time."""
+    sample, theta = random_binding_rows(300, seed=4)
+    batch = solve("min_n_gamma", sample, theta, W).beta
+    for i in range(batch.size):
+        row = {k: v[i] for k, v in sample.items()}
+        assert batch[i] == float(solve("min_n_gamma", row, SoilParams.unchecked([v[i] for v in theta.as_tuple()]), W).beta)
+
+
 # --------------------------------------------------------------------------- min_total_force
 
 

@@ -1014,6 +1014,8 @@ def test_demo_with_a_run_dir_records_everything_and_a_second_run_starts_from_its
     entries = read_digs(run_dir).entries
     assert [e["index"] for e in entries] == [1] and entries[0]["csv"] == "digs/dig-0001.csv"
     assert entries[0]["payload_kg"] > 0 and entries[0]["nrmse_F_T"] is not None
+    assert isinstance(entries[0]["identify_success"], bool)  # the worker's identification's convergence, and why not
+    assert (entries[0]["identify_unconverged"] == []) is entries[0]["identify_success"]
     theta = last_soil_estimate(run_dir)
     assert theta is not None and theta.as_dict() == entries[0]["theta"]
 

@@ -9,7 +9,8 @@ import pytest
 from conftest import GUESS, MACHINE, PAPER_ENV, PAPER_SOIL
 from wlctl import config
 from wlctl.soil import synthetic
-from wlctl.soil.identify import IdentifyOptions, identify, predict
+from wlctl.soil import identify as identify_mod
+from wlctl.soil.identify import IdentifyOptions, identify, predict, unconverged
 from wlctl.soil.params import FIXABLE, PARAM_NAMES, Environment
 
 
@@ -166,6 +167,23 @@ def test_a_fit_that_explains_nothing_of_the_forces_is_not_a_success(reference_di
 def test_a_good_fit_reports_no_fit_problem(reference_dig):
     result = identify(reference_dig, PAPER_ENV.w, PAPER_ENV.b, GUESS)
     assert result.success and result.fit_problems == ()
+    assert unconverged(result.as_json()) == []
+
+
+def test_stages_stopped_at_their_evaluation_limit_are_named_with_the_solvers_message(reference_dig, monkeypatch):
+    """Every stage capped at 2 residual evaluations (scipy's max_nfev) stops short of its tolerances: the
+    identification is no success, and ``unconverged`` names each stage, scipy's message and the count; the fit's
+    problems (forces zero throughout) follow the stages."""
+    monkeypatch.setitem(identify_mod._LSQ, "max_nfev", 2)
+    result = identify(reference_dig, PAPER_ENV.w, PAPER_ENV.b, GUESS)
+    assert not result.success and not any(stage.success for stage in result.stages)
+    report = unconverged(result.as_json())
+    assert [line.split(":")[0] for line in report] == [f"stage {s.stage}" for s in result.stages]
+    assert all("maximum number of function evaluations" in line for line in report)
+    assert all(line.endswith(f"({s.nfev} evaluations)") and s.nfev <= 3 for line, s in zip(report, result.stages))
+    zero = np.zeros(len(reference_dig))
+    nothing = identify(reference_dig.with_forces(zero, zero), PAPER_ENV.w, PAPER_ENV.b, GUESS).as_json()
+    assert unconverged(nothing)[-2:] == nothing["fit_problems"] and len(nothing["fit_problems"]) == 2
 
 
 # ---- stage 5: the MAP fit with the previous estimate as the prior

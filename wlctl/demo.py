@@ -13,8 +13,9 @@ The rig (:class:`wlctl.rig.VirtualRig`) runs ``node.tick()`` then ``loop.cycle()
 dig, back in IDLE, the demo waits (``PlanningWorker.settle``, at most ``wait_s``) for the worker's result without stepping, then
 steps once to hand it over, whether the worker was still busy or not: the run is the same however long the
 worker takes (tests/test_demo.py runs it on a quiet and on a loaded machine).
-Per dig: the soil the worker identified from it (with ``stderr``, ``flags`` and the prior's weight ``memory`` it used),
-the force nRMSE the loop's soil estimate predicted
+Per dig: the soil the worker identified from it (with ``stderr``, ``flags`` and the prior's weight ``memory`` it used;
+``identify_success`` False and ``identify_unconverged`` saying why when a stage stopped short or the fit means
+nothing: :func:`wlctl.soil.identify.unconverged`), the force nRMSE the loop's soil estimate predicted
 before the dig against what it measured, and the payload (kg), excavation energy (J), J/kg and spill
 (``spilled_kg``, over the bucket's lip while in the pile) the simulator metered for the bucket's fill (the plant
 digs that started between APPROACH and CARRY), the payload the controller weighed at the end of CARRY (``payload_weighed_kg``,
@@ -52,6 +53,7 @@ from .control.rundir import last_soil_estimate
 from .control.states import State, load_loop_settings
 from .planning import settings as planner_settings
 from .rig import SoilSetup, VirtualRig, soil_setup
+from .soil.identify import unconverged
 from .soil.params import BOUNDS, UNITS
 
 log = logging.getLogger(__name__)
@@ -65,7 +67,7 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
-JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
+JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "identify_success", "identify_unconverged", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
                  "payload_weighed_kg", "plan_payload_kg", "placed_payload_kg", "fill_factor", "spilled_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
@@ -196,6 +198,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             ident = (res.identification if res is not None else None) or {}
             row = {"index": k, "theta": theta.as_dict() if theta is not None else None,
                    "stderr": ident.get("stderr"), "flags": ident.get("flags"), "memory": ident.get("memory"),
+                   "identify_success": ident.get("success"), "identify_unconverged": unconverged(ident) if ident else None,
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
                    **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, "spilled_kg": None, **metered(rig, k)},
                    **{key: entry.get(key) for key in ("payload_target_kg", "payload_weighed_kg", "plan_payload_kg",
@@ -308,8 +311,8 @@ def format_table(out: dict) -> str:
         params = " ".join(_param_cell(name, th.get(name), flags.get(name, ())) for name in KEY_PARAMS)
         lines.append(f"{r['index']:>3} {str(r.get('plan') or '-'):>9} {params} "
                      f"{_num(r['nrmse_F_T'], '9.3f')} {_num(r['nrmse_F_N'], '6.3f')} {_num(r['payload_kg'], '10.1f')} "
-                     f"{_num(r['energy_per_kg'], '7.2f')}{extra} {_num(r['identify_s'], '7.3f')} "
-                     f"{_num(r['plan_s'], '6.3f')}")
+                     f"{_num(r['energy_per_kg'], '7.2f')}{extra} {_num(r['identify_s'], '7.3f')}"
+                     f"{'!' if r.get('identify_success') is False else ' '}{_num(r['plan_s'], '6.3f')}")
     loop = out["loop"]
     compute = loop.get("cycle_compute_p99_s")
     bounds = ", ".join(f"{name} [{BOUNDS[name][0]:g}, {BOUNDS[name][1]:g}]" for name in KEY_PARAMS)
@@ -318,7 +321,9 @@ def format_table(out: dict) -> str:
                  f"identification bound ({bounds}); ? = not identifiable from the dig, or its standard error spans its "
                  f"bounds (k_phi: only k_eq = k_c/b + k_phi is identifiable). plan: the plan the dig was dug on (template: the start template; "
                  f"worker:J: the plan made after dig J). nRMSE: the forces the estimate before the dig predicted vs "
-                 f"measured. payload, J/kg: the simulator's metering. ident s, plan s: the worker's times (wall).")
+                 f"measured. payload, J/kg: the simulator's metering. ident s, plan s: the worker's times (wall); ! = the "
+                 f"identification did not converge (a stage stopped at its evaluation limit, or the fit explains "
+                 f"almost nothing: identify_unconverged in --json says which).")
     first = ("the run directory's last estimate" if out.get("start_estimate") == "run-dir"
              else f"configs/soils/{out.get('nominal')}.toml")
     lines.append(f"truth soil {out.get('soil')}, first estimate {first}; the worker plans with the {out.get('cost')} cost; loop: period p99 {_num(loop.get('period_p99_s'), '.4f')} s, overruns {loop.get('overruns')} "

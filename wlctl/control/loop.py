@@ -51,6 +51,7 @@ from .dig import ZERO3, DigController, FinishedDig, own_conditions
 from .io import MachineIO
 from .plans import TipPlan, template_plan
 from ..realtime import realtime_process
+from ..soil.identify import unconverged
 from .states import CommandRamp, Fault, LoopSettings, RearmHandshake, State
 
 log = logging.getLogger(__name__)
@@ -459,6 +460,8 @@ class ControlLoop:
             identification = "identified" if worker_result.theta is not None else "failed"
             ident = worker_result.identification or {}
             result = {**result, "theta": worker_result.theta, "identify_s": worker_result.identify_s,
+                      "identify_success": ident.get("success"),
+                      "identify_unconverged": unconverged(ident) if ident else None,
                       "stderr": ident.get("stderr"), "flags": ident.get("flags"), "memory": ident.get("memory"),
                       "plan_s": worker_result.plan_s, "plan_status": worker_result.plan_status,
                       "worker_error": worker_result.error}

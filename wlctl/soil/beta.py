@@ -11,11 +11,14 @@ Rules:
     β = argmin N_γ on [β_lo, β_hi].  N_γ ∝ cos(α+β) vanishes at β = π/2 − α and is positive
     below it, so whenever the S-margin does not bind, the minimiser is exactly the upper end
     β = π/2 − α and N_γ = 0: the self-weight term drops out and γ has no influence on the
-    forces (it is then not identifiable).  Only when the S-margin binds is a search needed.
+    forces (it is then not identifiable).  Only when the S-margin binds is a search needed: on
+    numpy and on CasADi symbols, a safeguarded Newton iteration on the root of d ln N_γ/dβ
+    (:func:`min_n_gamma_search`: 5–15 iterations where golden section takes 48, and exact to round-off where golden
+    section, comparing nearly equal values of a flat minimum, found β only to about 4e-8 rad).
 ``min_total_force`` (McKyes practice)
-    β = argmin F(β) (eq. 4), the passive failure plane, by bracketed golden-section search.
+    β = argmin F(β) (eq. 4), the passive failure plane, by bracketed golden-section search (:func:`golden_section`).
 
-Both evaluate on numpy arrays (vectorised over samples) and on CasADi symbols (the search is
+Both evaluate on numpy arrays (vectorised over samples) and on CasADi symbols (the searches are
 unrolled with ``if_else``; symbolic callers must keep the geometry admissible themselves).
 """
 
@@ -38,6 +41,12 @@ BETA_MIN = 0.05
 SIN_MARGIN = 0.05
 #: Golden-section iterations: 0.618^48 · 1.5 rad ≈ 1e-10 rad bracket.
 GOLDEN_ITERATIONS = 48
+#: A searched β within this of an end of its interval is put on that end, rad.
+END_SNAP = 1e-9
+#: The Newton search (min_n_gamma_search) stops once its step is below NEWTON_TOL (rad), after at most NEWTON_ITERATIONS
+#: (bisection alone would need 45); on CasADi symbols it is unrolled NEWTON_UNROLLED times: on 200 000 random admissible
+#: cases with the margin binding every element had converged within 15.
+NEWTON_TOL, NEWTON_ITERATIONS, NEWTON_UNROLLED = 1e-13, 200, 30
 _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 
@@ -98,6 +107,55 @@ def golden_section(f, lo, hi, iterations=GOLDEN_ITERATIONS):
     return a, b
 
 
+def min_n_gamma_search(alpha, rho, delta, phi, lo, hi):
+    """argmin of N_γ (eq. 5) over β in [``lo``, ``hi``], elementwise, on numpy arrays or CasADi symbols (hi < π/2 − α,
+    where the S-margin binds, so every factor of N_γ is positive and its logarithm is defined).
+
+    The minimiser is the root of g = d ln N_γ/dβ = −tan(α+β) + cot(α+β+φ) − cot β − cot(ρ+δ+β+φ) (g → −∞ as
+    β → 0), found by Newton's method on g with g' = −sec²(α+β) − csc²(α+β+φ) + csc²β + csc²(ρ+δ+β+φ), kept inside a
+    bracket [a, b] with g(a) < 0 ≤ g(b): a step that leaves it, or goes uphill (g' ≤ 0), bisects instead (Numerical
+    Recipes' rtsafe).  An end where g has the sign of a minimum (g(lo) ≥ 0, g(hi) ≤ 0) is the answer.  On numpy each
+    element stops on its own once its Newton step is below :data:`NEWTON_TOL` (so a row's β does not depend on the
+    rows beside it), after at most :data:`NEWTON_ITERATIONS`; on symbols the iteration is unrolled
+    :data:`NEWTON_UNROLLED` times."""
+    m = ops(alpha, rho, delta, phi, lo, hi)
+
+    def slope(beta):  # (g, g') of ln N_γ at beta
+        tan_u, cot_v = m.tan(alpha + beta), 1.0 / m.tan(alpha + beta + phi)
+        cot_b, cot_s = 1.0 / m.tan(beta), 1.0 / m.tan(rho + delta + beta + phi)
+        return -tan_u + cot_v - cot_b - cot_s, cot_b ** 2 + cot_s ** 2 - tan_u ** 2 - cot_v ** 2
+
+    g_lo, g_hi = slope(lo)[0], slope(hi)[0]
+    ends = m.where(g_hi <= 0.0, 1.0, m.where(g_lo >= 0.0, 1.0, 0.0))  # 1: the answer is an end, no search
+    beta = m.where(g_hi <= 0.0, hi, m.where(g_lo >= 0.0, lo, 0.5 * (lo + hi)))
+    a, b = lo, hi
+    active = None if m.symbolic else ends == 0.0
+    for _ in range(NEWTON_UNROLLED if m.symbolic else NEWTON_ITERATIONS):
+        if active is not None and not active.any():
+            break
+        g, dg = slope(beta)
+        a, b = m.where(g < 0.0, beta, a), m.where(g < 0.0, b, beta)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = beta - g / dg
+        inside = m.where(dg > 0.0, m.where(newton >= a, m.where(newton <= b, 1.0, 0.0), 0.0), 0.0)
+        step = m.where(g == 0.0, beta, m.where(inside == 1.0, newton, 0.5 * (a + b)))
+        if active is None:
+            beta = m.where(ends == 1.0, beta, step)
+            continue
+        converged = (g == 0.0) | ((inside == 1.0) & (np.abs(newton - beta) <= NEWTON_TOL))
+        beta = np.where(active, step, beta)
+        active &= ~converged
+    return beta
+
+
+def _search(rule, sample, theta, w, lo, hi):
+    """The bracket (a, b) of the minimiser of ``rule``'s objective on [lo, hi] (a = b for the Newton search)."""
+    if rule == "min_n_gamma":
+        beta = min_n_gamma_search(sample["alpha"], sample["rho"], theta.delta, theta.phi, lo, hi)
+        return beta, beta
+    return golden_section(lambda x: rule_objective(rule, x, sample, theta, w), lo, hi)
+
+
 @dataclass(frozen=True)
 class BetaSolution:
     """β per sample (rad) and where it sits: ``upper`` is 0 interior/lower, 1 at π/2−α, 2 at the S-margin."""
@@ -120,13 +178,10 @@ def solve(rule, sample, theta, w, beta_min=BETA_MIN, margin=SIN_MARGIN):
     m = ops(hi_gamma, hi_sin)
     hi = m.fmin(hi_gamma, hi_sin)
 
-    def objective(beta):
-        return rule_objective(rule, beta, sample, theta, w)
-
     if m.symbolic:
         hi = m.fmax(hi, beta_min)
-        a, b = golden_section(objective, beta_min + 0 * hi, hi)
-        searched = m.where(b >= hi - 1e-9, hi, m.where(a <= beta_min + 1e-9, beta_min, (a + b) / 2))
+        a, b = _search(rule, sample, theta, w, beta_min + 0 * hi, hi)
+        searched = m.where(b >= hi - END_SNAP, hi, m.where(a <= beta_min + END_SNAP, beta_min, (a + b) / 2))
         if rule == "min_n_gamma":
             return m.where(hi_gamma <= hi_sin, hi_gamma, searched)
         return searched
@@ -153,9 +208,9 @@ def solve(rule, sample, theta, w, beta_min=BETA_MIN, margin=SIN_MARGIN):
         sub_sample = {k: np.broadcast_to(v, shape)[search] for k, v in sample.items()}
         sub_theta = SoilParams.unchecked([np.broadcast_to(v, shape)[search] for v in theta.as_tuple()])
         sub_hi = hi[search]
-        a, b = golden_section(lambda x: rule_objective(rule, x, sub_sample, sub_theta, w), np.full_like(sub_hi, beta_min), sub_hi)
-        at_hi = b >= sub_hi - 1e-9
-        at_lo = (a <= beta_min + 1e-9) & ~at_hi
+        a, b = _search(rule, sub_sample, sub_theta, w, np.full_like(sub_hi, beta_min), sub_hi)
+        at_hi = b >= sub_hi - END_SNAP
+        at_lo = (a <= beta_min + END_SNAP) & ~at_hi
         beta[search] = np.where(at_hi, sub_hi, np.where(at_lo, beta_min, 0.5 * (a + b)))
         upper[search] = np.where(at_hi, upper[search], 0)
         lower[search] = at_lo

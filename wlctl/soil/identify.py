@@ -313,6 +313,15 @@ def identify(record: DigRecord, w: float, b: float, nominal: SoilParams,
     )
 
 
+def unconverged(identification: dict) -> list[str]:
+    """What of an identification (its :meth:`IdentificationResult.as_json`) did not converge: "stage K: <the
+    solver's message> (<residual evaluations>)" per stage that stopped short, then each of its fit problems; [] when
+    it converged.  For the reports of the worker's identification (digs.jsonl, the demo) across the process pipe."""
+    stages = [f"stage {s['stage']}: {s['status']} ({s['nfev']} evaluations)" for s in identification.get("stages", ())
+              if not s["success"]]
+    return stages + list(identification.get("fit_problems", ()))
+
+
 def fit_problems(record: DigRecord, rmse: dict[str, float]) -> list[str]:
     """Why a fit of ``record`` with RMSE ``rmse`` (N, per channel) is meaningless, or []: a channel whose measured
     force is zero throughout has nothing to fit; one whose RMSE is at least :data:`MEANINGLESS_FIT` of the
