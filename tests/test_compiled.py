@@ -78,14 +78,32 @@ def test_a_library_is_built_once_and_the_next_process_finds_it(cache):
     assert lib.load() is not None, lib.error
     assert lib.build_s is not None and lib.path.parent == cache and lib.path.exists()
     assert leftovers(cache) == []
-    built = lib.path.stat().st_mtime_ns
+    built = lib.path.stat().st_ino  # a build moves a new file into place: another inode
     again = derivatives.library()
     assert again.path == lib.path and again.load() is not None and again.build_s is None  # found, not built
     script = "from wlctl.soil import derivatives; print(derivatives.evaluation())"
     other = subprocess.run([sys.executable, "-c", script],
                            capture_output=True, text=True, check=True, env=os.environ.copy())
     assert other.stdout.strip() == f"compiled {lib.path}"
-    assert lib.path.stat().st_mtime_ns == built and sorted(p.name for p in cache.iterdir()) == [lib.path.name]
+    assert lib.path.stat().st_ino == built and sorted(p.name for p in cache.iterdir()) == [lib.path.name]
+
+
+@needs_cc
+def test_a_build_removes_the_libraries_of_its_name_unused_for_30_days_and_a_load_marks_its_library_used(cache):
+    cache.mkdir()
+    old = time.time() - compiled.UNUSED_S - 60
+    unused, recent, other = (cache / f"identification-{'a' * 24}.so", cache / f"identification-{'b' * 24}.so",
+                             cache / f"probe-{'c' * 24}.so")
+    for path in (unused, recent, other):
+        path.write_bytes(b"an older library")
+    for path in (unused, other):
+        os.utime(path, (old, old))
+    lib = derivatives.library()
+    assert lib.load() is not None and lib.build_s is not None, lib.error
+    assert sorted(p.name for p in cache.iterdir()) == sorted([lib.path.name, recent.name, other.name])
+    os.utime(lib.path, (old, old))
+    assert derivatives.library().load() is not None
+    assert time.time() - lib.path.stat().st_mtime < compiled.UNUSED_S  # found and used: not removed by a later build
 
 
 @needs_cc

@@ -8,7 +8,8 @@ what it returns, tested to 1e-12).  It is loaded with ``casadi.external``.
 * **Cache**: ``$WLCTL_CACHE_DIR``, else ``$XDG_CACHE_HOME/wlctl``, else ``~/.cache/wlctl``.  A library's file is
   ``<name>-<key>.so``, the key a SHA-256 over each function's serialization (every constant of the model is in it),
   the CasADi version, the platform and the compiler command: a change of any of them builds a new library; nothing
-  is invalidated by hand.
+  is invalidated by hand.  Loading a cached library touches it (its mtime is its last use), and a build removes the
+  libraries of the same name not used for :data:`UNUSED_S` (those of an older model, CasADi or compiler).
 * **Building**: :meth:`Library.load` builds a library that is not in the cache, in the calling process, at nice 19
   (the identification's: about 0.4 s on the development machine; a compiler that takes longer than
   :data:`BUILD_TIMEOUT_S` is killed).  The C file and the library are written in a private temporary directory in the
@@ -44,6 +45,10 @@ CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 BUILD_TIMEOUT_S = 30.0
 #: s: a build directory this old belongs to a builder that was killed; the next build removes it.
 STALE_BUILD_S = 600.0
+#: s: a library of the same name not loaded for this long (30 days) is removed by the next build.
+UNUSED_S = 30 * 86400.0
+#: Hex digits of a library's key (its file name: ``<name>-<key>.so``).
+KEY_DIGITS = 24
 
 
 def cache_dir() -> Path:
@@ -73,7 +78,7 @@ class Library:
                      *(f.serialize() for f in self.functions)):
             digest.update(part.encode())
             digest.update(b"\0")
-        self.key = digest.hexdigest()[:24]
+        self.key = digest.hexdigest()[:KEY_DIGITS]
         self.path = cache_dir() / f"{name}-{self.key}.so"
         self.error: str | None = None  # why load() returned None
         self.build_s: float | None = None  # wall time of this process's build (None: found in the cache, or failed)
@@ -87,9 +92,12 @@ class Library:
         try:
             if self.path.exists():
                 try:
-                    return self._external()
+                    functions = self._external()
                 except RuntimeError:  # corrupted, or cut short by a full disk: built again, once
                     pass
+                else:
+                    _touch(self.path)
+                    return functions
             self._build()
             return self._external()
         except Exception as exc:  # noqa: BLE001 - any failure to build or load falls back to CasADi's evaluation
@@ -123,6 +131,26 @@ class Library:
         finally:
             shutil.rmtree(work, ignore_errors=True)
         self.build_s = time.perf_counter() - t0
+        _remove_unused(self.path.parent, self.name)
+
+
+def _touch(path: Path) -> None:
+    """Mark the library ``path`` used now (its mtime); a cache that cannot be written keeps its times."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def _remove_unused(directory: Path, name: str) -> None:
+    """Remove the libraries of ``name`` whose last use (mtime) is older than :data:`UNUSED_S`."""
+    now = time.time()
+    for library in directory.glob(f"{name}-{'?' * KEY_DIGITS}.so"):
+        try:
+            if now - library.stat().st_mtime > UNUSED_S:
+                library.unlink()
+        except OSError:
+            pass
 
 
 def _remove_stale_builds(directory: Path, name: str) -> None:
