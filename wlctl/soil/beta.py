@@ -107,6 +107,22 @@ def golden_section(f, lo, hi, iterations=GOLDEN_ITERATIONS):
     return a, b
 
 
+def _log_n_gamma_slope(m, alpha, rho, delta, phi, beta):
+    """(g, g') of ln N_γ in β (:func:`min_n_gamma_search`), with the maths namespace ``m``."""
+    tan_u, cot_v = m.tan(alpha + beta), 1.0 / m.tan(alpha + beta + phi)
+    cot_b, cot_s = 1.0 / m.tan(beta), 1.0 / m.tan(rho + delta + beta + phi)
+    return -tan_u + cot_v - cot_b - cot_s, cot_b ** 2 + cot_s ** 2 - tan_u ** 2 - cot_v ** 2
+
+
+def _newton_step(m, beta, g, dg, a, b):
+    """One safeguarded step from ``beta`` (g, g' there; [a, b] the bracket already updated with it): (the next β,
+    the Newton iterate, 1 where that iterate was taken, else 0 and bisected)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        newton = beta - g / dg
+    inside = m.where(dg > 0.0, m.where(newton >= a, m.where(newton <= b, 1.0, 0.0), 0.0), 0.0)
+    return m.where(g == 0.0, beta, m.where(inside == 1.0, newton, 0.5 * (a + b))), newton, inside
+
+
 def min_n_gamma_search(alpha, rho, delta, phi, lo, hi):
     """argmin of N_γ (eq. 5) over β in [``lo``, ``hi``], elementwise, on numpy arrays or CasADi symbols (hi < π/2 − α,
     where the S-margin binds, so every factor of N_γ is positive and its logarithm is defined).
@@ -116,35 +132,34 @@ def min_n_gamma_search(alpha, rho, delta, phi, lo, hi):
     bracket [a, b] with g(a) < 0 ≤ g(b): a step that leaves it, or goes uphill (g' ≤ 0), bisects instead (Numerical
     Recipes' rtsafe).  An end where g has the sign of a minimum (g(lo) ≥ 0, g(hi) ≤ 0) is the answer.  On numpy each
     element stops on its own once its Newton step is below :data:`NEWTON_TOL` (so a row's β does not depend on the
-    rows beside it), after at most :data:`NEWTON_ITERATIONS`; on symbols the iteration is unrolled
-    :data:`NEWTON_UNROLLED` times."""
+    rows beside it; the iteration goes on with the elements still moving only), after at most
+    :data:`NEWTON_ITERATIONS`; on symbols the iteration is unrolled :data:`NEWTON_UNROLLED` times."""
     m = ops(alpha, rho, delta, phi, lo, hi)
-
-    def slope(beta):  # (g, g') of ln N_γ at beta
-        tan_u, cot_v = m.tan(alpha + beta), 1.0 / m.tan(alpha + beta + phi)
-        cot_b, cot_s = 1.0 / m.tan(beta), 1.0 / m.tan(rho + delta + beta + phi)
-        return -tan_u + cot_v - cot_b - cot_s, cot_b ** 2 + cot_s ** 2 - tan_u ** 2 - cot_v ** 2
-
-    g_lo, g_hi = slope(lo)[0], slope(hi)[0]
-    ends = m.where(g_hi <= 0.0, 1.0, m.where(g_lo >= 0.0, 1.0, 0.0))  # 1: the answer is an end, no search
+    g_lo = _log_n_gamma_slope(m, alpha, rho, delta, phi, lo)[0]
+    g_hi = _log_n_gamma_slope(m, alpha, rho, delta, phi, hi)[0]
     beta = m.where(g_hi <= 0.0, hi, m.where(g_lo >= 0.0, lo, 0.5 * (lo + hi)))
-    a, b = lo, hi
-    active = None if m.symbolic else ends == 0.0
-    for _ in range(NEWTON_UNROLLED if m.symbolic else NEWTON_ITERATIONS):
-        if active is not None and not active.any():
+    if m.symbolic:
+        ends = m.where(g_hi <= 0.0, 1.0, m.where(g_lo >= 0.0, 1.0, 0.0))  # 1: the answer is an end, no search
+        a, b = lo, hi
+        for _ in range(NEWTON_UNROLLED):
+            g, dg = _log_n_gamma_slope(m, alpha, rho, delta, phi, beta)
+            a, b = m.where(g < 0.0, beta, a), m.where(g < 0.0, b, beta)
+            beta = m.where(ends == 1.0, beta, _newton_step(m, beta, g, dg, a, b)[0])
+        return beta
+    alpha, rho, delta, phi, lo, hi, beta = np.broadcast_arrays(alpha, rho, delta, phi, lo, hi, beta)
+    beta = beta.astype(float)  # a writable copy
+    idx = np.flatnonzero((g_hi > 0.0) & (g_lo < 0.0))
+    angles = tuple(v[idx] for v in (alpha, rho, delta, phi))
+    a, b, moving = lo[idx].astype(float), hi[idx].astype(float), beta[idx]
+    for _ in range(NEWTON_ITERATIONS):
+        if idx.size == 0:
             break
-        g, dg = slope(beta)
-        a, b = m.where(g < 0.0, beta, a), m.where(g < 0.0, b, beta)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            newton = beta - g / dg
-        inside = m.where(dg > 0.0, m.where(newton >= a, m.where(newton <= b, 1.0, 0.0), 0.0), 0.0)
-        step = m.where(g == 0.0, beta, m.where(inside == 1.0, newton, 0.5 * (a + b)))
-        if active is None:
-            beta = m.where(ends == 1.0, beta, step)
-            continue
-        converged = (g == 0.0) | ((inside == 1.0) & (np.abs(newton - beta) <= NEWTON_TOL))
-        beta = np.where(active, step, beta)
-        active &= ~converged
+        g, dg = _log_n_gamma_slope(m, *angles, moving)
+        a, b = np.where(g < 0.0, moving, a), np.where(g < 0.0, b, moving)
+        step, newton, inside = _newton_step(m, moving, g, dg, a, b)
+        beta[idx] = step
+        going = ~((g == 0.0) | ((inside == 1.0) & (np.abs(newton - moving) <= NEWTON_TOL)))
+        idx, angles, a, b, moving = idx[going], tuple(v[going] for v in angles), a[going], b[going], step[going]
     return beta
 
 
