@@ -257,3 +257,17 @@ def test_a_run_identifies_with_the_memory_it_is_given():
     default = demo.run_once(2, "sand", 1)["digs"]
     assert [r["memory"] for r in given] == [0.0, 0.5] and [r["memory"] for r in default] == [0.0, 0.0]
     assert given[0]["theta"] == default[0]["theta"] and given[1]["theta"] != default[1]["theta"]
+
+
+def test_the_demo_replans_inside_the_dig_with_the_worker_and_joins_every_replan_on_time(monkeypatch):
+    """With re-planning on (5 Hz), the real worker's re-plans of each dig are joined at their due time: the demo waits
+    for each before its due cycle, so none is late; every one came back with an optimal plan or is counted failed; the
+    dig lines say how many each dig joined."""
+    settings = dataclasses.replace(demo.load_loop_settings(), replan_period=0.2, replan_delay=0.2)
+    monkeypatch.setattr(demo, "load_loop_settings", lambda: settings)
+    run = demo.run_once(2, "sand", 1)
+    loop = run["loop"]
+    assert loop["faults"] == 0 and loop["replans_late"] == 0 and loop["replans_refused"] == 0
+    assert loop["replans_asked"] == loop["replans_used"] + loop["replans_failed"]
+    assert [r["replans"] for r in run["digs"]] and all(r["replans"] >= 10 for r in run["digs"])
+    assert sum(r["replans"] for r in run["digs"]) == loop["replans_used"]

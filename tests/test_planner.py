@@ -86,6 +86,36 @@ def test_warm_replan_for_a_new_soil(planner):
     np.testing.assert_allclose(warm.x, fresh.x, atol=1e-4)  # the same optimum either way
 
 
+@pytest.mark.parametrize("k", [10, 25, 40])
+def test_a_replan_from_the_plans_own_state_ends_where_the_plan_ends(planner, k):
+    """Bellman's principle of optimality: from the optimal plan's state at t_k, over the time left and for the same
+    payload, the optimum is the rest of the plan; on the re-plan's finer grid (N intervals of (t_f - t_k)/N) it ends
+    where the plan ends, to well within a millimetre, and sweeps the same payload.  The re-plan is independently
+    feasible (RK4 written out again, at its own interval), starts from x_k, and the plans between digs keep their
+    warm start (the "dig" slot)."""
+    plan = planner.plan(SOIL, ENV.alpha, warm_start=False)
+    kept = planner._last["dig"]
+    left = plan.t[-1] - plan.t[k]
+    replan = planner.plan(SOIL, ENV.alpha, x0=plan.x[k], m_min=SETTINGS.m_min, horizon_s=left, warm_slot="replan",
+                          start_slot="dig")
+    assert replan.success and replan.warm and planner._last["dig"] is kept
+    assert replan.t[-1] == pytest.approx(left, abs=1e-12) and len(replan.t) == SETTINGS.N + 1
+    np.testing.assert_allclose(replan.x[0], plan.x[k], atol=1e-9)
+    b = SETTINGS.bucket
+    redo = independent_rk4(replan.x[0], replan.u, left / SETTINGS.N, gamma=SOIL.gamma, w=ENV.w, alpha=ENV.alpha, r=b.r,
+                           theta_angle=b.Theta, eps=b.depth_eps)
+    np.testing.assert_allclose(redo, replan.x, rtol=0, atol=1e-6)
+    ends = [PlanState.X_B, PlanState.Z_B]
+    np.testing.assert_allclose(replan.x[-1, ends], plan.x[-1, ends], atol=2e-4)
+    assert replan.x[-1, PlanState.M_P] == pytest.approx(plan.x[-1, PlanState.M_P], abs=0.05)
+
+
+@pytest.mark.parametrize("horizon", [0.0, -1.0, math.nan, math.inf])
+def test_a_horizon_that_is_not_a_positive_time_is_refused(planner, horizon):
+    with pytest.raises(ValueError, match="horizon_s"):
+        planner.plan(SOIL, ENV.alpha, horizon_s=horizon)
+
+
 def test_a_failed_warm_start_falls_back_to_the_cold_start(planner, monkeypatch):
     """The warm solver's run is reported failed: the plan is the cold solve's from the zero-input trajectory, bit for
     bit the plan of a cold start, and counts the iterations of both runs."""

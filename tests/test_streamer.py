@@ -66,6 +66,37 @@ def test_hold_brings_the_tip_to_rest_within_the_limits(waypoints):
     assert np.allclose(rest[-1].velocity, 0.0, atol=1e-12)
 
 
+def test_new_waypoints_are_joined_from_the_setpoint_as_it_is_without_a_jump(waypoints):
+    """Mid-stream ``follow``: the plan's rest, lifted 2 cm and 0.05 rad, from 1.5 s on.  Position and velocity go on
+    continuously (each cycle's change within what the velocity and acceleration limits allow in one period, the
+    jerk within its limit), and the stream ends on the new path's last waypoint."""
+    t, pos, vel = waypoints
+    s, before = stream(waypoints, 150)
+    k = int(np.searchsorted(t, s.clock, side="right"))
+    lifted = pos[k:] + np.array([0.0, 0.02, 0.05])
+    s.follow(t[k:], lifted, vel[k:])
+    after = [s.step() for _ in range(500)]
+    sps = before + after
+    p, v, a = (np.array([getattr(sp, name) for sp in sps]) for name in ("position", "velocity", "acceleration"))
+    tol = 1e-9
+    assert np.all(np.abs(np.diff(p, axis=0)) <= np.array(LIMITS.max_velocity) * DT + tol)
+    assert np.all(np.abs(np.diff(v, axis=0)) <= np.array(LIMITS.max_acceleration) * DT + tol)
+    assert np.all(np.abs(np.diff(a, axis=0)) / DT <= np.array(LIMITS.max_jerk) * (1 + 1e-6) + 1e-6)
+    assert after[-1].done and np.allclose(after[-1].position, lifted[-1], atol=1e-9)
+    assert s.errors == 0
+
+
+def test_waypoints_not_ahead_of_the_stream_are_refused_and_the_old_ones_stay(waypoints):
+    t, pos, vel = waypoints
+    s, _ = stream(waypoints, 150)
+    with pytest.raises(ValueError, match="after the stream's clock"):
+        s.follow(t, pos, vel)  # starts at t = 0, behind the clock (1.5 s)
+    with pytest.raises(ValueError, match="finite"):
+        s.follow(t[20:] + 1.0, np.full_like(pos[20:], np.nan), vel[20:])
+    rest = [s.step() for _ in range(500)]
+    assert rest[-1].done and np.allclose(rest[-1].position, pos[-1], atol=1e-9)
+
+
 def test_bad_waypoints_are_rejected():
     s = TipStreamer(LIMITS, DT)
     with pytest.raises(ValueError):

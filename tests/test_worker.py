@@ -20,6 +20,7 @@ from wlctl import config
 from wlctl.control.worker import COUNTERS, PlanningWorker, Result, WorkerConfig
 from wlctl.control.worker.job import JobContext, run
 from wlctl.control.worker.protocol import frame, job_message, split_frames
+from wlctl.planning.variables import PlanState
 from wlctl.planning import settings as planner_settings
 from wlctl.soil import derivatives, synthetic
 from wlctl.soil.identify import identify
@@ -367,6 +368,41 @@ def test_the_job_identifies_plans_and_converts_to_the_requested_path():
     np.testing.assert_array_equal(plan["x"], X_PATH)
     assert plan["json"] == {"status": "optimal"}  # the optimal plan's, not the path's
     assert out["identify_s"] is not None and out["plan_s"] is not None
+
+
+def test_a_replan_inside_the_dig_plans_only_from_the_clipped_state_in_its_own_warm_slot():
+    """A job without a record is a re-plan: no identification, the prior as the soil, x0 clipped into the planner's
+    state bounds (a tilt estimated 0.2 rad beyond the upper one is planned from the bound), the horizon and the warm
+    slots passed on."""
+    settings = SETTINGS
+
+    class Planner:
+        calls = []
+
+        def __init__(self):
+            self.settings = settings
+
+        def plan(self, theta, alpha, **kw):
+            self.calls.append((theta, alpha, kw))
+            return SimpleNamespace(t=np.linspace(0.0, 2.5, 3), x=np.ones((3, 6)), u=np.zeros((2, 2)), success=True,
+                                   status="optimal", as_json=lambda: {"status": "optimal"})
+
+    x0 = list(settings.x0)
+    x0[PlanState.TILT] = settings.x_upper[PlanState.TILT] + 0.2
+    request = job_message("replan-3-1", None, SOIL, alpha=0.5, x0=x0, m_min=150.0, horizon_s=2.5, warm_from="dig",
+                          path="optimal", options=None)
+    assert request["record"] is None
+    planner = Planner()
+    out = run(job_context(planner), request)
+    assert out["error"] is None and out["theta"] is None and out["identification"] is None
+    assert out["identify_s"] is None and out["plan_s"] is not None
+    assert out["plan"]["success"] and out["plan"]["path"] == "optimal"
+    (theta, alpha, kw), = planner.calls
+    assert theta == SOIL and alpha == 0.5 and kw["m_min"] == 150.0 and kw["horizon_s"] == 2.5
+    assert kw["warm_slot"] == "replan" and kw["start_slot"] == "dig"
+    clipped = np.array(x0)
+    clipped[PlanState.TILT] = settings.x_upper[PlanState.TILT]
+    np.testing.assert_array_equal(kw["x0"], clipped)
 
 
 def test_a_fallback_plan_is_not_converted():

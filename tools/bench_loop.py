@@ -1,7 +1,7 @@
 """Benchmark: the control loop in real time against the simulated loader, the worker identifying and planning.
 
     python tools/bench_loop.py [--seconds 60] [--node thread|process] [--switch-interval S] [--soil sand]
-                               [--seed 1] [--no-worker] [--json OUT.json]
+                               [--seed 1] [--no-worker] [--replan-period S] [--json OUT.json]
 
 :meth:`ControlLoop.run` runs in the main thread on a ``MonotonicClock`` for ``--seconds``, with the
 :class:`~wlctl.control.worker.PlanningWorker` identifying and planning each finished dig in its own
@@ -21,7 +21,10 @@ Printed: the period error |period − target| p50/p99/max over every cycle, over
 cycles (``CycleSchedule.stats()``), compute time, digs and worker counters.  Issue #6's target:
 p99 period error under 1 ms and zero overruns on the 2-core gateway.  ``--switch-interval``
 overrides ``LoopSettings.switch_interval`` (the GIL switch interval while the loop runs); ``--fifo P``
-runs the loop's thread under SCHED_FIFO priority P, as drivers/wlctl.service runs ``wlctl run``.  Imports
+runs the loop's thread under SCHED_FIFO priority P, as drivers/wlctl.service runs ``wlctl run``.
+``--replan-period S`` re-plans inside every dig every S seconds (``LoopSettings.replan_period``; issue 14's 5 Hz is
+0.2): then the re-plans' latency (submit → result back, p50/p99/max) and what became of them are printed too, to set
+beside the same run without (``--replan-period 0``, the default).  Imports
 are inside ``main`` so that the spawned worker starts from a ``__main__`` that has not loaded numpy
 (its BLAS thread limit applies).
 """
@@ -42,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--soil", default="sand")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-worker", action="store_true")
+    ap.add_argument("--replan-period", type=float, default=0.0, metavar="S",
+                    help="s between re-plans inside the dig (default 0: none)")
     ap.add_argument("--json", help="write the figures here")
     a = ap.parse_args(argv)
     if a.node == "process":
@@ -77,6 +82,7 @@ def main(argv=None) -> int:
     settings = load_loop_settings()
     if a.switch_interval is not None:
         settings = dataclasses.replace(settings, switch_interval=a.switch_interval)
+    settings = dataclasses.replace(settings, replan_period=a.replan_period)
     node = node_bus = node_proc = None
     if a.node == "thread":  # the rig's machine in a thread of its own, on a real clock
         plant = SimulatedLoader(load_loader(), load_settings(), soil=a.soil, seed=a.seed)
@@ -140,8 +146,14 @@ def main(argv=None) -> int:
         "node_mode": a.node, "switch_interval_s": settings.switch_interval, "fifo": a.fifo,
         "node": ({"cycles": node.counters["cycles"], "overruns": node.counters["overruns"],
                   "stops": {k: v for k, v in node.stops.items() if v}} if node is not None else "process"),
-        "stop_reason": summary["stop_reason"],
+        "stop_reason": summary["stop_reason"], "replan_period_s": settings.replan_period,
+        "replans": {k: loop.counters[k] for k in ("replans_asked", "replans_used", "replans_late", "replans_failed",
+                                                  "replans_refused", "replans_stale")},
     }
+    latencies = np.array(loop.replanner.latencies_s)
+    if latencies.size:
+        figures.update({f"replan_latency_{name}_ms": 1e3 * float(np.percentile(latencies, q))
+                        for name, q in (("p50", 50), ("p99", 99), ("max", 100))})
     print(f"loop {a.seconds:.0f} s real time, {st.cycles} cycles, target {1e3 * target:.1f} ms, node in a {a.node}, "
           f"switch interval {1e3 * settings.switch_interval:.2f} ms, SCHED_FIFO {a.fifo or 'off'}")
     print(f"period error  p50 {figures['period_error_p50_ms']:.3f} ms  p99 {figures['period_error_p99_ms']:.3f} ms  "
@@ -151,6 +163,11 @@ def main(argv=None) -> int:
           f"max {figures['compute_max_ms']:.3f} ms")
     print(f"digs {loop.dig_count}  worker results {len(loop.results)}  plans used {loop.counters['plans_used']}  "
           f"faults {loop.counters['faults']}  worker {figures['worker']}  node {figures['node']}")
+    if settings.replan_period > 0:
+        lat = (f"latency p50 {figures['replan_latency_p50_ms']:.1f} ms  p99 {figures['replan_latency_p99_ms']:.1f} ms  "
+               f"max {figures['replan_latency_max_ms']:.1f} ms" if latencies.size else "no re-plan came back")
+        print(f"re-plans every {settings.replan_period:g} s (joined {settings.replan_delay:g} s after asking): {lat}; "
+              f"{figures['replans']}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(figures, f, indent=1, default=str)

@@ -68,9 +68,10 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
 JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "identify_success", "identify_unconverged", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
-                 "payload_weighed_kg", "plan_payload_kg", "placed_payload_kg", "fill_factor", "spilled_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
+                 "payload_weighed_kg", "plan_payload_kg", "placed_payload_kg", "fill_factor", "replans", "spilled_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
-LOOP_COUNTERS = ("faults", "plans_used", "plans_kept")
+LOOP_COUNTERS = ("faults", "plans_used", "plans_kept", "replans_asked", "replans_used", "replans_failed",
+                 "replans_late", "replans_refused")
 #: period in s (virtual time: exactly the period); cycle_compute_p99_s the wall time of loop.cycle(), s
 JSON_LOOP_KEYS = ("period_p99_s", "overruns", "cycle_compute_p99_s", *LOOP_COUNTERS)
 #: The identified parameters the table shows: name → (column width, number format).
@@ -183,7 +184,11 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
             if progress is not None:
                 progress.begin(f"{label}dig {k}/{digs} ...")
             rig.loop.digs_wanted = k
+            period = rig.loop.settings.period
             for _ in range(4000):  # 40 s virtual per dig at most
+                due = rig.loop.replanner.due
+                if worker is not None and due is not None and rig.clock.now() + period >= due:
+                    worker.settle(wait_s)  # a re-plan inside the dig is joined at its due time: be sure it is back
                 rig.step()
                 if rig.loop.dig_count >= k and rig.loop.state == State.IDLE:
                     break
@@ -202,7 +207,7 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
                    **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, "spilled_kg": None, **metered(rig, k)},
                    **{key: entry.get(key) for key in ("payload_target_kg", "payload_weighed_kg", "plan_payload_kg",
-                                                      "placed_payload_kg", "fill_factor")},
+                                                      "placed_payload_kg", "fill_factor", "replans")},
                    "identify_s": res.identify_s if res is not None else None,
                    "plan_s": res.plan_s if res is not None else None,
                    "path": _dug_path(rig.loop.results, entry.get("plan")),

@@ -14,7 +14,9 @@ out of the pile, rows while still in it) → CARRY (back out: the dig is finishe
 anywhere (:meth:`DigController.abort`), left only by :meth:`DigController.rearm`.
 
 A worker result offered with :meth:`DigController.offer` (soil estimate, plan) is taken at the next
-APPROACH; without one the previous plan is kept (counted).  Faults of its own (a move that times out,
+APPROACH; without one the previous plan is kept (counted).  With ``replan_period`` > 0 the dig is re-planned
+as it goes: :meth:`DigController.replan_request` asks for a plan from the dig's state over the time left, and
+:meth:`DigController.join_replan` joins the worker's answer into the stream (:mod:`wlctl.control.replanning`).  Faults of its own (a move that times out,
 a machine that does not follow, a setpoint Ruckig cannot compute) abort the dig (FAULT MOTION) and are
 handed to the manager by :meth:`DigController.take_fault`.
 
@@ -51,7 +53,8 @@ NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.
         State.CARRY: State.DUMP, State.DUMP: State.IDLE}
 COUNTERS = ("plans_used", "plans_kept", "digs_without_new_plan", "record_too_short", "unobservable_rows",
             "moves_timed_out", "moves_off_target", "dig_off_track", "setpoint_failed", "setpoints_retimed", "pile_cuts",
-            "prediction_failed")
+            "prediction_failed", "replans_asked", "replans_used", "replans_failed", "replans_late", "replans_stale",
+            "replans_refused")
 
 
 def own_conditions(target: State, ready: bool) -> bool:
@@ -67,6 +70,23 @@ class FinishedDig:
     record: object  # wlctl.soil.record.DigRecord
     entry: dict
     t_end: float  # s, the loop's clock
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """A re-plan of the running dig (docs/control.md, "Re-planning inside the dig"): the planner's state ``x0`` (plan
+    frame, :class:`~wlctl.planning.variables.PlanState`) estimated at ``t`` (s, the loop's clock), ``stream_t`` the
+    stream's clock then (s, :attr:`~wlctl.motion.streamer.TipStreamer.clock`), the time left ``horizon_s`` (s), the
+    model payload to end with ``m_min`` (kg), joined at ``due`` (s, the loop's clock); ``first``: the dig's first."""
+
+    dig: int
+    t: float
+    stream_t: float
+    due: float
+    x0: tuple[float, ...]
+    horizon_s: float
+    m_min: float
+    first: bool
 
 
 def _within(pose, goal, tolerance) -> bool:
@@ -111,6 +131,11 @@ class DigController:
         self._sp = None  # last setpoint
         self._move_goal, self._move_t0, self._arrived_at = ZERO3, 0.0, None
         self._dump_since: float | None = None
+        self._stream_end = 0.0  # s on the stream's clock: the last waypoint of the dig being followed
+        self._next_replan: float | None = None  # s, the loop's clock: when the next re-plan is due to be asked for
+        self._replans_dug = self._replans_asked = 0  # re-plans joined into the current dig, and asked for in it
+        self._setpoint_sweep = None  # the current dig's setpoint path below the map (wlctl.control.pilemap.Sweep)
+        self.m_setpoint = 0.0  # kg, γ·w·(area swept below the map along the setpoints) in the current dig
 
     # ------------------------------------------------------------------ the manager's side
 
@@ -172,6 +197,8 @@ class DigController:
                 return ZERO3
             if not _within(est.pose, sp.position, self.settings.tracking_limit):
                 return self._motion_fault("dig_off_track", now)  # the machine does not follow the plan
+            if self._setpoint_sweep is not None:  # re-planning: the payload the stream has swept so far
+                self.m_setpoint += self.soil.gamma * self.env.w * self._setpoint_sweep.add(*sp.position[:2])
             self._track(now, est, record=True)
             cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits)
             self._advance(sp.done, now, est)
@@ -215,7 +242,7 @@ class DigController:
             self._take_pending()
             self._start_approach(est, now)
         elif target == State.DIG:
-            self._start_dig()
+            self._start_dig(now)
         elif target == State.EXIT:
             x, z, phi = sp.position
             self._start_move(sp.position, sp.velocity, (x - s.exit_back, z + s.exit_lift, max(phi, s.exit_tilt)), now,
@@ -291,9 +318,14 @@ class DigController:
 
     # ------------------------------------------------------------------ the dig and its record
 
-    def _start_dig(self) -> None:
+    def _start_dig(self, now: float) -> None:
         plan, sp = self.plan, self._sp
         self.streamer.start(*plan.waypoints(self.pile_x0, self.pile_z0), sp.position, sp.velocity)
+        self._stream_end = float(plan.t[-1])
+        self._next_replan = now + self.settings.replan_period if self.settings.replan_period > 0 else None
+        self._replans_dug = self._replans_asked = 0
+        if self._next_replan is not None:
+            self._setpoint_sweep, self.m_setpoint = self.map.sweep(sp.position[0], sp.position[1]), 0.0
         self.sampler.reset()
         self.map.start_dig(sp.position[0], sp.position[1])
         self._dig_soil = self.soil
@@ -323,7 +355,8 @@ class DigController:
         entry = {"index": self.dig_count, "soil": self._dig_soil, "plan": self.plan.source, "pile_x0_m": pile_x0,
                  "pile_z0_m": pile_z0, "payload_estimate_kg": self.m_p,
                  "payload_target_kg": self.settings.payload_target,
-                 "plan_payload_kg": float(self.plan.x[-1, PlanState.M_P]), "placed_payload_kg": self.placed_payload}
+                 "plan_payload_kg": float(self.plan.x[-1, PlanState.M_P]), "placed_payload_kg": self.placed_payload,
+                 "replans": self._replans_dug}
         try:
             entry.update(prediction_error(record, self._dig_soil, self.env))
         except ValueError as exc:  # a record the FEE cannot evaluate: logged and counted, the dig goes on to the worker
@@ -361,6 +394,76 @@ class DigController:
             self.counters["pile_cuts"] += 1
         dig = self.dig_count if complete else self.dig_count + 1  # _finish_dig has counted a finished dig
         self.journal({"event": "cut", "dig": dig, "complete": complete, "x_m": list(path_x), "z_m": list(path_z)})
+
+    # ------------------------------------------------------------------ re-planning inside the dig
+
+    def replan_request(self, now: float, est) -> ReplanRequest | None:
+        """In DIG, every ``replan_period`` (s) while at least ``replan_min_horizon`` of the dig is left: a re-plan
+        from the dig's state now (counted ``replans_asked``; the loop sends it to the worker), else None.
+
+        The state is the setpoint's, the pose and rates the stream is at (the plan frame's: less the plan's
+        placement on the map), so that the re-plan starts where the stream it is joined into goes on; the machine's
+        lag behind the setpoint is the position feedback's (:func:`~wlctl.motion.streamer.joint_rate_command`), not
+        the plan's (planned from the estimated, lagging rates the machine slowed down dig after dig).  The bucket speed
+        v_b comes from the rates by inverting eqs. (15)–(16) (v_b = ẋ_b cosΦ + ż_b sinΦ − r ω cosΘ, ω = Φ̇).  The payload
+        so far is the setpoints' on the map, γ·w·(area their path has swept below the map), consistent with that state
+        (the machine's own sweep lags it by its tracking lag, and a re-plan that took it for the payload at the
+        setpoint overfilled), in the plan's own terms, times m_p(t_f)/m_placed (the plan's model payload over what it
+        sweeps on the map where placed, "Payload feedback"); the re-plan ends with the plan's m_p(t_f): what corrects
+        is the map, cut by earlier digs, where the plan's linear pile is not."""
+        s = self.settings
+        if self.state != State.DIG or self._next_replan is None or now < self._next_replan:
+            return None
+        self._next_replan = now + s.replan_period
+        left = self._stream_end - self.streamer.clock
+        if left < s.replan_min_horizon:
+            return None
+        bucket, (x_b, z_b, phi), (x_dot, z_dot, omega) = self.map.bucket, self._sp.position, self._sp.velocity
+        v_b = x_dot * math.cos(phi) + z_dot * math.sin(phi) - bucket.r * omega * math.cos(bucket.Theta)
+        m_plan = float(self.plan.x[-1, PlanState.M_P])
+        m_p = self.m_setpoint * (m_plan / self.placed_payload if self.placed_payload > 0 else 1.0)
+        x0 = [0.0] * len(PlanState)
+        for name, value in ((PlanState.M_P, m_p), (PlanState.V_B, v_b), (PlanState.OMEGA_B, omega),
+                            (PlanState.TILT, phi), (PlanState.X_B, x_b - self.pile_x0),
+                            (PlanState.Z_B, z_b - self.pile_z0)):
+            x0[name] = float(value)
+        self.counters["replans_asked"] += 1
+        self._replans_asked += 1
+        return ReplanRequest(self.dig_count + 1, now, self.streamer.clock, now + s.replan_delay, tuple(x0), left,
+                             m_plan, first=self._replans_asked == 1)
+
+    def replan_refused(self) -> None:
+        """The loop could not send the last re-plan (the worker busy or not there): the dig goes on as planned."""
+        self.counters["replans_refused"] += 1
+
+    def join_replan(self, request: ReplanRequest, result) -> bool:
+        """At ``request.due``: join the worker's re-plan ``result`` (None: not back in time) into the stream from the
+        setpoint as it is (:meth:`~wlctl.motion.streamer.TipStreamer.follow`: no jump in position or velocity).  The
+        running plan stays, counted, if the dig is over or another (``replans_stale``), the result is not back
+        (``replans_late``) or has no optimal plan, or its waypoints cannot be followed (``replans_failed``).  True if
+        joined (``replans_used``)."""
+        if self.state != State.DIG or request.dig != self.dig_count + 1:
+            self.counters["replans_stale"] += 1
+            return False
+        if result is None:
+            self.counters["replans_late"] += 1
+            return False
+        try:
+            if not result.ok or result.t is None:
+                raise ValueError(result.error or result.plan_status or "no plan")
+            plan = TipPlan.from_states(result.t, result.x, self.map.bucket, f"replan:{result.job_id}")
+            t, positions, velocities = plan.waypoints(self.pile_x0, self.pile_z0)
+            t = t + request.stream_t
+            ahead = t > self.streamer.clock
+            self.streamer.follow(t[ahead], positions[ahead], velocities[ahead])
+        except ValueError as exc:
+            self.counters["replans_failed"] += 1
+            log.info("re-plan %r not joined: %s", getattr(result, "job_id", None), exc)
+            return False
+        self._stream_end = float(t[-1])
+        self._replans_dug += 1
+        self.counters["replans_used"] += 1
+        return True
 
     # ------------------------------------------------------------------ plans from the worker
 

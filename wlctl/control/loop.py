@@ -18,7 +18,9 @@ faults, the hand-off to the planning worker and the recorder, and the process's 
 5. the **worker**'s result, if one came back, is offered to the dig controller (taken at the next
    APPROACH) and completes its dig's line for the recorder;
 6. **update** (:class:`~wlctl.control.dig.DigController`): the dig cycle's command; a dig finished in this
-   cycle goes to the worker (IDENTIFY + PLAN) and, once its result is back, to the recorder;
+   cycle goes to the worker (IDENTIFY + PLAN) and, once its result is back, to the recorder; in DIG, with
+   ``replan_period`` > 0, a re-plan due this cycle is joined first and one is asked for after
+   (:class:`~wlctl.control.replanning.Replanner`);
 7. **write**: the command limited and rate-limited (:class:`~wlctl.control.states.CommandRamp`), sent as
    ``ControlCommand`` every cycle (``Mode`` Rearm from the start and an operator's re-arm until the machine reports
    Armed, :class:`~wlctl.control.states.RearmHandshake`, then Auto; Off in FAULT at zero),
@@ -38,6 +40,7 @@ import logging
 import math
 import signal
 from collections import deque
+from dataclasses import replace
 
 from ..canbus.messages import MOTION
 from ..machine.estimator import InputEstimator
@@ -50,6 +53,7 @@ from ..timing import CycleSchedule, MonotonicClock, VirtualClock
 from .dig import ZERO3, DigController, FinishedDig, own_conditions
 from .io import MachineIO
 from .plans import TipPlan, template_plan
+from .replanning import Replanner
 from ..realtime import realtime_process
 from ..soil.identify import unconverged
 from .states import CommandRamp, Fault, LoopSettings, RearmHandshake, State
@@ -101,12 +105,16 @@ class ControlLoop:
         limits = limits if limits is not None else load_limits()
         self.rate_lag_prior = limits.rate_lag  # s, the configured lags; identified ones replace them (wlctl.motion.lag)
         self.lags = LagEstimator(self.settings.period, limits.rate_lag_memory) if limits.rate_lag_memory > 0 else None
-        self.dig = DigController(self.model, soil, env, self.settings, limits,
+        # re-plans inside the dig need a worker planning the optimal path (a comparison path's digs are not re-planned)
+        replans = worker is not None and getattr(getattr(worker, "config", None), "path", "optimal") == "optimal"
+        dig_settings = self.settings if replans else replace(self.settings, replan_period=0.0)
+        self.dig = DigController(self.model, soil, env, dig_settings, limits,
                                  self.planner_settings.bucket, plan, pile=pile, digs_before=digs_before,
                                  fill_factors=fill_factors, journal=self._journal,
                                  policy=policy, clock_now=self.clock.now())
         self.ramp = CommandRamp(self.settings.command_limit, self.settings.command_ramp, self.settings.period)
         self.worker = worker
+        self.replanner = Replanner(worker, env.alpha)
         self.recorder = recorder
         self.digs_wanted = digs
         self.sample_at_deadline = sample_at_deadline
@@ -124,6 +132,7 @@ class ControlLoop:
         self.rearming = RearmHandshake(self.settings.rearm_cycles, self.settings.rearm_timeout_cycles)
         self.rearming.start()
         self._job_dig: int | None = None  # dig whose job is in flight
+        self._hand_off_waiting: FinishedDig | None = None  # a finished dig waiting for the worker's re-plan to end
         self._job_t = 0.0  # s on the loop's clock: when that dig ended (its job was submitted)
         self._unrecorded: dict = {}  # dig index -> (record, result) waiting for its worker result before the recorder
         self._held_lines: dict = {}  # dig index -> (record, line) complete, waiting for an older dig's line (dig order)
@@ -300,9 +309,14 @@ class ControlLoop:
         elif est is None and self.state not in (State.IDLE, State.FAULT):
             self._enter_fault(Fault.ESTIMATOR, now)
         self._poll_worker()
+        if self._hand_off_waiting is not None and not self.replanner.in_worker:
+            self._hand_off(self._hand_off_waiting)
+        self.replanner.join_due(now, self.dig)
 
         self._note_waiting(self._start_blocked(est, now) if self.state == State.IDLE else None, now)
         target = self.dig.update(now, est, self.waiting_for is None)
+        if est is not None:
+            self.replanner.ask(now, self.dig, est)
         fault = self.dig.take_fault()
         if fault != Fault.NONE:
             self._book_fault(fault, now)
@@ -383,6 +397,9 @@ class ControlLoop:
         result = self.worker.poll()
         if result is None:
             return
+        if self.replanner.owns(result):
+            self.replanner.take(result)
+            return
         if result.job_id != self._job_dig:  # not this loop's job in flight: a worker shared with another loop's jobs
             self._counters["worker_results_foreign"] += 1
             log.warning("planning result of job %r dropped: this loop's job in flight is %r", result.job_id,
@@ -420,11 +437,18 @@ class ControlLoop:
     def _plan_waited(self, now: float) -> bool:
         """The next dig may start: no worker job of the previous dig is out, or it has been out ``plan_wait`` (s)
         since that dig ended (the dig then starts on the previous plan, counted ``digs_without_new_plan``)."""
+        if self._hand_off_waiting is not None:
+            return False
         return self._job_dig is None or now - self._job_t >= self.settings.plan_wait
 
     def _hand_off(self, dig: FinishedDig) -> None:
         """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with) and, once its result
-        is back (or it is known there will be none), to the recorder."""
+        is back (or it is known there will be none), to the recorder.  While the worker still runs a re-plan of the
+        dig, the hand-off waits for it (a cycle or a few: :attr:`Replanner.in_worker`), and so does the next dig."""
+        if self.worker is not None and self.replanner.in_worker:
+            self._hand_off_waiting = dig
+            return
+        self._hand_off_waiting = None
         if self.lags is not None:  # the next moves and dig invert the lags identified so far
             self.lags.commit()
             self.dig.retune(self.lags.time_constants(self.rate_lag_prior))

@@ -27,6 +27,20 @@ from ..soil.surface import Pile
 from .plans import TipPlan
 
 
+class Sweep:
+    """The area a tip path sweeps below a pile, point by point: a copy of the pile cut along the path as it goes."""
+
+    def __init__(self, pile: Pile, x_b: float, z_b: float):
+        self._pile = pile.copy()
+        self._x, self._z = x_b, z_b
+
+    def add(self, x_b: float, z_b: float) -> float:
+        """The tip at (x_b, z_b) (m) now: m² swept below the pile since the previous point."""
+        area = self._pile.cut([self._x, x_b], [self._z, z_b])
+        self._x, self._z = x_b, z_b
+        return area
+
+
 class PileMap:
     """The pile map (module docstring); ``bucket`` the planner's bucket constants (rho0, blade_length)."""
 
@@ -35,7 +49,7 @@ class PileMap:
         self.bucket = bucket
         self.slope_span, self.slope_max = float(slope_span), float(slope_max)
         self.pile = pile if pile is not None else Pile(alpha=self.alpha)
-        self._swept: Pile | None = None  # the map cut so far by the current dig (payload)
+        self._swept: Sweep | None = None  # the current dig's estimated tip path below the map (payload)
         self.path_x: list[float] = []  # the current dig's estimated tip path (m)
         self.path_z: list[float] = []
 
@@ -49,8 +63,12 @@ class PileMap:
 
     def start_dig(self, x_b: float, z_b: float) -> None:
         """A dig starts with the tip at (x_b, z_b) (m)."""
-        self._swept = self.pile.copy()
+        self._swept = self.sweep(x_b, z_b)
         self.path_x, self.path_z = [x_b], [z_b]
+
+    def sweep(self, x_b: float, z_b: float) -> Sweep:
+        """A path from (x_b, z_b) (m) below the map as it is now (:class:`Sweep`)."""
+        return Sweep(self.pile, x_b, z_b)
 
     def geometry(self, x_b: float, z_b: float, tilt: float) -> tuple[float, float, float, float]:
         """One record row's geometry at the tip pose (m, m, rad), against the map the dig started on: (d m,
@@ -63,7 +81,7 @@ class PileMap:
         """The tip at (x_b, z_b) (m) this cycle: m² swept below the map since the previous cycle."""
         self.path_x.append(x_b)
         self.path_z.append(z_b)
-        return self._swept.cut(self.path_x[-2:], self.path_z[-2:])
+        return self._swept.add(x_b, z_b)
 
     def cut(self) -> tuple[list[float], list[float], float] | None:
         """End the dig: cut the map along its estimated tip path.  (path x m, path z m, area removed m²), or None

@@ -65,7 +65,8 @@ _TOML_KEYS = {
     "dump_pose": "dump_pose",
     "dump_hold_s": "dump_hold", "max_dig_samples": "max_dig_samples", "plan_wait_s": "plan_wait",
     "weigh_cycles": "weigh_cycles", "payload_target_kg": "payload_target", "fill_memory_digs": "fill_memory",
-    "record_min_sin_hea": "record_min_conditioning",
+    "record_min_sin_hea": "record_min_conditioning", "replan_period_s": "replan_period",
+    "replan_delay_s": "replan_delay", "replan_min_horizon_s": "replan_min_horizon",
 }
 
 
@@ -110,6 +111,11 @@ class LoopSettings:
     payload_target: float = 150.0  # kg, m_target: what every dig should lift (the planner's m_min is set from it)
     fill_memory: int = 3  # digs whose fill factors the next plan's payload is corrected by (wlctl.control.filling;
     #                       0: no payload feedback, every plan is made for payload_target)
+    replan_period: float = 0.0  # s between re-plans inside the dig (docs/control.md, "Re-planning inside the dig");
+    #                             0: none, the dig follows the plan it started with
+    replan_delay: float = 0.2  # s: a re-plan asked for at t is joined into the stream at t + replan_delay, if the
+    #                            worker's plan is back by then (else it is dropped, counted late)
+    replan_min_horizon: float = 1.0  # s: no re-plan is asked for with less of the dig left
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -144,6 +150,14 @@ class LoopSettings:
             raise ValueError(f"plan_wait must be finite and >= 0 s, got {self.plan_wait}")
         if not (0.0 <= self.record_min_conditioning < 1.0):
             raise ValueError(f"record_min_conditioning must lie in [0, 1), got {self.record_min_conditioning}")
+        if not (math.isfinite(self.replan_period) and self.replan_period >= 0):
+            raise ValueError(f"replan_period must be finite and >= 0 s (0: no re-planning), got {self.replan_period}")
+        if self.replan_period > 0 and not (self.period <= self.replan_delay <= self.replan_period
+                                           and math.isfinite(self.replan_min_horizon)
+                                           and self.replan_min_horizon >= 0):
+            raise ValueError(f"with re-planning on, need period <= replan_delay <= replan_period and a finite "
+                             f"replan_min_horizon >= 0 s, got {self.replan_delay}, {self.replan_period}, "
+                             f"{self.replan_min_horizon}")
         if not (self.slope_span > 0 and 0 < self.slope_max < math.pi / 2):
             raise ValueError(f"need slope_span > 0 m and 0 < slope_max < pi/2 rad, got {self.slope_span}, {self.slope_max}")
 

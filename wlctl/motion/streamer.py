@@ -72,6 +72,17 @@ class Setpoint:
     ok: bool = True  # False: Ruckig could not compute this period (the setpoint holds, at rest); counted in ``errors``
 
 
+def _waypoints(t, positions, velocities) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t [K], positions [K, 3], velocities [K, 3]) as float arrays; ValueError unless the times strictly increase and
+    everything is finite."""
+    t, positions, velocities = (np.asarray(a, dtype=float) for a in (t, positions, velocities))
+    if positions.shape != (len(t), 3) or velocities.shape != (len(t), 3) or np.any(np.diff(t) <= 0):
+        raise ValueError("waypoints need strictly increasing times and [K, 3] positions and velocities")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))):
+        raise ValueError("waypoints must be finite")
+    return t, positions, velocities
+
+
 class TipStreamer:
     """Ruckig-smoothed tracking of one waypoint sequence; ``step()`` once per control period ``dt``."""
 
@@ -93,16 +104,26 @@ class TipStreamer:
 
     def start(self, t, positions, velocities, current_position, current_velocity=(0.0, 0.0, 0.0)) -> None:
         """Follow waypoints ``positions`` [K, 3] with ``velocities`` [K, 3] due at times ``t`` [K] (s, from now)."""
-        t, positions, velocities = (np.asarray(a, dtype=float) for a in (t, positions, velocities))
-        if positions.shape != (len(t), 3) or velocities.shape != (len(t), 3) or np.any(np.diff(t) <= 0):
-            raise ValueError("waypoints need strictly increasing times and [K, 3] positions and velocities")
-        if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))):
-            raise ValueError("waypoints must be finite")
-        self._t, self._positions, self._velocities = t, positions, velocities
+        self._t, self._positions, self._velocities = _waypoints(t, positions, velocities)
         self._clock = 0.0
         self._inp.current_position = [float(v) for v in current_position]
         self._inp.current_velocity = [float(v) for v in current_velocity]
         self._inp.current_acceleration = [0.0, 0.0, 0.0]
+
+    @property
+    def clock(self) -> float:
+        """s since :meth:`start`: the time the waypoints' ``t`` count in."""
+        return self._clock
+
+    def follow(self, t, positions, velocities) -> None:
+        """From now on follow these waypoints instead (due at ``t`` on :attr:`clock`'s time, every one still ahead),
+        from the setpoint as it is: Ruckig's state (position, velocity, acceleration) carries on, so the new path is
+        joined without a jump, within the same limits (a re-plan inside the dig).  ValueError as :meth:`start`, and
+        for a waypoint not after :attr:`clock`; the current waypoints then stay."""
+        t, positions, velocities = _waypoints(t, positions, velocities)
+        if len(t) == 0 or t[0] <= self._clock:
+            raise ValueError(f"waypoints must all lie after the stream's clock {self._clock:.3f} s")
+        self._t, self._positions, self._velocities = t, positions, velocities
 
     def hold(self) -> None:
         """Stop following: target the current position at rest (a jerk-limited stop)."""

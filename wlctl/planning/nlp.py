@@ -7,9 +7,10 @@ state so that the input-rate penalty λ‖(u_k − u_{k−1})/ΔT‖² is a stag
 stage order: gap closing X_{k+1} = [RK4(x_k, u_k), u_k], then X_0 = [x0, 0] at k = 0, and the
 exit z_b(t_f) = h(x_b(t_f)) and payload m_p(t_f) ≥ m_min at k = N−1.  Bounds on x and u are
 simple bounds.  Parameters: θ (8), x0 (6), the pile profile's heights (101, :mod:`~wlctl.planning.profile`),
-m_min — a new soil, start or pile needs no rebuild.
+m_min, and the interval ΔT (s; N·ΔT the horizon) — a new soil, start, pile or horizon needs no rebuild (a re-plan
+inside the dig solves the same NLP from the dig's state over the time left).
 
-Cost (``settings.cost``, docs/planner.md "The two costs"): Σ_{i=0..N} w_i·φ(P_r(x_i)) + λ Σ_{k=1..N−1}
+Cost (``settings.cost``, docs/planner.md "The two costs"): Σ_{i=0..N} w_i·φ(P_r(x_i), ΔT) + λ Σ_{k=1..N−1}
 ‖(u_k − u_{k−1})/ΔT‖², P_r of eq. 18 (W, :func:`~wlctl.planning.dynamics.power`) at the nodes, :func:`node_cost`:
 
 * ``"power2"`` (the paper's eq. 21): φ(P) = (P/P_ref)², w_0 = 0, w_i = 1 (i ≥ 1): Σ_{i=1..N} (P_r(x_i)/P_ref)².
@@ -39,28 +40,28 @@ from .profile import GRID, SLOPE_SPAN, Profile
 from .settings import PlannerSettings
 from .variables import NU, NX, PlanState
 
-NP = len(PARAM_NAMES) + NX + GRID.size + 1  # θ, x0, profile heights, m_min
+NP = len(PARAM_NAMES) + NX + GRID.size + 2  # θ, x0, profile heights, m_min, ΔT
 
 
 def _parameter_split(p):
-    """(θ, x0, profile, m_min) of the parameter vector p [NP], θ a SoilParams and the profile a Profile of its
+    """(θ, x0, profile, m_min, ΔT) of the parameter vector p [NP], θ a SoilParams and the profile a Profile of its
     symbols."""
     n_theta = len(PARAM_NAMES)
     theta = SoilParams.unchecked(ca.vertsplit(p[:n_theta]))
     x0 = p[n_theta: n_theta + NX]
-    return theta, x0, Profile(p[n_theta + NX: NP - 1]), p[NP - 1]
+    return theta, x0, Profile(p[n_theta + NX: NP - 2]), p[NP - 2], p[NP - 1]
 
 
 def node_cost(settings: PlannerSettings) -> tuple[np.ndarray, Callable]:
-    """(w [N+1], φ) of the cost's node sum Σ_{i=0..N} w_i·φ(P_r(x_i)) for ``settings.cost`` (module docstring):
+    """(w [N+1], φ) of the cost's node sum Σ_{i=0..N} w_i·φ(P_r(x_i), ΔT) for ``settings.cost`` (module docstring):
     ``"power2"`` w = (0, 1, …, 1), φ(P) = (P/P_ref)²; ``"energy"`` w = (½, 1, …, 1, ½), φ(P) = P·ΔT/E_ref
     (P in W, ΔT in s, E_ref in J; φ dimensionless)."""
     weights = np.ones(settings.N + 1)
     if settings.cost == "power2":
         weights[0] = 0.0
-        return weights, lambda p_r: (p_r / settings.P_ref) ** 2
+        return weights, lambda p_r, dt: (p_r / settings.P_ref) ** 2
     weights[[0, -1]] = 0.5  # "energy" (PlannerSettings admits only COSTS)
-    return weights, lambda p_r: p_r * (settings.dt / settings.E_ref)
+    return weights, lambda p_r, dt: p_r * (dt / settings.E_ref)
 
 
 class ShootingNLP:
@@ -73,22 +74,22 @@ class ShootingNLP:
             raise ValueError(f"the x_b bounds (less/plus the slope span) {reach} m must lie within the pile "
                              f"profile's grid [{GRID[0]}, {GRID[-1]}] m")
         self.settings, self.solver_name = settings, solver
-        n, dt, bucket = settings.N, settings.dt, settings.bucket
+        n, bucket = settings.N, settings.bucket
         xs, us = ca.SX.sym("x", NX + NU), ca.SX.sym("u", NU)
         p = ca.SX.sym("p", NP)
-        theta, x0, profile, m_min = _parameter_split(p)
+        theta, x0, profile, m_min, dt = _parameter_split(p)
         state = ca.vertsplit(xs[:NX])
         step = ca.Function("step", [xs, us, p],
                            [ca.vertcat(*rk4_step(state, ca.vertsplit(us), dt, theta, profile, w, bucket), us)])
         weights, phi = node_cost(settings)
-        stage_power = ca.Function("stage_power", [xs, p], [phi(power(state, theta, profile, w, b, bucket))])
-        rate = ca.Function("rate", [xs, us], [ca.sumsqr((us - xs[NX:]) / dt)])
+        stage_power = ca.Function("stage_power", [xs, p], [phi(power(state, theta, profile, w, b, bucket), dt)])
+        rate = ca.Function("rate", [xs, us, p], [ca.sumsqr((us - xs[NX:]) / dt)])
         gap = ca.Function("exit_gap", [xs, p], [exit_gap(xs, profile)])
 
         P = ca.MX.sym("P", NP)
         X = [ca.MX.sym(f"X{k}", NX + NU) for k in range(n + 1)]
         U = [ca.MX.sym(f"U{k}", NU) for k in range(n)]
-        _, x0_mx, _, m_min_mx = _parameter_split(P)
+        _, x0_mx, _, m_min_mx, _ = _parameter_split(P)
         variables, g, lbg, ubg, equality = [], [], [], [], []
         cost = 0
         for k in range(n + 1):
@@ -108,7 +109,7 @@ class ShootingNLP:
                 cost += weights[0] * stage_power(X[0], P)
             cost += weights[k + 1] * stage_power(X[k + 1], P)
             if k >= 1:
-                cost += settings.lam * rate(X[k], U[k])
+                cost += settings.lam * rate(X[k], U[k], P)
         self.lbx, self.ubx = [], []
         x_lo = list(settings.x_lower) + list(settings.u_lower)
         x_hi = list(settings.x_upper) + list(settings.u_upper)
@@ -153,9 +154,11 @@ class ShootingNLP:
         u = np.array([z[k * width + NX + NU: (k + 1) * width] for k in range(n)])
         return x, u
 
-    def parameters(self, theta: SoilParams, x0, profile: Profile, m_min: float) -> np.ndarray:
-        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0 [NX], profile heights [101] (m), m_min (kg)]."""
-        return np.concatenate([theta.as_array(), np.asarray(x0, float), profile.heights, [m_min]])
+    def parameters(self, theta: SoilParams, x0, profile: Profile, m_min: float, dt: float | None = None) -> np.ndarray:
+        """The parameter vector p [NP] = [θ (PARAM_NAMES order, SI), x0 [NX], profile heights [101] (m), m_min (kg),
+        ΔT (s; default the settings')]."""
+        return np.concatenate([theta.as_array(), np.asarray(x0, float), profile.heights,
+                               [m_min, self.settings.dt if dt is None else dt]])
 
     def solve(self, z0: np.ndarray, params: np.ndarray, lam_x0=None, lam_g0=None) -> dict:
         args = {"x0": z0, "p": params, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}

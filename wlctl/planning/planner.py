@@ -10,6 +10,7 @@ and a status that says why.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,16 +74,29 @@ class Planner:
         self.cold = ShootingNLP(settings, w, b, self.solver)
         self.warm = ShootingNLP(settings, w, b, self.solver, IPOPT_WARM if self.solver == "ipopt" else FATROP_WARM)
         self.build_time_s = self.cold.build_time + self.warm.build_time
-        self._last: dict | None = None  # decision vector and multipliers of the last good plan
+        self._last: dict[str, dict] = {}  # per warm slot: decision vector and multipliers of its last good plan
 
     def plan(self, theta: SoilParams, pile: float | Profile, x0=None, m_min: float | None = None,
-             warm_start: bool = True) -> Plan:
+             warm_start: bool = True, horizon_s: float | None = None, warm_slot: str = "dig",
+             start_slot: str | None = None) -> Plan:
         """Plan the next dig for soil ``theta`` on ``pile``: a Profile, or a slope α (rad) for the linear pile.
 
-        ``ValueError`` for a θ or α outside its physical range (:mod:`wlctl.soil.ranges`) or a non-finite x0 or
-        m_min: the solver is never started on them (on NaN or absurd values it can iterate without end)."""
+        ``horizon_s`` (s, default the settings' N·ΔT) is the plan's duration: its N intervals are ΔT = horizon_s/N
+        long (a re-plan inside the dig plans the time left).  A good plan is kept in ``warm_slot`` ("dig": the plans
+        between digs; the re-plans inside a dig keep their own, so that they do not disturb the next dig's warm start),
+        and a warm start starts from the plan kept in ``start_slot`` (default ``warm_slot``; a dig's first re-plan
+        starts from the dig's plan).
+
+        ``ValueError`` for a θ or α outside its physical range (:mod:`wlctl.soil.ranges`), a non-finite x0 or
+        m_min, or a horizon that is not positive: the solver is never started on them (on NaN or absurd values it can
+        iterate without end)."""
+        changes = {}
+        if horizon_s is not None:
+            if not (math.isfinite(horizon_s) and horizon_s > 0):
+                raise ValueError(f"horizon_s must be a positive number of seconds, got {horizon_s}")
+            changes["dt"] = float(horizon_s) / self.settings.N
         settings = self.settings.with_(x0=tuple(map(float, x0 if x0 is not None else self.settings.x0)),
-                                       m_min=float(self.settings.m_min if m_min is None else m_min))
+                                       m_min=float(self.settings.m_min if m_min is None else m_min), **changes)
         for name in PARAM_NAMES:
             ranges.check(name, getattr(theta, name), f"theta.{name}")
         profile = pile if isinstance(pile, Profile) else Profile.linear(ranges.check("alpha", pile, "alpha"))
@@ -92,15 +106,15 @@ class Planner:
             return self._fallback(scenario, settings, "soil outside the planner's failure-angle model (rho0 + delta "
                                   f"+ phi too large: the S-margin needs a slope of {raised:.3f} rad > {SLOPE_MAX})",
                                   solve_time=0.0, iterations=0, warm=False)
-        params = self.cold.parameters(theta, settings.x0, profile, settings.m_min)
+        params = self.cold.parameters(theta, settings.x0, profile, settings.m_min, settings.dt)
 
         def cold_start():  # the zero-input trajectory, simulated only when the cold solve runs
             guess_u = np.zeros((settings.N, NU))
             return self.cold.pack(simulate(settings.x0, guess_u, scenario, settings), guess_u), None, None
 
         attempts = []
-        if warm_start and self._last is not None:
-            last = self._last
+        last = self._last.get(warm_slot if start_slot is None else start_slot)
+        if warm_start and last is not None:
             attempts.append((self.warm, lambda: (last["z"], last["lam_x"], last["lam_g"]), True))
         attempts.append((self.cold, cold_start, False))
         total_time, total_iter, reasons = 0.0, 0, []
@@ -112,13 +126,13 @@ class Planner:
             x, u = nlp.unpack(result["z"])
             found = violations(x, u, scenario, settings)
             if result["success"] and not found:
-                self._last = result
+                self._last[warm_slot] = result
                 return self._plan(x, u, scenario, settings, "optimal",
                                   solve_time=total_time, iterations=total_iter, warm=is_warm)
             reasons.append(f"{'warm' if is_warm else 'cold'} {self.solver}: {result['status']}"
                            + (f", check failed: {found[0]} (+{len(found) - 1} more)" if found else ""))
         return self._fallback(scenario, settings, " | ".join(reasons), solve_time=total_time, iterations=total_iter,
-                              warm=bool(self._last and warm_start))
+                              warm=bool(last is not None and warm_start))
 
     def _fallback(self, scenario, settings, why: str, *, solve_time: float, iterations: int, warm: bool) -> Plan:
         """The fallback template's Plan, its status saying ``why`` there is no optimal plan (solver runs as in

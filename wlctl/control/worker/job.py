@@ -12,7 +12,8 @@ comparison ``path`` turns the optimal plan into that path (same start, exit and 
 (:func:`~wlctl.planning.comparison.path_states`, 501 samples over the plan's horizon), returned as
 the plan's t, x (u = None): a baseline for the controller to dig instead.  If the planner found no
 optimal plan, its fallback is returned unconverted (``success`` False); if the conversion fails, the
-result has ``error`` ("baseline NAME: …") and no plan, θ is kept.
+result has ``error`` ("baseline NAME: …") and no plan, θ is kept.  A job without a record is a re-plan inside the
+dig (:func:`_replan`): PLAN only, from the dig's state over the time left.
 
 This module imports numpy at the top: the worker process imports it after its set-up (:mod:`.child`).
 """
@@ -67,7 +68,8 @@ def run(context: JobContext, request: Mapping[str, Any], *,
         to_baseline: Callable[[Any, str], tuple[np.ndarray, np.ndarray]] = baseline_states) -> dict:
     """Identify, plan and convert one job (module docstring); never raises.
 
-    ``request``: the ``job`` message (record, prior, information, alpha, x0, m_min, path); with the prior's
+    ``request``: the ``job`` message (record, prior, information, alpha, x0, m_min, path; a re-plan inside the dig
+    when record is None: :func:`_replan`); with the prior's
     information and the options' ``memory`` > 0 the identification is the MAP fit (stage 5).  Returns theta, identification,
     plan, identify_s, plan_s (s), error and traceback: a failure is ``error`` "identify: …", "plan: …" or
     "baseline NAME: …" with its traceback, and what the stages before it found is kept.  ``to_baseline``
@@ -75,6 +77,8 @@ def run(context: JobContext, request: Mapping[str, Any], *,
     """
     out = {"theta": None, "identification": None, "plan": None, "identify_s": None, "plan_s": None, "error": None,
            "traceback": None}
+    if request.get("record") is None:
+        return _replan(context, request, out)
     stage = "identify"
     try:
         record, prior = DigRecord(**request["record"]), SoilParams.from_dict(request["prior"])
@@ -93,10 +97,34 @@ def run(context: JobContext, request: Mapping[str, Any], *,
             (t, x), u = to_baseline(plan, path), None
         else:
             path = "optimal"
-        out["plan"] = {"t": np.array(t, dtype=float), "x": np.array(x, dtype=float),
-                       "u": None if u is None else np.array(u, dtype=float), "json": plan.as_json(),
-                       "status": str(plan.status), "success": bool(plan.success), "path": path}
+        out["plan"] = _plan_message(plan, t, x, u, path)
     except Exception as exc:  # noqa: BLE001 - every failure of a job goes back as its error
         out["error"] = f"{stage}: {type(exc).__name__}: {exc}"
         out["traceback"] = traceback.format_exc()
     return out
+
+
+def _replan(context: JobContext, request: Mapping[str, Any], out: dict) -> dict:
+    """A re-plan inside the dig (``record`` None): the optimal plan for the soil ``prior`` from ``x0`` (clipped into
+    the planner's state bounds: an estimate a little outside them would make the NLP infeasible) over ``horizon_s``,
+    to the payload ``m_min``, warm-started from the worker's last re-plan or, with ``warm_from`` "dig", from its last
+    dig plan (:meth:`~wlctl.planning.planner.Planner.plan`); no identification, θ None."""
+    try:
+        settings = context.planner.settings
+        x0 = np.clip(np.asarray(request["x0"], dtype=float), settings.x_lower, settings.x_upper)
+        plan = _timed(out, "plan_s", context.planner.plan, SoilParams.from_dict(request["prior"]), request["alpha"],
+                      x0=x0, m_min=request.get("m_min"), horizon_s=request.get("horizon_s"), warm_slot="replan",
+                      start_slot=request.get("warm_from"))
+        out["plan"] = _plan_message(plan, plan.t, plan.x, plan.u, "optimal")
+    except Exception as exc:  # noqa: BLE001 - every failure of a job goes back as its error
+        out["error"] = f"replan: {type(exc).__name__}: {exc}"
+        out["traceback"] = traceback.format_exc()
+    return out
+
+
+def _plan_message(plan, t, x, u, path: str) -> dict:
+    """The ``plan`` field of the result message (:mod:`.protocol`): the path's t, x (u None for a comparison path)
+    as float arrays, and the optimal plan's JSON, status and success."""
+    return {"t": np.array(t, dtype=float), "x": np.array(x, dtype=float),
+            "u": None if u is None else np.array(u, dtype=float), "json": plan.as_json(),
+            "status": str(plan.status), "success": bool(plan.success), "path": path}

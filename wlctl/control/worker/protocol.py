@@ -14,10 +14,12 @@ loop, and a result is handed over whole or not at all (atomic hand-back).  The w
 message                  direction  fields
 =======================  =========  =====================================================================
 ``job``                  → worker   job_id (int | str), record {t, d, L_t, rho, alpha, W_load, F_T, F_N:
-                                    float64 arrays}, prior {θ name: float}, information (the prior's
+                                    float64 arrays} | None (a re-plan inside the dig: plan only, from x0, with
+                                    prior as the soil), prior {θ name: float}, information (the prior's
                                     information matrix, 8×8 floats | None: none known), alpha, x0 (6 floats | None),
-                                    m_min (kg | None), path (str), options (dict of plain data | None:
-                                    the caller's, for the job function as they are)
+                                    m_min (kg | None), horizon_s (s | None: the planner's), warm_from ("dig" |
+                                    None: the slot a re-plan's warm start comes from), path (str), options (dict
+                                    of plain data | None: the caller's, for the job function as they are)
 ``stop``                 → worker   (none): finish the current job, exit with code 0
 ``ready``                ← worker   pid, build_s (Planner build), startup_s (process start → ready),
                                     solver, blas_threads_applied, identify_evaluation (how the
@@ -98,16 +100,18 @@ def enlarge_pipe(fd: int) -> None:
         pass  # not Linux or above /proc/sys/fs/pipe-max-size: the outbox handles partial writes
 
 
-def job_message(job_id: int | str, record: "DigRecord", prior: "SoilParams", information=None, **fields: Any) -> dict:
+def job_message(job_id: int | str, record: "DigRecord | None", prior: "SoilParams", information=None,
+                **fields: Any) -> dict:
     """The ``job`` message (the table above): the record's columns (:data:`wlctl.soil.record.COLUMNS`) as float
-    arrays, the prior as floats, its ``information`` as nested lists of floats (or None), and ``fields`` (alpha,
-    x0, m_min, path, options) as they are."""
+    arrays (None for a re-plan), the prior as floats, its ``information`` as nested lists of floats (or None), and
+    ``fields`` (alpha, x0, m_min, horizon_s, warm_from, path, options) as they are."""
     import numpy as np
 
     from ...soil.record import COLUMNS
 
     return {"type": "job", "job_id": job_id,
-            "record": {name: np.ascontiguousarray(getattr(record, name), dtype=float) for name in COLUMNS},
+            "record": None if record is None else
+            {name: np.ascontiguousarray(getattr(record, name), dtype=float) for name in COLUMNS},
             "prior": {name: float(value) for name, value in prior.as_dict().items()},
             "information": None if information is None else np.asarray(information, dtype=float).tolist(), **fields}
 

@@ -152,11 +152,15 @@ class PlanningWorker:
         self._launch()
         return self
 
-    def submit(self, job_id: int | str, record: "DigRecord", prior: "SoilParams", *, information=None,
+    def submit(self, job_id: int | str, record: "DigRecord | None", prior: "SoilParams", *, information=None,
                alpha: float | None = None,
                x0=None, m_min: float | None = None, timeout_s: float | None = None, path: str | None = None,
-               options: Mapping[str, Any] | None = None) -> bool:
+               options: Mapping[str, Any] | None = None, horizon_s: float | None = None,
+               warm_from: str | None = None) -> bool:
         """Queue IDENTIFY + PLAN of ``record`` from ``prior``; never blocks.  False (counted) if busy or stopped.
+        ``record`` None is a re-plan inside the dig: PLAN only, for soil ``prior`` from ``x0`` over ``horizon_s``
+        (s), warm-started from the worker's last re-plan, or from its last dig plan with ``warm_from`` "dig"
+        (:func:`~wlctl.control.worker.job.run`).
 
         While the worker is starting or restarting (not yet ``ready``) the job is held (counted ``held``) and
         sent when it is ready, so a dig that ends before the worker is up is not lost; the deadlines
@@ -180,6 +184,7 @@ class PlanningWorker:
         message = job_message(
             job_id, record, prior, information, alpha=float(self.config.alpha if alpha is None else alpha),
             x0=None if x0 is None else [float(v) for v in x0], m_min=None if m_min is None else float(m_min),
+            horizon_s=None if horizon_s is None else float(horizon_s), warm_from=warm_from,
             path=self.config.path if path is None else path, options=None if options is None else dict(options))
         self._job = _Job(job_id, time.monotonic(), float(self.config.timeout_s if timeout_s is None else timeout_s),
                          frame=frame(message))
