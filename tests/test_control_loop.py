@@ -235,7 +235,7 @@ def test_a_bucket_curled_past_its_chord_in_the_soil_still_gives_a_valid_record()
     try:
         loop = r.loop
         loop.dig._sp = SimpleNamespace(position=(0.3, 0.1, 0.0), velocity=(0.0, 0.0, 0.0))
-        loop.dig._start_dig()
+        loop.dig._start_dig(0.0)
         for k, phi in enumerate(np.linspace(0.0, 1.2, 20)):
             est = SimpleNamespace(pose=(0.3 + 0.01 * k, 0.1, float(phi)), tip_rates=(0.1, 0.0, 0.0), F_T=1e4, F_N=5e3,
                                   force_conditioning=0.3)

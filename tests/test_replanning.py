@@ -116,8 +116,9 @@ def test_a_replan_is_asked_for_from_the_setpoint_and_joined_without_a_jump(witho
         t = np.linspace(0.0, left, len(plan.t))
         x = np.column_stack([np.interp(start + t, plan.t, x_plan[:, i]) for i in range(x_plan.shape[1])])
         x[:, PlanState.Z_B] += 0.01 * (start + t) / plan.t[-1]
-        return Result(job_id=job_id, theta=None, identification=None, t=t, x=x, u=None, plan=None, plan_status="optimal",
-                      plan_success=True, identify_s=None, plan_s=0.1, total_s=0.1, late=False, error=None)
+        return Result(job_id=job_id, theta=None, identification=None, t=t, x=x, u=None, plan=None,
+                      plan_status="optimal", plan_success=True, identify_s=None, plan_s=0.1, total_s=0.1, late=False,
+                      error=None)
 
     worker = StandInWorker(lifted_rest, after=2)
     rig, setpoints = one_dig(worker, REPLANNING)

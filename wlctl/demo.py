@@ -67,8 +67,10 @@ PATHS = ("optimal", "bezier", "linear", "stepwise")
 #: like the optimal plans (tilt 0, moving along x) and curls out; ``bezier_dive`` dives below the start at once.
 BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "stepwise"}
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
-JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "identify_success", "identify_unconverged", "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg",
-                 "payload_weighed_kg", "plan_payload_kg", "placed_payload_kg", "fill_factor", "replans", "spilled_kg", "energy_J", "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
+JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "identify_success", "identify_unconverged",
+                 "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg", "payload_weighed_kg",
+                 "plan_payload_kg", "placed_payload_kg", "fill_factor", "replans", "spilled_kg", "energy_J",
+                 "energy_per_kg", "identify_s", "plan_s", "path", "plan", "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
 LOOP_COUNTERS = ("faults", "plans_used", "plans_kept", "replans_asked", "replans_used", "replans_failed",
                  "replans_late", "replans_refused")

@@ -16,9 +16,9 @@ anywhere (:meth:`DigController.abort`), left only by :meth:`DigController.rearm`
 A worker result offered with :meth:`DigController.offer` (soil estimate, plan) is taken at the next
 APPROACH; without one the previous plan is kept (counted).  With ``replan_period`` > 0 the dig is re-planned
 as it goes: :meth:`DigController.replan_request` asks for a plan from the dig's state over the time left, and
-:meth:`DigController.join_replan` joins the worker's answer into the stream (:mod:`wlctl.control.replanning`).  Faults of its own (a move that times out,
-a machine that does not follow, a setpoint Ruckig cannot compute) abort the dig (FAULT MOTION) and are
-handed to the manager by :meth:`DigController.take_fault`.
+:meth:`DigController.join_replan` joins the worker's answer into the stream (:mod:`wlctl.control.replanning`).
+Faults of its own (a move that times out, a machine that does not follow, a setpoint Ruckig cannot compute)
+abort the dig (FAULT MOTION) and are handed to the manager by :meth:`DigController.take_fault`.
 
 Transitions are taken on the controller's own conditions, or, replaying a recorded run
 (:mod:`wlctl.control.replay`), where a transition ``policy`` says: ``policy(target, ready) -> bool``.
@@ -74,10 +74,11 @@ class FinishedDig:
 
 @dataclass(frozen=True)
 class ReplanRequest:
-    """A re-plan of the running dig (docs/control.md, "Re-planning inside the dig"): the planner's state ``x0`` (plan
-    frame, :class:`~wlctl.planning.variables.PlanState`) estimated at ``t`` (s, the loop's clock), ``stream_t`` the
-    stream's clock then (s, :attr:`~wlctl.motion.streamer.TipStreamer.clock`), the time left ``horizon_s`` (s), the
-    model payload to end with ``m_min`` (kg), joined at ``due`` (s, the loop's clock); ``first``: the dig's first."""
+    """A re-plan of the running dig (docs/control.md, "Re-planning inside the dig"): the planner's state ``x0``
+    (plan frame, :class:`~wlctl.planning.variables.PlanState`) of the setpoint at ``t`` (s, the loop's clock),
+    ``stream_t`` the stream's clock then (s, :attr:`~wlctl.motion.streamer.TipStreamer.clock`), the time left
+    ``horizon_s`` (s), the model payload to end with ``m_min`` (kg), joined at ``due`` (s, the loop's clock);
+    ``first``: the dig's first."""
 
     dig: int
     t: float
@@ -198,7 +199,7 @@ class DigController:
             if not _within(est.pose, sp.position, self.settings.tracking_limit):
                 return self._motion_fault("dig_off_track", now)  # the machine does not follow the plan
             if self._setpoint_sweep is not None:  # re-planning: the payload the stream has swept so far
-                self.m_setpoint += self.soil.gamma * self.env.w * self._setpoint_sweep.add(*sp.position[:2])
+                self.m_setpoint += self._dig_soil.gamma * self.env.w * self._setpoint_sweep.add(*sp.position[:2])
             self._track(now, est, record=True)
             cmd = joint_rate_command(self.model, est.joints, sp, est.pose, self.limits)
             self._advance(sp.done, now, est)
@@ -404,13 +405,13 @@ class DigController:
         The state is the setpoint's, the pose and rates the stream is at (the plan frame's: less the plan's
         placement on the map), so that the re-plan starts where the stream it is joined into goes on; the machine's
         lag behind the setpoint is the position feedback's (:func:`~wlctl.motion.streamer.joint_rate_command`), not
-        the plan's (planned from the estimated, lagging rates the machine slowed down dig after dig).  The bucket speed
-        v_b comes from the rates by inverting eqs. (15)–(16) (v_b = ẋ_b cosΦ + ż_b sinΦ − r ω cosΘ, ω = Φ̇).  The payload
-        so far is the setpoints' on the map, γ·w·(area their path has swept below the map), consistent with that state
-        (the machine's own sweep lags it by its tracking lag, and a re-plan that took it for the payload at the
-        setpoint overfilled), in the plan's own terms, times m_p(t_f)/m_placed (the plan's model payload over what it
-        sweeps on the map where placed, "Payload feedback"); the re-plan ends with the plan's m_p(t_f): what corrects
-        is the map, cut by earlier digs, where the plan's linear pile is not."""
+        the plan's (planned from the estimated, lagging rates the machine slowed down dig after dig).  The bucket
+        speed v_b comes from the rates by inverting eqs. (15)–(16) (v_b = ẋ_b cosΦ + ż_b sinΦ − r ω cosΘ, ω = Φ̇).
+        The payload so far is the setpoints' on the map, γ·w·(area their path has swept below the map), consistent
+        with that state (the machine's own sweep lags it by its tracking lag, and a re-plan that took it for the
+        payload at the setpoint overfilled), in the plan's own terms, times m_p(t_f)/m_placed (the plan's model
+        payload over what it sweeps on the map where placed, "Payload feedback"); the re-plan ends with the plan's
+        m_p(t_f): what corrects is the map, cut by earlier digs, where the plan's linear pile is not."""
         s = self.settings
         if self.state != State.DIG or self._next_replan is None or now < self._next_replan:
             return None
