@@ -89,7 +89,7 @@ def test_a_library_is_built_once_and_the_next_process_finds_it(cache):
 
 
 @needs_cc
-def test_a_build_removes_the_libraries_of_its_name_unused_for_30_days_and_a_load_marks_its_library_used(cache):
+def test_a_build_removes_the_libraries_of_its_name_unused_for_30_days_and_a_load_refreshes_its_libraries_mtime(cache):
     cache.mkdir()
     old = time.time() - compiled.UNUSED_S - 60
     unused, recent, other = (cache / f"identification-{'a' * 24}.so", cache / f"identification-{'b' * 24}.so",
@@ -103,7 +103,7 @@ def test_a_build_removes_the_libraries_of_its_name_unused_for_30_days_and_a_load
     assert sorted(p.name for p in cache.iterdir()) == sorted([lib.path.name, recent.name, other.name])
     os.utime(lib.path, (old, old))
     assert derivatives.library().load() is not None
-    assert time.time() - lib.path.stat().st_mtime < compiled.UNUSED_S  # found and used: not removed by a later build
+    assert time.time() - lib.path.stat().st_mtime < compiled.UNUSED_S  # found and used: its mtime says so
 
 
 @needs_cc

@@ -24,7 +24,7 @@ overrides ``LoopSettings.switch_interval`` (the GIL switch interval while the lo
 runs the loop's thread under SCHED_FIFO priority P, as drivers/wlctl.service runs ``wlctl run``.
 ``--replan-period S`` re-plans inside every dig every S seconds (``LoopSettings.replan_period``; issue 14's 5 Hz is
 0.2): then the re-plans' latency (submit → result back, p50/p99/max) and what became of them are printed too, to set
-beside the same run without (``--replan-period 0``, the default).  Imports
+beside the same run without (``--replan-period 0``; default: the config's, off).  Imports
 are inside ``main`` so that the spawned worker starts from a ``__main__`` that has not loaded numpy
 (its BLAS thread limit applies).
 """
@@ -45,8 +45,9 @@ def main(argv=None) -> int:
     ap.add_argument("--soil", default="sand")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-worker", action="store_true")
-    ap.add_argument("--replan-period", type=float, default=0.0, metavar="S",
-                    help="s between re-plans inside the dig (default 0: none)")
+    ap.add_argument("--replan-period", type=float, metavar="S",
+                    help="s between re-plans inside the dig, joined min(S, replan_delay_s) after asking (0: none; "
+                         "default: configs/controller.toml's)")
     ap.add_argument("--json", help="write the figures here")
     a = ap.parse_args(argv)
     if a.node == "process":
@@ -82,7 +83,9 @@ def main(argv=None) -> int:
     settings = load_loop_settings()
     if a.switch_interval is not None:
         settings = dataclasses.replace(settings, switch_interval=a.switch_interval)
-    settings = dataclasses.replace(settings, replan_period=a.replan_period)
+    if a.replan_period is not None:
+        settings = dataclasses.replace(settings, replan_period=a.replan_period,
+                                       replan_delay=min(settings.replan_delay, a.replan_period or settings.replan_delay))
     node = node_bus = node_proc = None
     if a.node == "thread":  # the rig's machine in a thread of its own, on a real clock
         plant = SimulatedLoader(load_loader(), load_settings(), soil=a.soil, seed=a.seed)

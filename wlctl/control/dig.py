@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 ZERO3 = (0.0, 0.0, 0.0)
 LIFT_SEARCH_M = 4.0  # m, the highest lift _lift_max looks for: the map (wlctl.soil.surface grid) ends at x = 4 m
 LIFT_STEP_M = 0.01  # m, the lifts _lift_max tries: 0, LIFT_STEP_M, …, LIFT_SEARCH_M
+REPLAN_START_TOL = 1e-6  # a re-plan's first state this close to the one asked for (SI units of PlanState) is it
 #: The dig cycle: the state each state leads to.
 NEXT = {State.IDLE: State.APPROACH, State.APPROACH: State.DIG, State.DIG: State.EXIT, State.EXIT: State.CARRY,
         State.CARRY: State.DUMP, State.DUMP: State.IDLE}
@@ -74,20 +75,18 @@ class FinishedDig:
 
 @dataclass(frozen=True)
 class ReplanRequest:
-    """A re-plan of the running dig (docs/control.md, "Re-planning inside the dig"): the planner's state ``x0``
-    (plan frame, :class:`~wlctl.planning.variables.PlanState`) of the setpoint at ``t`` (s, the loop's clock),
-    ``stream_t`` the stream's clock then (s, :attr:`~wlctl.motion.streamer.TipStreamer.clock`), the time left
-    ``horizon_s`` (s), the model payload to end with ``m_min`` (kg), joined at ``due`` (s, the loop's clock);
-    ``first``: the dig's first."""
+    """A re-plan of the running dig (docs/control.md, "Re-planning inside the dig"): ``dig`` the serial number of
+    the dig (every dig started, finished or aborted, has its own), the planner's state ``x0`` (plan frame,
+    :class:`~wlctl.planning.variables.PlanState`) of the setpoint when it was asked for, ``stream_t`` the stream's
+    clock then (s, :attr:`~wlctl.motion.streamer.TipStreamer.clock`), the time left ``horizon_s`` (s), the model
+    payload to end with ``m_min`` (kg), joined at ``due`` (s, the loop's clock)."""
 
     dig: int
-    t: float
     stream_t: float
     due: float
     x0: tuple[float, ...]
     horizon_s: float
     m_min: float
-    first: bool
 
 
 def _within(pose, goal, tolerance) -> bool:
@@ -134,7 +133,8 @@ class DigController:
         self._dump_since: float | None = None
         self._stream_end = 0.0  # s on the stream's clock: the last waypoint of the dig being followed
         self._next_replan: float | None = None  # s, the loop's clock: when the next re-plan is due to be asked for
-        self._replans_dug = self._replans_asked = 0  # re-plans joined into the current dig, and asked for in it
+        self._replans_dug = 0  # re-plans joined into the current dig
+        self._dig_serial = 0  # digs started by this controller (ReplanRequest.dig)
         self._setpoint_sweep = None  # the current dig's setpoint path below the map (wlctl.control.pilemap.Sweep)
         self.m_setpoint = 0.0  # kg, γ·w·(area swept below the map along the setpoints) in the current dig
 
@@ -324,7 +324,8 @@ class DigController:
         self.streamer.start(*plan.waypoints(self.pile_x0, self.pile_z0), sp.position, sp.velocity)
         self._stream_end = float(plan.t[-1])
         self._next_replan = now + self.settings.replan_period if self.settings.replan_period > 0 else None
-        self._replans_dug = self._replans_asked = 0
+        self._replans_dug = 0
+        self._dig_serial += 1
         if self._next_replan is not None:
             self._setpoint_sweep, self.m_setpoint = self.map.sweep(sp.position[0], sp.position[1]), 0.0
         self.sampler.reset()
@@ -398,7 +399,7 @@ class DigController:
 
     # ------------------------------------------------------------------ re-planning inside the dig
 
-    def replan_request(self, now: float, est) -> ReplanRequest | None:
+    def replan_request(self, now: float) -> ReplanRequest | None:
         """In DIG, every ``replan_period`` (s) while at least ``replan_min_horizon`` of the dig is left: a re-plan
         from the dig's state now (counted ``replans_asked``; the loop sends it to the worker), else None.
 
@@ -429,9 +430,7 @@ class DigController:
                             (PlanState.Z_B, z_b - self.pile_z0)):
             x0[name] = float(value)
         self.counters["replans_asked"] += 1
-        self._replans_asked += 1
-        return ReplanRequest(self.dig_count + 1, now, self.streamer.clock, now + s.replan_delay, tuple(x0), left,
-                             m_plan, first=self._replans_asked == 1)
+        return ReplanRequest(self._dig_serial, self.streamer.clock, now + s.replan_delay, tuple(x0), left, m_plan)
 
     def replan_refused(self) -> None:
         """The loop could not send the last re-plan (the worker busy or not there): the dig goes on as planned."""
@@ -441,9 +440,10 @@ class DigController:
         """At ``request.due``: join the worker's re-plan ``result`` (None: not back in time) into the stream from the
         setpoint as it is (:meth:`~wlctl.motion.streamer.TipStreamer.follow`: no jump in position or velocity).  The
         running plan stays, counted, if the dig is over or another (``replans_stale``), the result is not back
-        (``replans_late``) or has no optimal plan, or its waypoints cannot be followed (``replans_failed``).  True if
-        joined (``replans_used``)."""
-        if self.state != State.DIG or request.dig != self.dig_count + 1:
+        (``replans_late``), or it has no optimal plan, does not start at the request's state (the worker clipped it
+        into the planner's bounds), leaves the machine's reach where placed, or its waypoints cannot be followed
+        (``replans_failed``).  True if joined (``replans_used``)."""
+        if self.state != State.DIG or request.dig != self._dig_serial:
             self.counters["replans_stale"] += 1
             return False
         if result is None:
@@ -452,8 +452,12 @@ class DigController:
         try:
             if not result.ok or result.t is None:
                 raise ValueError(result.error or result.plan_status or "no plan")
+            if not np.allclose(np.asarray(result.x)[0], request.x0, rtol=0.0, atol=REPLAN_START_TOL):
+                raise ValueError("the re-plan does not start at the state it was asked for")
             plan = TipPlan.from_states(result.t, result.x, self.map.bucket, f"replan:{result.job_id}")
             t, positions, velocities = plan.waypoints(self.pile_x0, self.pile_z0)
+            if not tip_reachable(self.model, *positions.T).all():
+                raise ValueError("the re-plan leaves the machine's reach")
             t = t + request.stream_t
             ahead = t > self.streamer.clock
             self.streamer.follow(t[ahead], positions[ahead], velocities[ahead])

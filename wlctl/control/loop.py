@@ -309,14 +309,15 @@ class ControlLoop:
         elif est is None and self.state not in (State.IDLE, State.FAULT):
             self._enter_fault(Fault.ESTIMATOR, now)
         self._poll_worker()
-        if self._hand_off_waiting is not None and not self.replanner.in_worker:
-            self._hand_off(self._hand_off_waiting)
+        waiting = self._hand_off_waiting
+        if waiting is not None and (not self.replanner.in_worker or now - waiting.t_end >= self.settings.plan_wait):
+            self._send_dig(waiting)
         self.replanner.join_due(now, self.dig)
 
         self._note_waiting(self._start_blocked(est, now) if self.state == State.IDLE else None, now)
         target = self.dig.update(now, est, self.waiting_for is None)
         if est is not None:
-            self.replanner.ask(now, self.dig, est)
+            self.replanner.ask(now, self.dig)
         fault = self.dig.take_fault()
         if fault != Fault.NONE:
             self._book_fault(fault, now)
@@ -442,18 +443,24 @@ class ControlLoop:
         return self._job_dig is None or now - self._job_t >= self.settings.plan_wait
 
     def _hand_off(self, dig: FinishedDig) -> None:
-        """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with) and, once its result
-        is back (or it is known there will be none), to the recorder.  While the worker still runs a re-plan of the
-        dig, the hand-off waits for it (a cycle or a few: :attr:`Replanner.in_worker`), and so does the next dig."""
-        if self.worker is not None and self.replanner.in_worker:
-            self._hand_off_waiting = dig
-            return
-        self._hand_off_waiting = None
+        """A finished dig to the worker (IDENTIFY + PLAN from the soil estimate it was dug with, :meth:`_send_dig`)
+        and, once its result is back (or it is known there will be none), to the recorder.  While the worker still
+        runs a re-plan of the dig, the dig waits for it (:attr:`Replanner.in_worker`: a cycle or a few; at most
+        ``plan_wait``, then it is sent, and refused if the worker is still busy), and so does the next dig; a stop
+        meanwhile records it as ``pending_at_stop``."""
         if self.lags is not None:  # the next moves and dig invert the lags identified so far
             self.lags.commit()
             self.dig.retune(self.lags.time_constants(self.rate_lag_prior))
         if self.recorder is not None:
             self._unrecorded[dig.index] = (dig.record, {**dig.entry, "t_end": dig.t_end})
+        if self.worker is not None and self.replanner.in_worker:
+            self._hand_off_waiting = dig
+            return
+        self._send_dig(dig)
+
+    def _send_dig(self, dig: FinishedDig) -> None:
+        """Submit the finished ``dig``'s job to the worker; without a worker, or refused, its line is recorded so."""
+        self._hand_off_waiting = None
         if self.worker is None:
             self._counters["no_worker"] += 1
             why = "no_worker"

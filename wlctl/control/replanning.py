@@ -8,8 +8,8 @@ controller to join into the stream (:meth:`~wlctl.control.dig.DigController.join
 not back (late).  Joining at a fixed delay, not when the result happens to arrive, makes a dig the same however long
 the worker takes within the delay, in real time and in virtual time (the demo waits for a result before its due
 cycle: :attr:`Replanner.due`).  The loop never waits: a re-plan not back at its due time is dropped, and one that the
-worker cannot take (busy with the last dig's job, or a late re-plan) is not sent; both are counted by the dig
-controller, and the dig goes on with the plan it follows.
+worker cannot take (not up, busy with the last dig's job, or with a late re-plan) is not sent; both are counted by
+the dig controller, and the dig goes on with the plan it follows.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ class Replanner:
         self._result = None  # its result, back before the due time
         self._job_id: str | None = None  # the re-plan the worker is running (it may outlive its request)
         self._sent = 0
+        self._sent_dig: int | None = None  # the dig whose re-plan was sent last (its first starts from the dig plan)
         #: s, submit → result handed back (the worker's Result.total_s) of the latest re-plans, late ones included
         self.latencies_s: deque[float] = deque(maxlen=LATENCIES_KEPT)
 
@@ -74,19 +75,22 @@ class Replanner:
         self._request = self._result = None
         dig.join_replan(request, result)
 
-    def ask(self, now: float, dig, est) -> None:
-        """Send the dig controller's re-plan request of this cycle, if it has one and the worker can take it."""
-        request = dig.replan_request(now, est)
+    def ask(self, now: float, dig) -> None:
+        """Send the dig controller's re-plan request of this cycle, if it has one and the worker can take it now (it
+        is up and idle: a re-plan is never held for a worker that is starting or restarting).  A dig's first re-plan
+        sent starts from the worker's dig plan, the others from its last re-plan."""
+        request = dig.replan_request(now)
         if request is None:
             return
-        if self.worker is None or self._request is not None or self.worker.busy:
+        if self.worker is None or self._request is not None or not self.worker.ready or self.worker.busy:
             dig.replan_refused()
             return
         self._sent += 1
         job_id = f"{JOB_PREFIX}{request.dig}-{self._sent}"
+        first = request.dig != self._sent_dig
         if not self.worker.submit(job_id, None, dig.soil, alpha=self.alpha, x0=request.x0, m_min=request.m_min,
-                                  horizon_s=request.horizon_s, warm_from="dig" if request.first else None,
-                                  path="optimal"):
+                                  horizon_s=request.horizon_s, warm_from="dig" if first else None, path="optimal"):
             dig.replan_refused()
             return
+        self._sent_dig = request.dig
         self._request, self._result, self._job_id, self._request_id = request, None, job_id, job_id

@@ -154,10 +154,10 @@ class LoopSettings:
             raise ValueError(f"replan_period must be finite and >= 0 s (0: no re-planning), got {self.replan_period}")
         if self.replan_period > 0 and not (self.period <= self.replan_delay <= self.replan_period
                                            and math.isfinite(self.replan_min_horizon)
-                                           and self.replan_min_horizon >= 0):
+                                           and self.replan_min_horizon >= self.replan_delay):
             raise ValueError(f"with re-planning on, need period <= replan_delay <= replan_period and a finite "
-                             f"replan_min_horizon >= 0 s, got {self.replan_delay}, {self.replan_period}, "
-                             f"{self.replan_min_horizon}")
+                             f"replan_min_horizon >= replan_delay (a re-plan must be due before its dig ends), got "
+                             f"{self.replan_delay}, {self.replan_period}, {self.replan_min_horizon} s")
         if not (self.slope_span > 0 and 0 < self.slope_max < math.pi / 2):
             raise ValueError(f"need slope_span > 0 m and 0 < slope_max < pi/2 rad, got {self.slope_span}, {self.slope_max}")
 
