@@ -115,7 +115,9 @@ class Library:
             command = ["nice", "-n", "19", *command]
         t0 = time.perf_counter()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_builds(self.path.parent, self.name)
+        # the build directories of this name older than STALE_BUILD_S: their builder was killed
+        _remove_older(self.path.parent.glob(f".{self.name}-build-*"), STALE_BUILD_S,
+                      lambda leftover: shutil.rmtree(leftover, ignore_errors=True))
         work = tempfile.mkdtemp(prefix=f".{self.name}-build-", dir=self.path.parent)
         try:
             source = f"{self.name}.c"
@@ -131,7 +133,8 @@ class Library:
         finally:
             shutil.rmtree(work, ignore_errors=True)
         self.build_s = time.perf_counter() - t0
-        _remove_unused(self.path.parent, self.name)
+        # the libraries of this name not used for UNUSED_S (an older model's, CasADi's or compiler's)
+        _remove_older(self.path.parent.glob(f"{self.name}-{'?' * KEY_DIGITS}.so"), UNUSED_S, Path.unlink)
 
 
 def _touch(path: Path) -> None:
@@ -142,23 +145,13 @@ def _touch(path: Path) -> None:
         pass
 
 
-def _remove_unused(directory: Path, name: str) -> None:
-    """Remove the libraries of ``name`` whose last use (mtime) is older than :data:`UNUSED_S`."""
+def _remove_older(paths, age_s: float, remove) -> None:
+    """``remove(path)`` for each of ``paths`` whose mtime is more than ``age_s`` (s) ago; a path that vanishes or
+    cannot be removed meanwhile is left."""
     now = time.time()
-    for library in directory.glob(f"{name}-{'?' * KEY_DIGITS}.so"):
+    for path in paths:
         try:
-            if now - library.stat().st_mtime > UNUSED_S:
-                library.unlink()
-        except OSError:
-            pass
-
-
-def _remove_stale_builds(directory: Path, name: str) -> None:
-    """Remove the build directories of ``name`` older than :data:`STALE_BUILD_S` (their builder was killed)."""
-    now = time.time()
-    for leftover in directory.glob(f".{name}-build-*"):
-        try:
-            if now - leftover.stat().st_mtime > STALE_BUILD_S:
-                shutil.rmtree(leftover, ignore_errors=True)
+            if now - path.stat().st_mtime > age_s:
+                remove(path)
         except OSError:
             pass

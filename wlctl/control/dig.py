@@ -131,7 +131,6 @@ class DigController:
         self._sp = None  # last setpoint
         self._move_goal, self._move_t0, self._arrived_at = ZERO3, 0.0, None
         self._dump_since: float | None = None
-        self._stream_end = 0.0  # s on the stream's clock: the last waypoint of the dig being followed
         self._next_replan: float | None = None  # s, the loop's clock: when the next re-plan is due to be asked for
         self._replans_dug = 0  # re-plans joined into the current dig
         self._dig_serial = 0  # digs started by this controller (ReplanRequest.dig)
@@ -322,7 +321,6 @@ class DigController:
     def _start_dig(self, now: float) -> None:
         plan, sp = self.plan, self._sp
         self.streamer.start(*plan.waypoints(self.pile_x0, self.pile_z0), sp.position, sp.velocity)
-        self._stream_end = float(plan.t[-1])
         self._next_replan = now + self.settings.replan_period if self.settings.replan_period > 0 else None
         self._replans_dug = 0
         self._dig_serial += 1
@@ -417,7 +415,7 @@ class DigController:
         if self.state != State.DIG or self._next_replan is None or now < self._next_replan:
             return None
         self._next_replan = now + s.replan_period
-        left = self._stream_end - self.streamer.clock
+        left = self.streamer.end - self.streamer.clock
         if left < s.replan_min_horizon:
             return None
         bucket, (x_b, z_b, phi), (x_dot, z_dot, omega) = self.map.bucket, self._sp.position, self._sp.velocity
@@ -465,7 +463,6 @@ class DigController:
             self.counters["replans_failed"] += 1
             log.info("re-plan %r not joined: %s", getattr(result, "job_id", None), exc)
             return False
-        self._stream_end = float(t[-1])
         self._replans_dug += 1
         self.counters["replans_used"] += 1
         return True

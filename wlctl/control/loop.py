@@ -106,7 +106,7 @@ class ControlLoop:
         self.rate_lag_prior = limits.rate_lag  # s, the configured lags; identified ones replace them (wlctl.motion.lag)
         self.lags = LagEstimator(self.settings.period, limits.rate_lag_memory) if limits.rate_lag_memory > 0 else None
         # re-plans inside the dig need a worker planning the optimal path (a comparison path's digs are not re-planned)
-        replans = worker is not None and getattr(getattr(worker, "config", None), "path", "optimal") == "optimal"
+        replans = self.settings.replan_period > 0 and worker is not None and worker.config.path == "optimal"
         dig_settings = self.settings if replans else replace(self.settings, replan_period=0.0)
         self.dig = DigController(self.model, soil, env, dig_settings, limits,
                                  self.planner_settings.bucket, plan, pile=pile, digs_before=digs_before,
@@ -114,7 +114,7 @@ class ControlLoop:
                                  policy=policy, clock_now=self.clock.now())
         self.ramp = CommandRamp(self.settings.command_limit, self.settings.command_ramp, self.settings.period)
         self.worker = worker
-        self.replanner = Replanner(worker, env.alpha)
+        self.replanner = Replanner(env.alpha)
         self.recorder = recorder
         self.digs_wanted = digs
         self.sample_at_deadline = sample_at_deadline
@@ -317,7 +317,7 @@ class ControlLoop:
         self._note_waiting(self._start_blocked(est, now) if self.state == State.IDLE else None, now)
         target = self.dig.update(now, est, self.waiting_for is None)
         if est is not None:
-            self.replanner.ask(now, self.dig)
+            self.replanner.ask(now, self.dig, self.worker)
         fault = self.dig.take_fault()
         if fault != Fault.NONE:
             self._book_fault(fault, now)

@@ -1,7 +1,7 @@
 """Re-planning inside the dig: the loop's side of the worker's re-plans (docs/control.md, "Re-planning inside the dig").
 
 Every ``replan_period`` (s) of a dig the :class:`~wlctl.control.dig.DigController` asks for a re-plan from the
-estimated state over the time left (:meth:`~wlctl.control.dig.DigController.replan_request`).  :class:`Replanner`
+setpoint's state over the time left (:meth:`~wlctl.control.dig.DigController.replan_request`).  :class:`Replanner`
 sends it to the planning worker (PLAN only: :func:`wlctl.control.worker.job.run` with no record), holds the result
 when it comes back, and at the request's due time, ``replan_delay`` after it was asked for, hands it to the dig
 controller to join into the stream (:meth:`~wlctl.control.dig.DigController.join_replan`), or tells it the result is
@@ -28,11 +28,10 @@ LATENCIES_KEPT = 2000
 
 
 class Replanner:
-    """The re-plan in flight between the loop's dig controller and the planning ``worker`` (None: none is sent); the
-    pile slope ``alpha`` (rad) of the planner's linear pile."""
+    """The re-plan in flight between the loop's dig controller and its planning worker; ``alpha`` (rad) the slope of
+    the planner's linear pile."""
 
-    def __init__(self, worker, alpha: float):
-        self.worker = worker
+    def __init__(self, alpha: float):
         self.alpha = float(alpha)
         self._request: ReplanRequest | None = None  # asked for, not yet due
         self._request_id: str | None = None  # its job id
@@ -75,20 +74,20 @@ class Replanner:
         self._request = self._result = None
         dig.join_replan(request, result)
 
-    def ask(self, now: float, dig) -> None:
-        """Send the dig controller's re-plan request of this cycle, if it has one and the worker can take it now (it
-        is up and idle: a re-plan is never held for a worker that is starting or restarting).  A dig's first re-plan
-        sent starts from the worker's dig plan, the others from its last re-plan."""
+    def ask(self, now: float, dig, worker) -> None:
+        """Send the dig controller's re-plan request of this cycle, if it has one and ``worker`` (None: none) can take
+        it now (it is up and idle: a re-plan is never held for a worker that is starting or restarting).  A dig's first
+        re-plan sent starts from the worker's dig plan, the others from its last re-plan."""
         request = dig.replan_request(now)
         if request is None:
             return
-        if self.worker is None or self._request is not None or not self.worker.ready or self.worker.busy:
+        if worker is None or self._request is not None or not worker.ready or worker.busy:
             dig.replan_refused()
             return
         self._sent += 1
         job_id = f"{JOB_PREFIX}{request.dig}-{self._sent}"
         first = request.dig != self._sent_dig
-        if not self.worker.submit(job_id, None, dig.soil, alpha=self.alpha, x0=request.x0, m_min=request.m_min,
+        if not worker.submit(job_id, None, dig.soil, alpha=self.alpha, x0=request.x0, m_min=request.m_min,
                                   horizon_s=request.horizon_s, warm_from="dig" if first else None, path="optimal"):
             dig.replan_refused()
             return

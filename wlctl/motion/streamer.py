@@ -115,6 +115,11 @@ class TipStreamer:
         """s since :meth:`start`: the time the waypoints' ``t`` count in."""
         return self._clock
 
+    @property
+    def end(self) -> float:
+        """s on :attr:`clock`'s time: when the last waypoint is due (inf while holding)."""
+        return float(self._t[-1])
+
     def follow(self, t, positions, velocities) -> None:
         """From now on follow these waypoints instead (due at ``t`` on :attr:`clock`'s time, every one still ahead),
         from the setpoint as it is: Ruckig's state (position, velocity, acceleration) carries on, so the new path is

@@ -105,8 +105,9 @@ class _MappedCall:
     CasADi buffer (``Function.buffer``): θ and (w, b) are shared by every sample (the map's non-repeated inputs), the
     per-sample data (``samples``: :data:`INPUT_FIELDS` of each sample in turn, the column-major layout of a
     [fields, n] matrix; read only, so one array serves every function of a dig) are set once, and each output is
-    written into a numpy array of its values, sample after sample.  The numbers are those of calling the map with numpy arguments; the buffer only saves the conversions, which cost
-    more than the evaluation (tools/bench_identify.py)."""
+    written into a numpy array of its values, sample after sample.  The numbers are those of calling the map with
+    numpy arguments; the buffer only saves the conversions, which cost more than the evaluation
+    (tools/bench_identify.py)."""
 
     def __init__(self, per_sample: ca.Function, n: int, samples: np.ndarray, consts: tuple[float, float]):
         self._map = per_sample.map(f"{per_sample.name()}_map", "serial", n, [0, 3], [])

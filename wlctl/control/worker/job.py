@@ -69,9 +69,9 @@ def run(context: JobContext, request: Mapping[str, Any], *,
     """Identify, plan and convert one job (module docstring); never raises.
 
     ``request``: the ``job`` message (record, prior, information, alpha, x0, m_min, path; a re-plan inside the dig
-    when record is None: :func:`_replan`); with the prior's
-    information and the options' ``memory`` > 0 the identification is the MAP fit (stage 5).  Returns theta, identification,
-    plan, identify_s, plan_s (s), error and traceback: a failure is ``error`` "identify: …", "plan: …" or
+    when record is None: :func:`_replan`); with the prior's information and the options' ``memory`` > 0 the
+    identification is the MAP fit (stage 5).  Returns theta, identification, plan, identify_s, plan_s (s), error and
+    traceback: a failure is ``error`` "identify: …", "plan: …" or
     "baseline NAME: …" with its traceback, and what the stages before it found is kept.  ``to_baseline``
     turns a successful plan into the comparison path of that name (t, x).
     """
