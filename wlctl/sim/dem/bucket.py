@@ -32,6 +32,30 @@ def _tip_frame(model: LoaderModel, p) -> tuple[float, float]:
     return c * x - s * z, s * x + c * z
 
 
+def contact_impulse(body: pymunk.Body, about: tuple[float, float], among=None) -> np.ndarray:
+    """The impulse of everything in contact with ``body`` in the last engine step (of the bodies in the set
+    ``among`` only, if given): (x, z) N·s and its moment about the point ``about`` N·m·s, per metre of width.
+    pymunk gives each contact's total impulse, not each point's: it is taken at the mean of the contact's points
+    (exact for one point; a segment's contact with a grain has one or two)."""
+    total = [0.0, 0.0, 0.0]
+
+    def add(arbiter: pymunk.Arbiter) -> None:
+        if among is not None and arbiter.shapes[1].body not in among:  # shapes[0] is body's (cpBodyEachArbiter)
+            return
+        j = arbiter.total_impulse
+        points = arbiter.contact_point_set.points
+        if not points:
+            return
+        px = sum(p.point_a.x for p in points) / len(points) - about[0]
+        pz = sum(p.point_a.y for p in points) / len(points) - about[1]
+        total[0] += j.x
+        total[1] += j.y
+        total[2] += px * j.y - pz * j.x
+
+    body.each_arbiter(add)
+    return np.array(total)
+
+
 class DemBucket:
     """The bucket body (module docstring) in ``space``; :meth:`drive` moves it, :meth:`holds` says which grains are
     in it.  ``friction`` is the steel's Chipmunk coefficient."""
@@ -78,24 +102,8 @@ class DemBucket:
 
     def impulse(self) -> np.ndarray:
         """The grains' impulse on the bucket in the last engine step: (x, z) N·s and its moment about the tip N·m·s,
-        per metre of width.  pymunk gives each contact's total impulse, not each point's: it is taken at the mean of
-        the contact's points (exact for one point, a segment's contact with a grain has one or two)."""
-        tip_x, tip_z = self.body.position
-        total = [0.0, 0.0, 0.0]
-
-        def add(arbiter: pymunk.Arbiter) -> None:
-            j = arbiter.total_impulse
-            points = arbiter.contact_point_set.points
-            if not points:
-                return
-            px = sum(p.point_a.x for p in points) / len(points) - tip_x
-            pz = sum(p.point_a.y for p in points) / len(points) - tip_z
-            total[0] += j.x
-            total[1] += j.y
-            total[2] += px * j.y - pz * j.x
-
-        self.body.each_arbiter(add)
-        return np.array(total)
+        per metre of width (:func:`contact_impulse`)."""
+        return contact_impulse(self.body, tuple(self.body.position))
 
     def holds(self, positions: np.ndarray) -> np.ndarray:
         """(N,) bool: which of the grain centres ``positions`` (N, 2) m lie in the bucket (module docstring)."""

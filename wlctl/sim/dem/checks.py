@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
+from .bucket import contact_impulse
 from .material import Material
 from .pile import GrainPile, PileState, grain_corners, laid_grains, settle
 
@@ -132,8 +133,6 @@ def push_blade(material: Material, seed: int = 1, bed_height_m: float = 0.5, dep
     travel, force = [], []
     for _ in range(int(round(travel_m / speed_m_per_s / dt))):
         bed.step(dt)
-        impulse = [0.0]
-        blade.each_arbiter(lambda arbiter: impulse.__setitem__(0, impulse[0] + arbiter.total_impulse.x))
         travel.append(blade.position.x - x0)
-        force.append(-impulse[0] / dt)
+        force.append(-float(contact_impulse(blade, tuple(blade.position))[0]) / dt)
     return BladePush(np.array(travel), np.array(force), bulk, depth_m)
