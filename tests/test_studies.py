@@ -195,6 +195,23 @@ def test_the_savings_per_seed_and_their_running_mean():
     assert seeds[1]["running_mean_saving_pct"] == pytest.approx((100 / 6 - 25.0) / 2)
 
 
+def test_settling_gives_the_confidence_half_width_and_the_piles_needed():
+    # savings 10, 20, 30, 40 %: mean 25, s = sqrt(500/3) = 12.910; t(0.975, 3) = 3.1824 (a t table), so the
+    # half-width is 3.1824 * 12.910 / 2 = 20.54 points.  For +-5 points: 28 piles give t(0.975, 27) = 2.0518,
+    # 2.0518 * 12.910 / sqrt(28) = 5.006 > 5; 29 give t(0.975, 28) = 2.0484, 2.0484 * 12.910 / sqrt(29) = 4.911
+    seeds = [{"soil": "sand", "path": "linear", "seed": k + 1, "saving_pct": v} for k, v in enumerate((10, 20, 30, 40))]
+    seeds.append({"soil": "sand", "path": "linear", "seed": 5, "saving_pct": None})  # a pile without a saving
+    seeds.append({"soil": "gravel", "path": "bezier", "seed": 1, "saving_pct": 7.0})
+    sand, gravel = energy_study.settling(seeds)
+    assert (sand["piles"], sand["mean_saving_pct"]) == (4, pytest.approx(25.0))
+    assert sand["sd_saving_pct"] == pytest.approx(12.910, abs=1e-3)
+    assert sand["ci95_half_width_pct"] == pytest.approx(20.54, abs=0.01)
+    assert sand["piles_for_settled"] == 29
+    assert gravel["piles"] == 1 and gravel["mean_saving_pct"] == pytest.approx(7.0)
+    assert gravel["sd_saving_pct"] is None and gravel["ci95_half_width_pct"] is None
+    assert gravel["piles_for_settled"] is None
+
+
 def _boom():
     raise RuntimeError("boom")
 

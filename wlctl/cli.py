@@ -697,7 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local dask worker processes, 1-256 (default 2)")
     p.add_argument("--scheduler", help="dask scheduler address (tcp://HOST:8786) instead of local processes")
     p.add_argument("--plant", choices=PLANTS, default="analytic",
-                   help="energy only: analytic (default) or dem, the pile of grains (sand and gravel, 4 piles, "
+                   help="energy only: analytic (default) or dem, the pile of grains (sand and gravel, 8 piles, "
                         "5 digs per run: docs/dem.md)")
     p.set_defaults(func=cmd_study, outputs={"out": "dir"})
     return parser

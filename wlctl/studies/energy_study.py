@@ -24,6 +24,7 @@ m_target/κ̂ of its own run's fill factors: wlctl.control.filling), and the sum
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +55,7 @@ FULL = EnergyGrid(digs=10, seeds=(1, 2, 3, 4), runs=tuple((s, p) for s in SOILS 
 #: The DEM plant's materials (configs/soils/dem/) and its grids: a pile per seed (docs/dem.md).
 DEM_SOILS = ("sand", "gravel")
 DEM_QUICK = EnergyGrid(digs=2, seeds=(1,), runs=(("sand", "optimal"), ("gravel", "bezier")), plant="dem")
-DEM_FULL = EnergyGrid(digs=5, seeds=(1, 2, 3, 4), runs=tuple((s, p) for s in DEM_SOILS for p in PATHS), plant="dem")
+DEM_FULL = EnergyGrid(digs=5, seeds=tuple(range(1, 9)), runs=tuple((s, p) for s in DEM_SOILS for p in PATHS), plant="dem")
 GRIDS = {"analytic": (QUICK, FULL), "dem": (DEM_QUICK, DEM_FULL)}
 
 
@@ -236,6 +237,38 @@ def seed_savings(rows: list[dict]) -> list[dict]:
     return out
 
 
+#: The settling criterion: the piles it takes for the mean saving's 95 % confidence half-width to be this (points).
+SETTLED_PCT = 5.0
+
+
+def settling(seeds: list[dict]) -> list[dict]:
+    """Per soil and comparison path, from :func:`seed_savings`: the piles with a saving, the mean and standard
+    deviation s of the per-pile saving (%), the 95 % confidence half-width of the mean, t₀.₉₇₅(n−1)·s/√n
+    (Student's t), and the piles it would take for that half-width to be SETTLED_PCT points at the spread s seen:
+    the least n ≥ 2 with t₀.₉₇₅(n−1)·s/√n ≤ SETTLED_PCT."""
+    from scipy import stats
+
+    def half_width(sd: float, n: int) -> float:
+        return float(stats.t.ppf(0.975, n - 1)) * sd / math.sqrt(n)
+
+    out = []
+    for soil, path in dict.fromkeys((r["soil"], r["path"]) for r in seeds):
+        values = [r["saving_pct"] for r in seeds if r["soil"] == soil and r["path"] == path
+                  and r["saving_pct"] is not None]
+        n = len(values)
+        mean = sum(values) / n if n else None
+        sd = float(np.std(values, ddof=1)) if n > 1 else None
+        half = half_width(sd, n) if sd is not None else None
+        needed = None
+        if sd is not None:  # from the normal approximation's n, up: the t quantile only lengthens it
+            needed = max(2, math.ceil((float(stats.norm.ppf(0.975)) * sd / SETTLED_PCT) ** 2))
+            while half_width(sd, needed) > SETTLED_PCT:
+                needed += 1
+        out.append({"soil": soil, "path": path, "piles": n, "mean_saving_pct": mean, "sd_saving_pct": sd,
+                    "ci95_half_width_pct": half, "piles_for_settled": needed})
+    return out
+
+
 def finish(values: list, out: Path, quick: bool) -> dict:
     runs = [v for v in values if v is not None]
     if not runs:
@@ -244,12 +277,15 @@ def finish(values: list, out: Path, quick: bool) -> dict:
     rows = dig_rows(runs)
     summary = summarise(rows)
     seeds = seed_savings(rows)
+    settled = settling(seeds)
     write_csv(out / "energy_digs.csv", rows)
     write_csv(out / "energy_summary.csv", summary)
     write_csv(out / "energy_seeds.csv", seeds)
+    write_csv(out / "energy_settling.csv", settled)
     plot_energy(summary, out / "energy.png")
-    return {"grid": grid_of(quick, plant), "summary": summary, "seeds": seeds, "runs": len(runs),
-            "figures": ["energy.png"], "tables": ["energy_digs.csv", "energy_summary.csv", "energy_seeds.csv"]}
+    return {"grid": grid_of(quick, plant), "summary": summary, "seeds": seeds, "settling": settled, "runs": len(runs),
+            "figures": ["energy.png"],
+            "tables": ["energy_digs.csv", "energy_summary.csv", "energy_seeds.csv", "energy_settling.csv"]}
 
 
 def span(summary: list[dict], key: str) -> str:
@@ -277,6 +313,8 @@ def section(s: dict) -> str:
     dem = grid.plant == "dem"
     seeds = [[r["soil"], r["path"], str(r["seed"]), fmt(r["optimal_energy_per_kg"], ".1f"), fmt(r["energy_per_kg"], ".1f"),
               fmt(r["saving_pct"], "+.1f"), fmt(r["running_mean_saving_pct"], "+.1f")] for r in s.get("seeds", [])]
+    settled = [[r["soil"], r["path"], str(r["piles"]), fmt(r["mean_saving_pct"], "+.1f"), fmt(r["sd_saving_pct"], ".1f"),
+                fmt(r["ci95_half_width_pct"], ".1f"), fmt(r["piles_for_settled"], "d")] for r in s.get("settling", [])]
     return "\n".join([
         "## Energy: optimal vs comparison paths in closed loop (paper Fig. 6)" + (", DEM plant" if dem else ""),
         "",
@@ -309,5 +347,11 @@ def section(s: dict) -> str:
         markdown_table(seeds, ["soil", "path", "seed", "optimal J/kg", "path J/kg", "saving [%]",
                                "running mean saving [%]"]),
         "",
-        "Tables: `energy_digs.csv` (every dig), `energy_summary.csv`, `energy_seeds.csv`.",
+        f"How far the mean saving has settled: its 95 % confidence half-width over the {'piles' if dem else 'seeds'} "
+        f"(Student's t), and how many it would take for ±{SETTLED_PCT:g} points at the spread seen:",
+        "",
+        markdown_table(settled, ["soil", "path", "piles" if dem else "seeds", "mean saving [%]", "sd [%]",
+                                 "95 % half-width [points]", f"needed for ±{SETTLED_PCT:g}"]),
+        "",
+        "Tables: `energy_digs.csv` (every dig), `energy_summary.csv`, `energy_seeds.csv`, `energy_settling.csv`.",
     ])
