@@ -1,5 +1,6 @@
-"""The benchmarks in tools/ run to the end at a tiny size: a smoke test of each, so that a change of the code they
-drive (a new required CAN signal broke bench_cycle.py and bench_codec.py for four stops) fails here.  Nothing is
+"""The benchmarks and the diagnosis tool (dem_fee_fit.py: one DEM dig, three fits) in tools/ run to the end at a
+tiny size: a smoke test of each, so that a change of the code they drive (a new required CAN signal broke
+bench_cycle.py and bench_codec.py for four stops) fails here.  Nothing is
 timed: the figures they print are not looked at, only that each ran and printed its last section."""
 
 import os
@@ -19,11 +20,12 @@ CASES = {
     "bench_planner": (["--repeats", "1"], "Planner.plan (ipopt)"),
     "bench_loop": (["--seconds", "1", "--no-worker"], "digs 0"),
     "bench_dem": (["--repeats", "1"], "contact spikes"),
+    "dem_fee_fit": (["--digs", "1", "--starts", "1"], "dig 1 ("),
 }
 
 
 @pytest.mark.parametrize("tool", CASES)
-def test_the_benchmark_runs_to_its_last_section(tool):
+def test_the_tool_runs_to_its_last_section(tool):
     args, last = CASES[tool]
     done = subprocess.run([sys.executable, str(ROOT / "tools" / f"{tool}.py"), *args], cwd=ROOT, capture_output=True,
                           text=True, env=os.environ.copy())

@@ -43,6 +43,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Callable
 from typing import TextIO
 
 import numpy as np
@@ -156,12 +157,15 @@ def _dug_path(results, source: str | None) -> str | None:
 
 def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, worker_path: str = "optimal", estimate=None,
              run_dir: str | None = None, wait_s: float = WAIT_S, use_worker: bool = True, progress: Progress | None = None,
-             label: str = "", planner=None, memory: float | None = None) -> dict:
+             label: str = "", planner=None, memory: float | None = None,
+             observe: Callable[[VirtualRig], None] | None = None) -> dict:
     """One closed-loop run of ``digs`` digs in ``soil`` (:func:`wlctl.rig.soil_setup`) from soil ``estimate`` (None: its
     nominal), the worker's jobs returning ``worker_path`` ("optimal" or a comparison path), planned with ``planner``
     (:class:`~wlctl.planning.settings.PlannerSettings`; None: configs/planner.toml), identified with ``memory`` (the
     MAP fit's λ, :mod:`wlctl.soil.identify`; None: configs/controller.toml's).  ``{"digs": [row, ...],
-    "loop": {...}}`` (rows: the module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines."""
+    "loop": {...}}`` (rows: the module docstring and :data:`JSON_DIG_KEYS`); ``label`` prefixes the progress lines;
+    ``observe(rig)``, if given, is called after every step of the :class:`~wlctl.rig.VirtualRig` (a tool's look at
+    the plant's truth beside the controller, e.g. tools/dem_fee_fit.py)."""
     worker = recorder = None
     try:
         if run_dir:
@@ -186,6 +190,12 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
     if recorder is not None:
         recorder.rig = rig
     out = {"digs": [], "loop": {}}
+
+    def step() -> None:
+        rig.step()
+        if observe is not None:
+            observe(rig)
+
     try:
         for k in range(1, digs + 1):
             t_dig = time.monotonic()
@@ -197,14 +207,14 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
                 due = rig.loop.replanner.due
                 if worker is not None and due is not None and rig.clock.now() + period >= due:
                     worker.settle(wait_s)  # a re-plan inside the dig is joined at its due time: be sure it is back
-                rig.step()
+                step()
                 if rig.loop.dig_count >= k and rig.loop.state == State.IDLE:
                     break
             # The machine waits in IDLE, not stepped, until the worker's result is in, then exactly one step hands
             # it over, whether or not the worker was still busy: the run is the same however long it takes.
             if worker is not None:
                 worker.settle(wait_s)
-            rig.step()
+            step()
             res = next((r for r in rig.loop.results if r.job_id == k), None)
             entry = next((e for e in rig.loop.dig.dig_log if e["index"] == k), {})
             theta = res.theta if res is not None else None

@@ -180,6 +180,8 @@ class PlantTruth:
     speed: float  # m/s, |tip velocity|
     F_T: float  # N, truth soil force (positive resisting)
     F_N: float  # N
+    moment: float  # N·m, the soil's moment on the bucket about the tip, counter-clockwise positive (SoilContact's:
+    #   on the DEM plant without the held grains' weight's; 0 on the analytic truth)
     payload: float  # kg in the bucket
     hydraulics: Hydraulics
     in_dig: bool
@@ -369,7 +371,7 @@ class LoaderPlant:
         truth = PlantTruth(
             t=self.t, joints=state.joints, joint_rates=state.rates, pose=(x_b, z_b, Phi),
             tip_velocity=(x_dot, z_dot, Phi_dot), depth=c.depth, contact_length=c.contact_length, rake=c.rake,
-            slope=c.slope, speed=speed, F_T=F_T, F_N=F_N, payload=payload, hydraulics=hyd,
+            slope=c.slope, speed=speed, F_T=F_T, F_N=F_N, moment=c.moment, payload=payload, hydraulics=hyd,
             in_dig=self._dig is not None, dig_index=len(self.digs) - 1, boom_limited=state.boom_limited,
             bucket_limited=state.bucket_limited)
         return truth, power
