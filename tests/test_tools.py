@@ -1,7 +1,7 @@
 """The benchmarks and the diagnosis tool (dem_fee_fit.py: one DEM dig, three fits) in tools/ run to the end at a
 tiny size: a smoke test of each, so that a change of the code they drive (a new required CAN signal broke
-bench_cycle.py and bench_codec.py for four stops) fails here.  Nothing is
-timed: the figures they print are not looked at, only that each ran and printed its last section."""
+bench_cycle.py and bench_codec.py for four stops) fails here.  Nothing is timed: the figures they print are not
+looked at, only that each ran and printed its last section."""
 
 import os
 import subprocess

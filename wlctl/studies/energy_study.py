@@ -260,8 +260,8 @@ def settling(seeds: list[dict]) -> list[dict]:
         sd = float(np.std(values, ddof=1)) if n > 1 else None
         half = half_width(sd, n) if sd is not None else None
         needed = None
-        if sd is not None:  # from the normal approximation's n, up: the t quantile only lengthens it
-            needed = max(2, math.ceil((float(stats.norm.ppf(0.975)) * sd / SETTLED_PCT) ** 2))
+        if sd is not None:
+            needed = 2
             while half_width(sd, needed) > SETTLED_PCT:
                 needed += 1
         out.append({"soil": soil, "path": path, "piles": n, "mean_saving_pct": mean, "sd_saving_pct": sd,
