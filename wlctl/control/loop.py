@@ -45,6 +45,8 @@ from dataclasses import replace
 from ..canbus.messages import MOTION
 from ..machine.estimator import InputEstimator
 from ..machine.filters import load_settings as load_filter_settings
+from ..machine.friction import FrictionEstimator, FrictionIdentification
+from ..machine.friction import load_identification as load_friction_identification
 from ..machine.model import load_loader
 from ..motion.lag import LagEstimator
 from ..motion.streamer import load_limits
@@ -86,14 +88,16 @@ class ControlLoop:
     ``digs_before`` the digs a previous process recorded in the same run directory (a restart): the next
     dig is number ``digs_before + 1``; ``policy`` the dig cycle's transition policy (replay); ``auth`` the
     controller's :class:`~wlctl.canbus.secoc.Authentication` (a key: authenticated frames; None: none);
-    ``sample_at_deadline`` False for a replay, whose cycles are the recorded ones (its frames are grouped already).
+    ``sample_at_deadline`` False for a replay, whose cycles are the recorded ones (its frames are grouped already);
+    ``friction`` how the cylinders' friction is identified (:class:`~wlctl.machine.friction.FrictionIdentification`;
+    None: configs/estimation.toml's).
     """
 
     def __init__(self, bus, soil, env, *, clock=None, model=None, settings: LoopSettings | None = None,
                  limits=None, filter_settings=None, planner_settings=None, plan: TipPlan | None = None,
                  worker=None, recorder=None, digs: int | None = None, decoder=None, encoder=None, pile=None,
                  digs_before: int = 0, fill_factors=(), policy=own_conditions, auth=None,
-                 sample_at_deadline: bool = True):
+                 sample_at_deadline: bool = True, friction: FrictionIdentification | None = None):
         self.env = env
         self.clock = clock if clock is not None else VirtualClock()
         self.model = model if model is not None else load_loader()
@@ -105,6 +109,11 @@ class ControlLoop:
         limits = limits if limits is not None else load_limits()
         self.rate_lag_prior = limits.rate_lag  # s, the configured lags; identified ones replace them (wlctl.motion.lag)
         self.lags = LagEstimator(self.settings.period, limits.rate_lag_memory) if limits.rate_lag_memory > 0 else None
+        friction = friction if friction is not None else load_friction_identification()
+        # the cylinders' friction and offset, from the free-motion cycles of APPROACH (wlctl.machine.friction)
+        self.friction = FrictionEstimator(friction, self.settings.period) if friction.memory_s > 0 else None
+        self.friction_clearance = friction.clearance_m  # m, the tip this far above the mapped surface: free motion
+        self._friction_added = False  # samples added since the compensation was last fitted
         # re-plans inside the dig need a worker planning the optimal path (a comparison path's digs are not re-planned)
         replans = self.settings.replan_period > 0 and worker is not None and worker.config.path == "optimal"
         dig_settings = self.settings if replans else replace(self.settings, replan_period=0.0)
@@ -193,7 +202,10 @@ class ControlLoop:
         return {"state": self.state.name, "waiting_for": self.waiting_for, "fault": self.fault.name,
                 "last_fault": self.last_fault.name,
                 "second_sender": self.io.second_sender, "digs": self.dig_count, "plan": self.dig.plan.source,
-                "rate_lag_s": list(self.dig.limits.rate_lag), "counters": self.counters,
+                "rate_lag_s": list(self.dig.limits.rate_lag),
+                "friction": {name: None if law is None else law.as_json()
+                             for name, law in zip(("lift", "tilt"), self.estimator.friction)},
+                "counters": self.counters,
                 "decoder": self.decoder.counters,
                 "auth": dict(self.io.auth.verifier.counters) if self.io.auth is not None else None,
                 "worker": self.worker.counters if self.worker is not None else None,
@@ -315,7 +327,15 @@ class ControlLoop:
         self.replanner.join_due(now, self.dig)
 
         self._note_waiting(self._start_blocked(est, now) if self.state == State.IDLE else None, now)
+        free_motion = est is not None and self._free_motion(est)
         target = self.dig.update(now, est, self.waiting_for is None)
+        if free_motion:
+            self.friction.add(est.cylinder_rates, est.friction_observed)
+            self._friction_added = True
+        if self._friction_added and (not free_motion or self.state != State.APPROACH):
+            # a stretch of free motion ended, or APPROACH did (the cycle that enters DIG records no row)
+            self.estimator.friction = self.friction.compensation()
+            self._friction_added = False
         if est is not None:
             self.replanner.ask(now, self.dig, self.worker)
         fault = self.dig.take_fault()
@@ -329,6 +349,14 @@ class ControlLoop:
             self.lags.update(self.schedule.slot, self.command, est.joint_rates if est is not None else None,
                              driving=self.state not in (State.IDLE, State.FAULT))
         self._write()
+
+    def _free_motion(self, est) -> bool:
+        """This cycle's estimate is a sample of the friction (wlctl.machine.friction, eq. 3): identifying, in APPROACH
+        (no soil on the bucket, its payload taken as 0 since the dump), the tip ``friction_clearance`` above the
+        mapped surface.  The compensation is fitted when such a stretch ends, at the latest in the cycle that leaves
+        APPROACH (which records no row), so a dig's record and its weighing see one."""
+        return (self.friction is not None and self.state == State.APPROACH and self.dig.m_p == 0.0
+                and est.pose[1] - float(self.dig.pile.height(est.pose[0])) > self.friction_clearance)
 
     def _machine_latched(self, latched: bool | None, stamp: float | None) -> Fault:
         """MACHINE_LATCHED if the machine's report ``latched`` (this cycle's, stamped ``stamp``; None: none) says it

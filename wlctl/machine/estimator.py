@@ -6,7 +6,9 @@ work): the cycle's newest machine values (:class:`wlctl.canbus.messages.MachineI
 pressures) of :mod:`.filters`; the filtered values go through the kinematics (tip pose and
 rates) and the quasi-static equilibrium (tip forces F^T, F^N in the T–N bucket frame, hinge
 forces F_H1, F_H2) of :mod:`.kinematics` / :mod:`.statics`, and the payload estimate of the
-bucket hanging free.  Frames, signs, units: docs/model.md, docs/machine.md.
+bucket hanging free.  The cylinder forces the statics take are the measured ones less the friction and offset of
+:attr:`InputEstimator.friction` (:mod:`.friction`, eq. 1; none by default).  Frames, signs, units: docs/model.md,
+docs/machine.md.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 
 from ..canbus.messages import MachineInputs
 from . import kinematics, statics
+from .friction import CylinderFriction, cylinder_rates
 from .filters import FilterSettings, joint_filter, pressure_filter
 from .model import LoaderModel
 
@@ -34,6 +37,9 @@ class Estimate:
     F_H2: tuple[float, float]  # N, force on the bucket at the tilt-link pin K (x, z)
     payload_hanging: float  # kg, payload that balances the cylinder forces if no soil force acts
     force_conditioning: float  # |sin∠HEA| of the tip-force solve (statics.TipForce.sin_HEA): 0 singular, 1 best
+    cylinder_rates: tuple[float, float]  # m/s, extension rates of the lift and tilt cylinders (friction eq. 2)
+    friction_observed: tuple[float, float]  # N, lift and tilt: measured force less the statics' with no soil force
+    #   and the payload given (friction eq. 3: the friction and offset, where no soil touches the bucket)
     ready: bool  # every input channel has been measured at least once
 
 
@@ -46,6 +52,9 @@ class InputEstimator:
         self.pressures = pressure_filter(settings)
         self._last: Estimate | None = None
         self.statics_errors = 0  # cycles whose joint estimate did not close the linkage (last estimate kept)
+        #: (lift, tilt) friction and offset taken off the measured cylinder forces (wlctl.machine.friction, eq. 1);
+        #: None: that cylinder's force as measured
+        self.friction: tuple[CylinderFriction | None, CylinderFriction | None] = (None, None)
 
     def update(self, inputs: MachineInputs, payload: float = 0.0) -> Estimate:
         """Advance one period with the cycle's newest machine values (a joint or the pressures absent: predicted
@@ -66,7 +75,11 @@ class InputEstimator:
         p = self.pressures.value
         try:  # a filtered pose may overshoot a cylinder stop slightly: no stroke check here
             bal = statics.balance(m, theta1, theta2, kinematics.linkage(m, theta1, theta2, check=False))
-            force = statics.tip_force_at(m, bal, *statics.cylinder_forces(m, *p), payload=payload)
+            measured = statics.cylinder_forces(m, *p)
+            v = cylinder_rates(bal, rates[1], rates[2])
+            loads = tuple(f if law is None else f - law.force(vi) for f, law, vi in zip(measured, self.friction, v))
+            force = statics.tip_force_at(m, bal, *loads, payload=payload)
+            free = statics.cylinder_forces_at(bal, 0.0, 0.0, payload)
         except ValueError:
             self.statics_errors += 1
             if self._last is None:
@@ -78,6 +91,8 @@ class InputEstimator:
             tip_rates=kinematics.tip_rates(m, theta1, theta2, *rates), pressures=p,
             F_T=float(force.F_T), F_N=float(force.F_N), F_H1=force.F_H1, F_H2=force.F_H2,
             payload_hanging=float(hanging.mass), force_conditioning=abs(float(force.sin_HEA)),
+            cylinder_rates=(float(v[0]), float(v[1])),
+            friction_observed=(float(measured[0] - free[0]), float(measured[1] - free[1])),
             ready=all(self.joints.initialised) and all(self.pressures.initialised),
         )
         return self._last

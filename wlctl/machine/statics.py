@@ -208,7 +208,13 @@ def cylinder_forces_for_tip_force(model: LoaderModel, theta1, theta2, F_T, F_N, 
     (kg) at (θ1, θ2).  A pure moment adds to both balances (bucket about H, boom and bucket about A) as it is."""
     _check_payload(payload)
     bal = balance(model, theta1, theta2)
-    fex, fez = soil_force_vector(bal.linkage.Phi, F_T, F_N)
+    return cylinder_forces_at(bal, *soil_force_vector(bal.linkage.Phi, F_T, F_N), payload, moment)
+
+
+def cylinder_forces_at(bal: Balance, fex, fez, payload=0.0, moment=0.0):
+    """Inverse statics at the pose of the moment balances ``bal``: (F_lift, F_tilt) in N that hold the soil force
+    (``fex``, ``fez``) in N at the tip (machine axes; 0, 0 for a bucket in free air), the soil's ``moment`` about the
+    tip (N·m) and the payload (kg).  Eq. (a) gives F_t, then eq. (b) F_l."""
     (a1, a2), (b1, b2) = bal.aE, bal.bE
     if np.any(bal.a_tilt == 0) or np.any(bal.b_lift == 0):
         raise ValueError("singular cylinder-force solve: a cylinder has no moment arm at this pose")
