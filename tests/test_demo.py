@@ -250,12 +250,12 @@ def test_the_demo_is_the_same_for_a_seed_however_loaded_the_machine_is():
 
 
 def test_a_run_identifies_with_the_memory_it_is_given():
-    """run_once(memory=0.5) (tools/plot_estimates.py's second method): dig 1 is identified without a prior (there is
-    no earlier estimate: memory 0 used), dig 2 with dig 1's estimate as prior at λ = 0.5; the config's default (0)
-    uses none."""
-    given = demo.run_once(2, "sand", 1, memory=0.5)["digs"]
+    """run_once(memory=0.0) (tools/plot_estimates.py's per-dig method) uses no prior; by default (configs/
+    controller.toml, λ = 0.5) dig 1 is identified without one (there is no earlier estimate: memory 0 used) and dig 2
+    with dig 1's estimate as its prior at λ = 0.5."""
+    given = demo.run_once(2, "sand", 1, memory=0.0)["digs"]
     default = demo.run_once(2, "sand", 1)["digs"]
-    assert [r["memory"] for r in given] == [0.0, 0.5] and [r["memory"] for r in default] == [0.0, 0.0]
+    assert [r["memory"] for r in given] == [0.0, 0.0] and [r["memory"] for r in default] == [0.0, 0.5]
     assert given[0]["theta"] == default[0]["theta"] and given[1]["theta"] != default[1]["theta"]
 
 

@@ -2,8 +2,8 @@
 """Figure: the closed loop's soil estimates with their σ bands over ``--digs`` digs, per shipped soil, by both
 identification methods (issue 15).
 
-The methods are the paper's per-dig fit (memory λ = 0, the default of configs/controller.toml) and the MAP fit with
-the previous dig's estimate and information as its prior (λ = 0.5; wlctl.soil.identify, stage 5).  Each run is
+The methods are the paper's per-dig fit (memory λ = 0) and the MAP fit with the previous dig's estimate and
+information as its prior (λ = 0.5, the default of configs/controller.toml; wlctl.soil.identify, stage 5).  Each run is
 ``wlctl demo``'s (:func:`wlctl.demo.run_once`: the simulated loader, the worker identifying and planning after every
 dig, seed ``--seed``).
 
