@@ -116,7 +116,7 @@ def test_bad_settings_are_refused(tmp_path):
         with pytest.raises(ValueError, match="friction"):
             FrictionIdentification(**kwargs)
     with pytest.raises(ValueError, match="memory"):
-        FrictionEstimator(FrictionIdentification(memory_s=0.0), DT)
+        FrictionEstimator(FrictionIdentification(), DT)  # memory 0: off
     bad = tmp_path / "estimation.toml"
     bad.write_text("[friction]\nmemory_s = -5.0\n")
     with pytest.raises(ValueError, match=r"estimation\.toml.*friction.*memory_s"):
@@ -150,6 +150,13 @@ def test_the_compensated_estimate_is_the_tip_force_under_the_simulator_s_frictio
     assert max(abs(b.F_T - 8000.0), abs(b.F_N - 3000.0)) > 1000.0
 
 
+def identifying(rig):
+    """``rig`` with its loop identifying and taking off the friction (configs/estimation.toml ships it off), memory
+    120 s."""
+    rig.loop.friction = FrictionEstimator(FrictionIdentification(memory_s=120.0), DT)
+    return rig
+
+
 def free_motion_forces(rig, digs):
     """|F^T|, |F^N| the loop estimates in APPROACH cycles after the second dig where the plant's truth has no soil
     force on the bucket (and no payload): what the controller reads as soil where there is none."""
@@ -172,9 +179,9 @@ def test_in_free_motion_the_closed_loop_reads_a_fraction_of_the_force_it_read_wi
     takes off the friction (fitted on the approaches before: the first one, a few cm at a few mm/s, does not move the
     cylinders fast enough to be used) reads a median |F^T| and |F^N| under 300 N and a third or less of what the same
     loop reads with the identification off (the soil forces of a dig are 10-30 kN)."""
-    with_friction, without = Rig(seed=1), Rig(seed=1)
+    with_friction, without = identifying(Rig(seed=1)), Rig(seed=1)
     try:
-        without.loop.friction = None
+        assert without.loop.friction is None  # the shipped configs
         on, off = free_motion_forces(with_friction, 4), free_motion_forces(without, 4)
         assert with_friction.loop.status()["friction"]["lift"] is not None
         assert without.loop.status()["friction"] == {"lift": None, "tilt": None}
@@ -191,7 +198,7 @@ def test_a_dig_s_record_is_made_with_one_compensation():
     """The compensation is fitted when a stretch of free-motion cycles of APPROACH ends (ControlLoop._free_motion):
     through each stretch of DIG, EXIT and CARRY (the record and the weighing) it stays what it was when the dig
     began."""
-    rig = Rig(seed=1)
+    rig = identifying(Rig(seed=1))
     try:
         stretches, current = [], None
         rig.loop.digs_wanted = 3
@@ -211,3 +218,4 @@ def test_a_dig_s_record_is_made_with_one_compensation():
         assert next(iter(stretches[-1]))[0] is not None
     finally:
         rig.close()
+

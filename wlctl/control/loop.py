@@ -330,7 +330,7 @@ class ControlLoop:
         free_motion = est is not None and self._free_motion(est)
         target = self.dig.update(now, est, self.waiting_for is None)
         if free_motion:
-            self.friction.add(est.cylinder_rates, est.friction_observed)
+            self.friction.add(*self.estimator.friction_sample(self.dig.m_p))
             self._friction_added = True
         if self._friction_added and (not free_motion or self.state != State.APPROACH):
             # a stretch of free motion ended, or APPROACH did (the cycle that enters DIG records no row)

@@ -37,9 +37,6 @@ class Estimate:
     F_H2: tuple[float, float]  # N, force on the bucket at the tilt-link pin K (x, z)
     payload_hanging: float  # kg, payload that balances the cylinder forces if no soil force acts
     force_conditioning: float  # |sin∠HEA| of the tip-force solve (statics.TipForce.sin_HEA): 0 singular, 1 best
-    cylinder_rates: tuple[float, float]  # m/s, extension rates of the lift and tilt cylinders (friction eq. 2)
-    friction_observed: tuple[float, float]  # N, lift and tilt: measured force less the statics' with no soil force
-    #   and the payload given (friction eq. 3: the friction and offset, where no soil touches the bucket)
     ready: bool  # every input channel has been measured at least once
 
 
@@ -55,6 +52,7 @@ class InputEstimator:
         #: (lift, tilt) friction and offset taken off the measured cylinder forces (wlctl.machine.friction, eq. 1);
         #: None: that cylinder's force as measured
         self.friction: tuple[CylinderFriction | None, CylinderFriction | None] = (None, None)
+        self._cycle = None  # (balances, measured cylinder forces, joint rates) of the last estimate: friction_sample's
 
     def update(self, inputs: MachineInputs, payload: float = 0.0) -> Estimate:
         """Advance one period with the cycle's newest machine values (a joint or the pressures absent: predicted
@@ -75,24 +73,32 @@ class InputEstimator:
         p = self.pressures.value
         try:  # a filtered pose may overshoot a cylinder stop slightly: no stroke check here
             bal = statics.balance(m, theta1, theta2, kinematics.linkage(m, theta1, theta2, check=False))
-            measured = statics.cylinder_forces(m, *p)
-            v = cylinder_rates(bal, rates[1], rates[2])
-            loads = tuple(f if law is None else f - law.force(vi) for f, law, vi in zip(measured, self.friction, v))
+            measured = loads = statics.cylinder_forces(m, *p)
+            if self.friction != (None, None):
+                v = cylinder_rates(bal, rates[1], rates[2])
+                loads = tuple(f if law is None else f - law.force(vi) for f, law, vi in zip(measured, self.friction, v))
             force = statics.tip_force_at(m, bal, *loads, payload=payload)
-            free = statics.cylinder_forces_at(bal, 0.0, 0.0, payload)
         except ValueError:
             self.statics_errors += 1
             if self._last is None:
                 raise
             return self._last
+        self._cycle = (bal, measured, rates)
         hanging = statics.payload_at(bal, force.F_lift, force.F_tilt)
         self._last = Estimate(
             joints=(s, theta1, theta2), joint_rates=rates, pose=kinematics.forward(m, s, theta1, theta2),
             tip_rates=kinematics.tip_rates(m, theta1, theta2, *rates), pressures=p,
             F_T=float(force.F_T), F_N=float(force.F_N), F_H1=force.F_H1, F_H2=force.F_H2,
             payload_hanging=float(hanging.mass), force_conditioning=abs(float(force.sin_HEA)),
-            cylinder_rates=(float(v[0]), float(v[1])),
-            friction_observed=(float(measured[0] - free[0]), float(measured[1] - free[1])),
             ready=all(self.joints.initialised) and all(self.pressures.initialised),
         )
         return self._last
+
+    def friction_sample(self, payload: float) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The last estimate's cylinder extension rates (m/s, lift and tilt; wlctl.machine.friction eq. 2) and each
+        cylinder's measured force less the statics' with no soil force and ``payload`` (kg): the friction and offset
+        where no soil touches the bucket (eq. 3), for the loop's free-motion cycles."""
+        bal, measured, rates = self._cycle
+        free = statics.cylinder_forces_at(bal, 0.0, 0.0, payload)
+        v = cylinder_rates(bal, rates[1], rates[2])
+        return (float(v[0]), float(v[1])), (float(measured[0] - free[0]), float(measured[1] - free[1]))

@@ -75,11 +75,11 @@ class CylinderFriction:
 
 @dataclass(frozen=True)
 class FrictionIdentification:
-    """How the loop identifies eq. (1) (configs/estimation.toml ``[friction]``): the memory (s; 0 = no
-    identification, no compensation), v_s (m/s) and how far the tip must be out of the mapped pile (m) for a cycle
-    to count as free motion."""
+    """How the loop identifies eq. (1) (configs/estimation.toml ``[friction]``): the memory (s; 0, the default = no
+    identification, no compensation: docs/machine.md says why it is off), v_s (m/s) and how far the tip must be out
+    of the mapped pile (m) for a cycle to count as free motion."""
 
-    memory_s: float = 120.0
+    memory_s: float = 0.0
     smoothing_speed_m_per_s: float = 0.01
     clearance_m: float = 0.05
 
