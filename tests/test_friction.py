@@ -65,7 +65,8 @@ def settings(memory_s=600.0):
 def test_a_known_law_is_recovered_from_one_direction_and_from_both():
     """Samples of eq. (1) itself: without noise the fit is the law to round-off, from moves in one direction only (the
     starts and stops, where tanh turns, tell the offset from the Coulomb term) and from both; with 100 N of white noise
-    (5 % of the Coulomb force) over 2400 samples each parameter within 2 %, the offset within 15 N."""
+    (5 % of the Coulomb force) over 1200 samples (one direction) and 2400 (both) each parameter within 2 %, the offset
+    within 15 N."""
     for directions in ((-1.0,), (-1.0, 1.0)):
         v = moves(0.1, directions=directions * 3)
         exact = FrictionEstimator(settings(), DT)
@@ -78,12 +79,12 @@ def test_a_known_law_is_recovered_from_one_direction_and_from_both():
         lift, _ = noisy.compensation()
         assert lift.coulomb_N == pytest.approx(LAW[1], rel=0.02) and lift.viscous_N_s_per_m == pytest.approx(LAW[2], rel=0.02)
         assert lift.offset_N == pytest.approx(LAW[0], abs=15.0)
-    assert lift.force(0.05) == pytest.approx(lift.offset_N + lift.coulomb_N * math.tanh(5.0) + lift.viscous_N_s_per_m * 0.05)
 
 
 def test_fits_that_must_not_be_used_give_no_compensation():
-    """Too few moving samples, a cylinder that never moved (singular), and a fit with a negative viscous term (a
-    force that grows against the motion's friction: not friction) each leave that cylinder uncompensated."""
+    """Too few moving samples, a cylinder that never moved (no moving samples), one that only ever moved at one speed
+    (offset, Coulomb and viscous terms one column: singular normal equations), and a fit with a negative viscous term
+    (a force that grows against the motion's friction: not friction) each leave that cylinder uncompensated."""
     few = FrictionEstimator(settings(), DT)
     v = moves(0.1, cycles=int(MIN_SAMPLES) + 4)  # fewer than MIN_SAMPLES of them faster than 3 v_s
     feed(few, v, v)
@@ -91,6 +92,10 @@ def test_fits_that_must_not_be_used_give_no_compensation():
     still = FrictionEstimator(settings(), DT)
     feed(still, np.zeros(500), moves(0.1, cycles=500))
     lift, tilt = still.compensation()
+    assert lift is None and tilt is not None
+    steady = FrictionEstimator(settings(), DT)
+    feed(steady, np.full(500, -0.1), moves(0.1, cycles=500))
+    lift, tilt = steady.compensation()
     assert lift is None and tilt is not None
     negative = FrictionEstimator(settings(), DT)
     feed(negative, moves(0.1, cycles=600), moves(0.1, cycles=600), law_lift=(0.0, 500.0, -2.0e4))

@@ -45,7 +45,7 @@ from dataclasses import replace
 from ..canbus.messages import MOTION
 from ..machine.estimator import InputEstimator
 from ..machine.filters import load_settings as load_filter_settings
-from ..machine.friction import FrictionEstimator, FrictionIdentification
+from ..machine.friction import FrictionEstimator
 from ..machine.friction import load_identification as load_friction_identification
 from ..machine.model import load_loader
 from ..motion.lag import LagEstimator
@@ -88,16 +88,15 @@ class ControlLoop:
     ``digs_before`` the digs a previous process recorded in the same run directory (a restart): the next
     dig is number ``digs_before + 1``; ``policy`` the dig cycle's transition policy (replay); ``auth`` the
     controller's :class:`~wlctl.canbus.secoc.Authentication` (a key: authenticated frames; None: none);
-    ``sample_at_deadline`` False for a replay, whose cycles are the recorded ones (its frames are grouped already);
-    ``friction`` how the cylinders' friction is identified (:class:`~wlctl.machine.friction.FrictionIdentification`;
-    None: configs/estimation.toml's).
+    ``sample_at_deadline`` False for a replay, whose cycles are the recorded ones (its frames are grouped already).
+    How the cylinders' friction is identified is configs/estimation.toml's ``[friction]`` (wlctl.machine.friction).
     """
 
     def __init__(self, bus, soil, env, *, clock=None, model=None, settings: LoopSettings | None = None,
                  limits=None, filter_settings=None, planner_settings=None, plan: TipPlan | None = None,
                  worker=None, recorder=None, digs: int | None = None, decoder=None, encoder=None, pile=None,
                  digs_before: int = 0, fill_factors=(), policy=own_conditions, auth=None,
-                 sample_at_deadline: bool = True, friction: FrictionIdentification | None = None):
+                 sample_at_deadline: bool = True):
         self.env = env
         self.clock = clock if clock is not None else VirtualClock()
         self.model = model if model is not None else load_loader()
@@ -109,7 +108,7 @@ class ControlLoop:
         limits = limits if limits is not None else load_limits()
         self.rate_lag_prior = limits.rate_lag  # s, the configured lags; identified ones replace them (wlctl.motion.lag)
         self.lags = LagEstimator(self.settings.period, limits.rate_lag_memory) if limits.rate_lag_memory > 0 else None
-        friction = friction if friction is not None else load_friction_identification()
+        friction = load_friction_identification()
         # the cylinders' friction and offset, from the free-motion cycles of APPROACH (wlctl.machine.friction)
         self.friction = FrictionEstimator(friction, self.settings.period) if friction.memory_s > 0 else None
         self.friction_clearance = friction.clearance_m  # m, the tip this far above the mapped surface: free motion
@@ -329,10 +328,11 @@ class ControlLoop:
         self._note_waiting(self._start_blocked(est, now) if self.state == State.IDLE else None, now)
         free_motion = est is not None and self._free_motion(est)
         target = self.dig.update(now, est, self.waiting_for is None)
-        if free_motion:
-            self.friction.add(*self.estimator.friction_sample(self.dig.m_p))
+        sample = self.estimator.friction_sample(self.dig.m_p) if free_motion else None
+        if sample is not None:
+            self.friction.add(*sample)
             self._friction_added = True
-        if self._friction_added and (not free_motion or self.state != State.APPROACH):
+        if self._friction_added and (sample is None or self.state != State.APPROACH):
             # a stretch of free motion ended, or APPROACH did (the cycle that enters DIG records no row)
             self.estimator.friction = self.friction.compensation()
             self._friction_added = False

@@ -80,6 +80,7 @@ class InputEstimator:
             force = statics.tip_force_at(m, bal, *loads, payload=payload)
         except ValueError:
             self.statics_errors += 1
+            self._cycle = None  # no friction sample of a cycle whose statics failed
             if self._last is None:
                 raise
             return self._last
@@ -94,11 +95,17 @@ class InputEstimator:
         )
         return self._last
 
-    def friction_sample(self, payload: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    def friction_sample(self, payload: float) -> tuple[tuple[float, float], tuple[float, float]] | None:
         """The last estimate's cylinder extension rates (m/s, lift and tilt; wlctl.machine.friction eq. 2) and each
         cylinder's measured force less the statics' with no soil force and ``payload`` (kg): the friction and offset
-        where no soil touches the bucket (eq. 3), for the loop's free-motion cycles."""
+        where no soil touches the bucket (eq. 3), for the loop's free-motion cycles.  None when the last cycle's
+        statics failed (its estimate is the one before) or that solve has no moment arm."""
+        if self._cycle is None:
+            return None
         bal, measured, rates = self._cycle
-        free = statics.cylinder_forces_at(bal, 0.0, 0.0, payload)
+        try:
+            free = statics.cylinder_forces_at(bal, 0.0, 0.0, payload)
+        except ValueError:
+            return None
         v = cylinder_rates(bal, rates[1], rates[2])
         return (float(v[0]), float(v[1])), (float(measured[0] - free[0]), float(measured[1] - free[1]))

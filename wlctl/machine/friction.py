@@ -27,12 +27,12 @@ the statics' (:func:`~.statics.cylinder_forces_at` with F_E = 0), so
     F_e,obs = F_meas − F_load(θ1, θ2, m_p)                                                                  (3)
 
 is eq. (1) plus noise.  :class:`FrictionEstimator` fits (o, F_c, c_v) per cylinder by least squares over such
-cycles, the sums discounted by λ = exp(−Δt/memory) a sample (the friction of warm oil is not that of cold).  A
-cylinder's fit is used once it has seen both directions (the discounted count of samples faster than
-``MIN_SPEED_FACTOR``·v_s in one direction or the other at least ``MIN_SAMPLES``), its normal equations are well
-conditioned (the moves' starts and stops, where tanh turns, tell the offset from the Coulomb term when only one
-direction is seen) and F_c, c_v ≥ 0; until then, or for a fit that fails these, that cylinder has no compensation
-(F_e = 0: the statics as before).  The inertia of the boom and bucket is not in
+cycles, the sums discounted by λ = exp(−Δt/memory) a sample (the friction of warm oil is not that of cold), so the
+memory is counted in seconds of free motion, not of the clock.  A cylinder's fit is used once the discounted count of
+its samples faster than ``MIN_SPEED_FACTOR``·v_s, in one direction or the other, is at least ``MIN_SAMPLES``, its
+normal equations are well conditioned (the moves' starts and stops, where tanh turns, tell the offset from the Coulomb
+term when only one direction is seen) and F_c, c_v ≥ 0; until then, or for a fit that fails these, that cylinder has
+no compensation (F_e = 0: the statics as before).  A restarted process starts without a fit.  The inertia of the boom and bucket is not in
 eq. (1) or the statics; a real machine's accelerations would show up in F_e,obs (the simulator has none).
 """
 
@@ -49,7 +49,7 @@ from .statics import Balance
 
 #: A sample counts towards a direction when |v| > MIN_SPEED_FACTOR·v_s (tanh ≥ 0.995 there: Coulomb saturated).
 MIN_SPEED_FACTOR = 3.0
-#: Discounted samples per direction before a cylinder's fit is used: 0.2 s of moving at 100 Hz each way.
+#: Discounted samples in one direction before a cylinder's fit is used: 0.2 s of moving at 100 Hz.
 MIN_SAMPLES = 20.0
 #: Largest condition number of the scaled normal equations of a fit that is used.
 MAX_CONDITION = 1e8
@@ -118,7 +118,6 @@ class FrictionEstimator:
         # per cylinder the discounted sums of the normal equations, φ = (1, t, v) with t = tanh(v/v_s):
         # Σ1, Σt, Σv, Σt², Σtv, Σv², ΣF, ΣtF, ΣvF, then the samples retracting and extending faster than 3·v_s
         self._sums = [[0.0] * 11 for _ in CYLINDERS]
-        self.samples = 0
 
     def add(self, rates, observed) -> None:
         """One free-motion cycle: the extension rates (m/s) and F_e,obs of eq. (3) (N), lift then tilt (scalar code:
@@ -130,7 +129,6 @@ class FrictionEstimator:
             new = (1.0, t, v, t * t, t * v, v * v, f, t * f, v * f, float(moving and v < 0), float(moving and v > 0))
             for i, value in enumerate(new):
                 sums[i] = lam * sums[i] + value
-        self.samples += 1
 
     def fit(self, cylinder: int) -> CylinderFriction | None:
         """The least-squares eq. (1) of ``cylinder`` (0 lift, 1 tilt), or None where it may not be used."""
