@@ -45,7 +45,7 @@ from dataclasses import replace
 from ..canbus.messages import MOTION
 from ..machine.estimator import InputEstimator
 from ..machine.filters import load_settings as load_filter_settings
-from ..machine.friction import FrictionEstimator
+from ..machine.friction import CYLINDERS, FrictionEstimator
 from ..machine.friction import load_identification as load_friction_identification
 from ..machine.model import load_loader
 from ..motion.lag import LagEstimator
@@ -203,7 +203,7 @@ class ControlLoop:
                 "second_sender": self.io.second_sender, "digs": self.dig_count, "plan": self.dig.plan.source,
                 "rate_lag_s": list(self.dig.limits.rate_lag),
                 "friction": {name: None if law is None else law.as_json()
-                             for name, law in zip(("lift", "tilt"), self.estimator.friction)},
+                             for name, law in zip(CYLINDERS, self.estimator.friction)},
                 "counters": self.counters,
                 "decoder": self.decoder.counters,
                 "auth": dict(self.io.auth.verifier.counters) if self.io.auth is not None else None,
