@@ -117,6 +117,10 @@ REPLAYS = 5  # JointAngles frames replayed (repeated alive counter) ...
 REPLAY_SPACING_S = 1.2 * SECOND_SENDER_WINDOW_CYCLES * 0.01  # ... this far apart: never three in the second-sender window
 REPLAY_FRESH_S = 0.05  # s: a JointAngles frame is replayed only this soon after the kernel received it (< 100 ms)
 FORGE_S = 2.0  # s each attack of the third node lasts
+#: the machine's frames (10 ms cycles, configs/sim.toml [node]) from its stop to a still boom: 1 s of its own time, in
+#: which the boom's rate (0.4 rad/s at most, 2 rad/s² and a 0.12 s lag: configs/sim.toml [actuators.boom]) runs down
+#: to 1e-4 rad/s, a twentieth of its sensor noise
+SETTLE_FRAMES = 100
 AUTH_ID = frame_id("ControllerAuth")
 BUS_INTEGRITY = 7  # FaultCode: a second sender on the bus
 SHORT = 5  # JointAngles frames with DLC 7
@@ -353,24 +357,27 @@ def _inject_bad_checksums(count: int) -> dict:
 def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
     """A third node on vcan0: after each genuine frame of ``message`` it sends ``copies`` forged ones (the next alive
     counters, the signals ``change(genuine values)`` returns, a valid CRC: tests/canframes.py), until it has answered
-    ``seconds`` of the bus's time (kernel stamps: a guest that stalls this process does not shorten the attack; at
-    most 60 s of wall time).  Returns how many it forged, the kernel stamps of the first and last genuine frames it
-    answered (s), the wall-clock times just before its first and after its last forged frame (s; the genuine frames'
-    stamps may be older by this process's lag in the guest: 1.36 s in ciH1), and (stamp s, BoomAngle rad, BoomRate
-    rad/s) of the machine's JointAngles frames meanwhile (``boom``; read on after the attack until one stamped after
-    its last forged frame, so a lagging reader has the whole attack)."""
+    the genuine frames of ``seconds`` after its first forged ones were sent (kernel stamps: a guest that stalls this
+    process, before its first forged frame or after, does not shorten the attack; at most 60 s of wall time).
+    Returns how many it forged, the kernel stamps of the first and last genuine frames it answered (s), the wall-clock
+    times just before its first forged frame, just after the first ones were sent (``first_sent``) and after its last
+    (s; the genuine frames' stamps may be older by this process's lag in the guest: 1.36 s in ciH1; and the first
+    forged frame may leave later than ``first_forged`` by as long again: stop 34's CI), ``time.time() -
+    time.monotonic()`` (s, to place the node's monotonic times among the stamps), and (stamp s,
+    BoomAngle rad, BoomRate rad/s) of the machine's JointAngles frames meanwhile (``boom``; read on after the attack
+    until one stamped after its last forged frame, so a lagging reader has the whole attack)."""
     target, joints_id = frame_id(message), frame_id("JointAngles")
     db = load_database()
     spec, joints = db.get_message_by_frame_id(target), db.get_message_by_name("JointAngles")
     bus = open_bus(BusConfig("socketcan", CHANNEL), sorted({message, "JointAngles"}))
-    seen = {"forged": 0, "first_stamp": None, "first_forged": None, "last_forged": None, "last_stamp": None,
-            "boom": []}
+    seen = {"forged": 0, "first_stamp": None, "first_forged": None, "first_sent": None, "last_forged": None,
+            "last_stamp": None, "boom": [], "wall_minus_monotonic": time.time() - time.monotonic()}
     try:
         while bus.recv(0) is not None:
             pass
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and (seen["first_stamp"] is None
-                                               or seen["last_stamp"] - seen["first_stamp"] < seconds):
+        while time.monotonic() < deadline and (seen["first_sent"] is None
+                                               or seen["last_stamp"] - seen["first_sent"] < seconds):
             msg = bus.recv(0.1)
             if msg is None:
                 continue
@@ -384,6 +391,8 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
                     bus.send(forged(msg, step, **values))
                     seen["forged"] += 1
                 seen["last_forged"] = time.time()
+                if seen["first_sent"] is None:  # the first forged frames are on the bus by now
+                    seen["first_sent"] = seen["last_forged"]
                 if seen["first_stamp"] is None:
                     seen["first_stamp"] = msg.timestamp
                 seen["last_stamp"] = msg.timestamp
@@ -1151,18 +1160,33 @@ def test_the_sample_log_plays_with_canplayer():
 # --------------------------------------------------------------------------- a third node on the bus (issue 17)
 
 
-def _boom_after(attack: dict, settle_s: float = 1.0) -> list[tuple[float, float, float]]:
-    """(stamp s, BoomAngle rad, |BoomRate| rad/s) of the machine's JointAngles from ``settle_s`` after the attack's
-    first forged frame to its last (their wall-clock times: the genuine frames it answered may be older, ciH1)."""
-    t0, t1 = attack["first_forged"] + settle_s, attack["last_forged"]
+def _boom_after(attack: dict) -> list[tuple[float, float, float]]:
+    """(stamp s, BoomAngle rad, |BoomRate| rad/s) of the machine's JointAngles from the attack's first forged frame to
+    its last (their wall-clock times: the genuine frames it answered may be older, ciH1)."""
+    t0, t1 = attack["first_forged"], attack["last_forged"]
     return [(stamp, angle, abs(rate)) for stamp, angle, rate in attack["boom"] if t0 <= stamp <= t1]
 
 
+def _boom_after_stop(hil, name: str) -> list[tuple[float, float, float]]:
+    """:func:`_boom_after` of attack ``name`` from :data:`SETTLE_FRAMES` of the machine's frames after its first stop
+    since the attack began (its own record: ``stop_times``, node time = the guest's ``time.monotonic``) to the last
+    forged frame.  The machine's time, not the third node's: a third node paused between taking the time and sending
+    (1.36 s in stop 34's CI) or a machine that stalled and caught up does not put the boom's run-down in the span.
+    Empty if the machine did not stop before the attack ended."""
+    attack = hil.attacks[name]
+    stops = [t for t, _ in hil.sim2.doc["stop_times"] if t >= hil.t[name]]
+    if not stops:
+        return []
+    stop = stops[0] + attack["wall_minus_monotonic"]
+    after = [(stamp, angle, abs(rate)) for stamp, angle, rate in attack["boom"] if stop <= stamp]
+    return [frame for frame in after[SETTLE_FRAMES:] if frame[0] <= attack["last_forged"]]
+
+
 def _assert_boom_still(boom: list[tuple[float, float, float]]) -> None:
-    """The boom stood still over ``boom`` (:func:`_boom_after`): every rate below 0.01 rad/s, and the angle moved less
-    than 0.01 rad between its first and last frames.  The angle is the evidence over the whole span however few of
-    the machine's frames a loaded guest let the third node see (at the forged 0.4 rad/s, 25 ms of motion would move
-    it so far); at least two frames, so the span is not empty."""
+    """The boom stood still over ``boom`` (:func:`_boom_after`, :func:`_boom_after_stop`): every rate below 0.01 rad/s,
+    and the angle moved less than 0.01 rad between its first and last frames.  The angle is the evidence over the
+    whole span however few of the machine's frames a loaded guest let the third node see (at the forged 0.4 rad/s,
+    25 ms of motion would move it so far); at least two frames, so the span is not empty."""
     assert len(boom) >= 2, boom
     rates, angles = [rate for _, _, rate in boom], [angle for _, angle, _ in boom]
     span = (boom[0][0], boom[-1][0])
@@ -1181,7 +1205,7 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
     hil.need("third_node")
     attack = hil.attacks["commands"]
     assert attack["forged"] > 50 and "commands_fault" in hil.t, attack
-    _assert_boom_still(_boom_after(attack))
+    _assert_boom_still(_boom_after_stop(hil, "commands"))
     sim, ctl = hil.sim2.doc, hil.ctl2.doc
     if hil.key_file is None:
         assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
@@ -1192,7 +1216,7 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
         stops = [reason for t, reason in sim["stop_times"] if hil.t["commands"] <= t <= hil.t["rearms"]]
         assert stops in (["bus_integrity"], ["mode_off"]), sim["stop_times"]
         assert sim["decoder"]["unverified"] >= attack["forged"], sim["decoder"]
-        moving = [rate for _, _, rate in _boom_after(attack, 0.0)]
+        moving = [rate for _, _, rate in _boom_after(attack)]
         assert moving and max(moving) <= moving[0] + 0.05, (moving[0], max(moving))
     sent = sum(hil.attacks[name]["sent"] for name in ("commands", "rearms", "bad_crc"))  # each attempt's frames
     assert 0 < ctl["decoder"]["own_id"] <= sent, (sent, ctl["decoder"])
@@ -1211,7 +1235,7 @@ def test_a_forged_rearm_does_not_rearm_the_machine(hil):
         assert sim["counters"]["rearm_unconfirmed"] == 0, sim["counters"]  # none passed the MAC
     # only the operator's: one per re-arm handshake of a controller the machine answered (Rearm, then Auto on the bus)
     assert sim["counters"]["rearm"] == hil.handshakes["sim2"].count("armed"), (sim["counters"], hil.handshakes)
-    _assert_boom_still(_boom_after(attack, 0.0))
+    _assert_boom_still(_boom_after(attack))
 
 
 def test_forged_joint_angles_fault_the_controller(hil):
