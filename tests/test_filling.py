@@ -3,7 +3,8 @@
 The unit tests check eqs. (1)-(2), the median and the spread by hand.  The closed-loop test digs twice on the
 simulated loader and checks that the second dig's planning job asks for m_target over the first dig's fill factor,
 the placed payload recomputed here from the template plan on an untouched linear pile (x0 = 0 there), that the second
-dig is placed to sweep m_target over that factor (eq. 3), and that the exit move backs out of the face.  The entry rule (PileMap.place) is checked on maps made by hand.
+dig is placed to sweep m_target over that factor (eq. 3), and that the exit move backs out of the face.  The entry
+rule (PileMap.place), and its rule against a lift-off before the curl, are checked on maps made by hand.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from rigs import ENV, LOOP, MODEL, PLAN, PLANNER, SOIL, Rig
 from wlctl.control.dig import LIFT_STEP_M
 from wlctl.control.filling import FillModel
 from wlctl.control.pilemap import PileMap
+from wlctl.control.plans import TipPlan
 from wlctl.control.states import LoopSettings, State
 from wlctl.machine import inverse
 from wlctl.soil.surface import Pile
@@ -192,3 +194,46 @@ def test_a_map_with_no_clear_entry_still_gives_a_finite_placement():
     pile_map = _pile_map(lambda x: np.full_like(x, 0.8))
     x0, z0 = pile_map.place(PLAN)
     assert x0 == pytest.approx(pile_map.pile.x[0] - PLAN.x_b.min()) and 0.0 <= z0 <= 0.5
+
+
+def _rising_plan() -> TipPlan:
+    """A plan from its linear pile's toe (0, 0) that rises at tan⁻¹ 0.45 (25°, under the 45° face, so ever deeper in
+    it) for 0.4 m, bucket flat, then curls to 0.6 rad and ends on the surface at (0.5, 0.5): like the worker's
+    plans, which rise from the toe at once."""
+    xs = np.linspace(0.0, 0.4, 41)
+    positions = np.vstack([np.column_stack([xs, 0.45 * xs, np.zeros_like(xs)]), [[0.45, 0.35, 0.3], [0.5, 0.5, 0.6]]])
+    k = len(positions)
+    return TipPlan(t=np.linspace(0.0, 4.0, k), positions=positions, velocities=np.zeros((k, 3)), x=np.zeros((k, 6)),
+                   source="test")
+
+
+def test_a_plan_that_scrapes_a_floor_and_rises_off_it_flat_leaves_the_soil_uncurled():
+    """leaves_uncurled by hand, on a floor at 0 in front of a 45° face from x = 0.3 m.  Started on the floor the
+    approach's leg runs along it (0 m above it: within the 1 cm margin), and the plan, rising at 0.45, is 1 cm above
+    it 2.2 cm on, bucket flat: True.  Started 2 cm above the floor, neither the leg nor the path comes within 1 cm of
+    it, the path meets the face and stays in the soil to its end, where it is curled: False.  On its own pile, the
+    leg runs below the toe's height (the ground is at 0 there), the path stays in the pile: False."""
+    plan = _rising_plan()
+    floor = _pile_map(lambda x: np.maximum(x - 0.3, 0.0))
+    assert floor.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=0.3)
+    assert not floor.leaves_uncurled(plan, 0.0, 0.02, approach=0.3, spill_tilt=0.3)
+    assert not floor.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=-math.inf)  # never too flat
+    own = _pile_map(lambda x: np.maximum(x, 0.0))
+    assert not own.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=0.3)
+
+
+def test_on_a_floor_at_the_start_height_the_plan_is_placed_to_meet_the_face_clear_of_the_floor():
+    """The map of a third dig: a floor at 0 that the first dig left, the face from x = 0.3 m.  Asked for 80 % of its
+    area (eq. 3 with a fill factor above 1), the rising plan at its lowest entry (z0 = 0) is moved out of the face
+    onto the floor, 2.3 cm in front of it: its approach scrapes the floor and the plan lifts off it flat (the previous
+    test).  Placed with the rule, it is raised off the floor by less than one entry step (5 cm), clear of it by the
+    1 cm margin, meets the face and sweeps the area asked (to the bisection's 2 %); with the rule off (spill_tilt
+    −inf), the placement on the floor."""
+    plan = _rising_plan()
+    pile_map = _pile_map(lambda x: np.maximum(x - 0.3, 0.0))
+    want = 0.8 * Pile(alpha=ENV.alpha).swept_area(plan.x_b, plan.z_b)
+    x0, z0 = pile_map.place(plan, want, approach=0.3, spill_tilt=0.3)
+    assert 0.0 < z0 < 0.05 and not pile_map.leaves_uncurled(plan, x0, z0, approach=0.3, spill_tilt=0.3)
+    assert want <= pile_map.swept_area(plan, x0, z0) <= 1.02 * want
+    x0, z0 = pile_map.place(plan, want, approach=0.3, spill_tilt=-math.inf)
+    assert z0 == 0.0 and x0 < 0.3 and pile_map.leaves_uncurled(plan, x0, z0, approach=0.3, spill_tilt=0.3)

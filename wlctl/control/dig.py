@@ -484,7 +484,9 @@ class DigController:
         area = None
         if self.fill.factors:
             area = self.fill.plan_payload(self.settings.payload_target) / (self.soil.gamma * self.env.w)
-        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area, lift_max=self.plan_lift_max)
+        s = self.settings
+        self.pile_x0, self.pile_z0 = self.map.place(self.plan, area, lift_max=self.plan_lift_max,
+                                                    approach=s.approach_standoff, spill_tilt=s.spill_tilt)
         self.placed_payload = self.soil.gamma * self.env.w * self.map.swept_area(self.plan, self.pile_x0, self.pile_z0)
 
     def _lift_max(self) -> float:

@@ -22,6 +22,8 @@ it: the entry rule and the exit of its docstring (docs/control.md, "The pile map
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..soil import geometry
 from ..soil.surface import Pile
 from .plans import TipPlan
@@ -97,19 +99,20 @@ class PileMap:
 
     def place(self, plan: TipPlan, area: float | None = None, lift_max: float = 0.0, tolerance: float = 1e-3,
               floor: float = 0.02, entry_step: float = 0.05, entry_max: float = 0.5,
-              exit_tol: float = 0.02) -> tuple[float, float]:
+              exit_tol: float = 0.02, approach: float = 0.3, spill_tilt: float = 0.3,
+              raise_step: float = 0.01) -> tuple[float, float]:
         """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: (x0, z0), m.
 
         The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map ``area`` (m²; by default the
         area it sweeps on the linear pile, so that it collects the payload it was planned for), its start
         (x_s + x0, z_s + z0) no further in than the first x where the map rises above z_s + z0 + ``floor`` (m; the
         floor a previous dig left at the start's height, to within its tracking error, may be scraped), so that the
-        approach's last, horizontal leg meets the face and not soil in front of it.  The entry height z0 is the lowest of 0, ``entry_step``, …,
-        ``entry_max`` from which that is possible: on a bench a previous dig left, the plan starts on the bench
-        instead of at its foot, where the approach's clearance would hold it back before the soil.  x0 is then
-        found by bisection to ``tolerance`` m (the swept area grows as the path moves into the pile).  If no entry
-        height lets the plan sweep its area, the one that sweeps the most, as far in as its clearance allows (at
-        most out to the map's left end).  (0, 0) on the untouched pile.
+        approach's last, horizontal leg meets the face and not soil in front of it.  The entry height z0 is the lowest
+        of 0, ``entry_step``, …, ``entry_max`` from which that is possible: on a bench a previous dig left, the plan
+        starts on the bench instead of at its foot, where the approach's clearance would hold it back before the soil.
+        x0 is then found by bisection to ``tolerance`` m (the swept area grows as the path moves into the pile).  If
+        no entry height lets the plan sweep its area, the one that sweeps the most, as far in as its clearance allows
+        (at most out to the map's left end).  (0, 0) on the untouched pile.
 
         The exit.  The planner's plan ends on its pile's surface (its exit constraint).  Placed as above on a map the
         previous digs cut, it ends inside the face (as far below the surface as it was moved in, on a 45° face), and
@@ -120,6 +123,14 @@ class PileMap:
         the area, then by bisection; on a face the plan met on the planner's pile (45°, nothing cut) that shift
         reproduces the plan's own geometry.  If no shift on the curve sweeps the area, or its start would not be
         clear of the map, the placement above stands.
+
+        No lift-off before the curl.  A placement at which the approach's last leg (``approach`` m, horizontal) or the
+        plan's path touches the map's soil and then leaves it again with the bucket below ``spill_tilt`` (rad) before
+        the plan's end (:meth:`leaves_uncurled`: a floor at the start's height scraped, then the plan rising off it
+        before it meets the face) is passed over: the exit's shift is taken if it does not lift off, else the first
+        step's; if both do, the entry height is raised by ``raise_step`` m (to just clear the floor and meet the face,
+        leaving no bench), up to the next entry height, and the search goes on.  If every placement lifts off, the
+        lowest one stands.
         """
         pile = self.pile
         px, pz = plan.x_b, plan.z_b
@@ -129,19 +140,48 @@ class PileMap:
         lo = pile.x[0] - px.min()
         if abs(pile.swept_area(px, pz) - want) <= 1e-9 * want and pile.first_above(z_s + floor) >= x_s:
             return 0.0, 0.0  # the map is the planner's pile where the plan digs
-        best = None  # (area, z0, x0 at the clearance limit)
+        best = None  # (area, z0, x0 at the clearance limit) of the entry height that sweeps the most
+        lifting_off = None  # the lowest placement that sweeps the area but leaves the soil uncurled
         for k in range(int(round(entry_max / entry_step)) + 1):
-            z0 = k * entry_step
-            hi = max(min(pile.x[-1] - px.max(), pile.first_above(z_s + z0 + floor) - x_s), lo)
-            area = pile.swept_area(px + hi, pz + z0)
-            if area > want:
-                while hi - lo > tolerance:
-                    mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if pile.swept_area(px + mid, pz + z0) < want else (lo, mid)
-                return self._exit_on_surface(plan, want, float(hi), z0, tolerance, floor, lift_max, exit_tol)
-            if best is None or area > best[0]:
-                best = (area, z0, float(hi))
-        return best[2], best[1]
+            for j in range(int(round(entry_step / raise_step))):  # raised while its placements lift off
+                z0 = k * entry_step + j * raise_step
+                left = lo
+                hi = max(min(pile.x[-1] - px.max(), pile.first_above(z_s + z0 + floor) - x_s), left)
+                area = pile.swept_area(px + hi, pz + z0)
+                if area <= want:
+                    if j == 0 and (best is None or area > best[0]):
+                        best = (area, z0, float(hi))
+                    break
+                while hi - left > tolerance:
+                    mid = 0.5 * (left + hi)
+                    left, hi = (mid, hi) if pile.swept_area(px + mid, pz + z0) < want else (left, mid)
+                placed = float(hi), z0
+                exit_placed = self._exit_on_surface(plan, want, *placed, tolerance, floor, lift_max, exit_tol)
+                for shift in (exit_placed, placed):
+                    if not self.leaves_uncurled(plan, *shift, approach, spill_tilt):
+                        return shift
+                lifting_off = lifting_off or exit_placed
+        return lifting_off if lifting_off is not None else (best[2], best[1])
+
+    def leaves_uncurled(self, plan: TipPlan, x0: float, z0: float, approach: float, spill_tilt: float,
+                        margin: float = 0.01, step: float = 0.005) -> bool:
+        """Whether, shifted by (x0, z0) m, the approach's last leg (``approach`` m horizontally into the start) and
+        ``plan``'s tip path come within ``margin`` m of the map's soil (or into it) and then clear it by more than
+        ``margin`` with the bucket's tilt below ``spill_tilt`` rad: a bucket lifted out of the soil flat loses what it
+        scraped up.  Along the path every ``step`` m (Φ linear between waypoints); ``margin`` the tip's tracking error
+        and the map's (scrapes 2–3 mm deep in the simulator)."""
+        x_s, z_s, phi_s = plan.start
+        x = np.concatenate(([x_s + x0 - approach], plan.x_b + x0))
+        z = np.concatenate(([z_s + z0], plan.z_b + z0))
+        phi = np.concatenate(([phi_s], plan.positions[:, 2]))
+        s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(z)))))
+        moved = np.concatenate(([True], np.diff(s) > 0))  # np.interp needs the path length increasing
+        s, x, z, phi = s[moved], x[moved], z[moved], phi[moved]
+        u = np.linspace(0.0, s[-1], max(int(s[-1] / step), 1) + 1)
+        x, z, phi = (np.interp(u, s, v) for v in (x, z, phi))
+        gap = z - self.pile.height(x)  # m above the surface
+        touched = np.maximum.accumulate(gap < margin)
+        return bool(np.any(touched & (gap > margin) & (phi < spill_tilt)))
 
     def _exit_on_surface(self, plan: TipPlan, want: float, x0: float, z0: float, tolerance: float, floor: float,
                          lift_max: float, exit_tol: float, step: float = 0.1) -> tuple[float, float]:

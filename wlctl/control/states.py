@@ -59,7 +59,7 @@ _TOML_KEYS = {
     "rearm_cycles": "rearm_cycles", "rearm_timeout_cycles": "rearm_timeout_cycles", "command_limit": "command_limit",
     "command_ramp_per_s": "command_ramp",
     "approach_tolerance": "approach_tolerance", "tracking_limit": "tracking_limit",
-    "approach_standoff_m": "approach_standoff",
+    "approach_standoff_m": "approach_standoff", "spill_tilt_rad": "spill_tilt",
     "slope_span_m": "slope_span", "slope_max_rad": "slope_max", "settle_time_s": "settle_time", "move_timeout_s": "move_timeout",
     "exit_lift_m": "exit_lift", "exit_back_m": "exit_back", "exit_tilt_rad": "exit_tilt", "carry_pose": "carry_pose",
     "dump_pose": "dump_pose",
@@ -88,6 +88,8 @@ class LoopSettings:
     approach_tolerance: tuple[float, float, float] = (0.03, 0.03, 0.05)  # m, m, rad: start of the dig reached
     tracking_limit: tuple[float, float, float] = (0.2, 0.2, 0.3)  # m, m, rad: |pose − setpoint| beyond → FAULT MOTION
     approach_standoff: float = 0.3  # m, the approach's last leg: horizontal, from this far short of the dig start
+    spill_tilt: float = 0.3  # rad, a bucket lifted out of the soil below this tilt loses its load: no plan is placed
+    #                          to leave the soil so before its end (PileMap.place, "No lift-off before the curl")
     slope_span: float = SLOPE_SPAN  # m, secant of the pile map's local slope α at the tip (the planner's profile's)
     slope_max: float = SLOPE_MAX  # rad, α of a dig record is clipped to [0, slope_max] (FEE: α < π/2; cut walls are steep)
     settle_time: float = 1.5  # s after a move's setpoint arrived: then within approach_tolerance, or go on if within
@@ -141,6 +143,8 @@ class LoopSettings:
             raise ValueError("tracking_limit must be >= approach_tolerance in every axis")
         if not (math.isfinite(self.approach_standoff) and self.approach_standoff >= 0):
             raise ValueError(f"approach_standoff must be finite and >= 0 m, got {self.approach_standoff}")
+        if not math.isfinite(self.spill_tilt):
+            raise ValueError(f"spill_tilt must be finite (rad), got {self.spill_tilt}")
         if not (math.isfinite(self.exit_back) and self.exit_back >= 0):
             raise ValueError(f"exit_back must be finite and >= 0 m, got {self.exit_back}")
         if not (math.isfinite(self.payload_target) and self.payload_target > 0) or self.fill_memory < 0:
