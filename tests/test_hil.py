@@ -112,6 +112,7 @@ from wlctl.canbus.codec import SECOND_SENDER_WINDOW_CYCLES  # noqa: E402
 from wlctl.canbus.secoc import write_key  # noqa: E402
 from wlctl.config import config_dir  # noqa: E402
 from wlctl.control.loop import IDENTIFICATION  # noqa: E402
+from wlctl.timing import MonotonicClock, wall_offset  # noqa: E402
 
 REPLAYS = 5  # JointAngles frames replayed (repeated alive counter) ...
 REPLAY_SPACING_S = 1.2 * SECOND_SENDER_WINDOW_CYCLES * 0.01  # ... this far apart: never three in the second-sender window
@@ -134,6 +135,10 @@ JOINTS_MISSING = 2
 RAMP_S = 1.0  # s, commands at zero after a fault within this (the ramp takes ≤ 0.4 s at 3 m/s², 10 ms cycles)
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 COMMAND_TIMEOUT_S = 0.25  # the machine's command timeout in the guest (module docstring)
+#: the machine's frames (10 ms cycles) from a third node's first forged ControlCommands to its stop, at most, without
+#: keys: it obeys them until the controller's next genuine frame (the counters interleaved: a second sender), 1-3 of
+#: its cycles, or, if the controller stalls, until its command timeout; 3 more for the frames in flight
+STOP_FRAMES = round(COMMAND_TIMEOUT_S / 0.01) + 3
 #: s the first controller waits in IDLE for the worker's result of the previous dig (``[loop] plan_wait_s``, 60 s
 #: by default): the guest has one CPU and no RT throttling (tools/vcan_run.py), so while the SCHED_FIFO loop and
 #: machine overrun the worker (nice 10) gets no CPU, and a job of seconds can take minutes.  The second dig must be
@@ -371,7 +376,7 @@ def _third_node(message: str, seconds: float, change, copies: int = 2) -> dict:
     spec, joints = db.get_message_by_frame_id(target), db.get_message_by_name("JointAngles")
     bus = open_bus(BusConfig("socketcan", CHANNEL), sorted({message, "JointAngles"}))
     seen = {"forged": 0, "first_stamp": None, "first_forged": None, "first_sent": None, "last_forged": None,
-            "last_stamp": None, "boom": [], "wall_minus_monotonic": time.time() - time.monotonic()}
+            "last_stamp": None, "boom": [], "wall_minus_monotonic": wall_offset(MonotonicClock())}
     try:
         while bus.recv(0) is not None:
             pass
@@ -718,8 +723,10 @@ class Scenario:
         raise RuntimeError(f"no FAULT BUS_INTEGRITY within 30 s of the third node's attack {name!r}")
 
     def _await_bus_integrity(self, name: str, attack: dict) -> bool:
-        """The controller's FAULT BUS_INTEGRITY after attack ``name`` began (its delay from the first forged frame,
-        kernel stamps, in the timeline); False if the controller was in FAULT already when the attack began."""
+        """The controller's FAULT BUS_INTEGRITY after attack ``name`` began (in the timeline, ``fault_after_s``: its
+        kernel stamp less ``first_sent``, the wall-clock time after the first forged frames were sent, an upper bound
+        of their sending: negative if the third node paused after sending); False if the controller was in FAULT
+        already when the attack began."""
         hit = self.listener.wait_for("ControllerStatus", lambda v: v["State"] == STATE_FAULT, self.t[name], 30)
         while hit is not None and hit.values["FaultCode"] != BUS_INTEGRITY:
             if hit.stamp <= attack["first_stamp"] + 0.05:  # a FAULT of its own before the attack reached it
@@ -729,7 +736,7 @@ class Scenario:
         if hit is None:
             return False
         self.t[f"{name}_fault"] = hit.t
-        attack["fault_after_s"] = round(hit.stamp - attack.get("first_forged", attack["first_stamp"]), 4)
+        attack["fault_after_s"] = round(hit.stamp - attack.get("first_sent", attack["first_stamp"]), 4)
         return True
 
     def _recover(self, name: str) -> None:
@@ -948,18 +955,21 @@ def test_bad_checksum_rejected_and_stops_the_machine(hil):
     (latched); the controller receives frames with its own identifier and faults BUS_INTEGRITY.  With keys the
     machine drops them unverified (their MAC fails first) and stops: on a second sender (three dropped within the
     window, tests/test_loop_faults.py) or on the controller's Mode Off after its fault, whichever comes first (a race
-    of a few cycles between the two processes; both are right)."""
+    of a few cycles between the two processes; both are right).  The frames counted are those of every attempt
+    (``sent``: a guest stall that faulted the controller first makes the attack again, Scenario._attack; ciP3), the
+    stop the one after the last attempt began."""
     hil.need("third_node")
     sim = hil.sim2.doc
     assert hil.sim2.code == 0 and sim is not None, hil.sim2.tail()
+    sent = hil.attacks["bad_crc"]["sent"]
+    stops = [reason for t, reason in sim["stop_times"] if hil.t["bad_crc"] <= t <= hil.t["after_bad_crc"]]
     if hil.key_file is None:
-        assert sim["decoder"]["bad_checksum"] == BAD_CRC, sim["decoder"]
-        assert sim["stops"].get("bad_checksum") == 1, sim["stops"]
+        assert sim["decoder"]["bad_checksum"] == sent, sim["decoder"]
+        assert stops == ["bad_checksum"], sim["stop_times"]
     else:
-        assert sim["decoder"]["bad_checksum"] == 0 and sim["decoder"]["unverified"] >= BAD_CRC, sim["decoder"]
-        stops = [reason for t, reason in sim["stop_times"] if hil.t["bad_crc"] <= t <= hil.t["after_bad_crc"]]
+        assert sim["decoder"]["bad_checksum"] == 0 and sim["decoder"]["unverified"] >= sent, sim["decoder"]
         assert stops in (["bus_integrity"], ["mode_off"]), sim["stop_times"]
-    assert hil.listener.decoder.counters["bad_checksum"] == BAD_CRC  # the listening node saw them as bad too
+    assert hil.listener.decoder.counters["bad_checksum"] == sent  # the listening node saw them as bad too
     assert "bad_crc_fault" in hil.t
 
 
@@ -1161,23 +1171,27 @@ def test_the_sample_log_plays_with_canplayer():
 
 
 def _boom_after(attack: dict) -> list[tuple[float, float, float]]:
-    """(stamp s, BoomAngle rad, |BoomRate| rad/s) of the machine's JointAngles from the attack's first forged frame to
-    its last (their wall-clock times: the genuine frames it answered may be older, ciH1)."""
-    t0, t1 = attack["first_forged"], attack["last_forged"]
+    """(stamp s, BoomAngle rad, |BoomRate| rad/s) of the machine's JointAngles over the attack: from its last frame
+    before the third node's first forged frames were sent (``first_sent``) to its last forged frame (wall-clock times:
+    the genuine frames it answered may be older, ciH1, and the node may pause before it sends, stop 34's CI)."""
+    before = [stamp for stamp, _, _ in attack["boom"] if stamp <= attack["first_sent"]]
+    t0, t1 = (before[-1] if before else attack["first_sent"]), attack["last_forged"]
     return [(stamp, angle, abs(rate)) for stamp, angle, rate in attack["boom"] if t0 <= stamp <= t1]
 
 
-def _boom_after_stop(hil, name: str) -> list[tuple[float, float, float]]:
-    """:func:`_boom_after` of attack ``name`` from :data:`SETTLE_FRAMES` of the machine's frames after its first stop
-    since the attack began (its own record: ``stop_times``, node time = the guest's ``time.monotonic``) to the last
-    forged frame.  The machine's time, not the third node's: a third node paused between taking the time and sending
-    (1.36 s in stop 34's CI) or a machine that stalled and caught up does not put the boom's run-down in the span.
-    Empty if the machine did not stop before the attack ended."""
-    attack = hil.attacks[name]
+def _machine_stop(hil, name: str) -> float | None:
+    """The wall-clock time (s) of the machine's first stop since attack ``name`` began, from its own record
+    (``stop_times``, node time = the guest's ``time.monotonic``, placed among the kernel stamps by the third node's
+    bracketed wall-clock offset); None if it did not stop."""
     stops = [t for t, _ in hil.sim2.doc["stop_times"] if t >= hil.t[name]]
-    if not stops:
-        return []
-    stop = stops[0] + attack["wall_minus_monotonic"]
+    return stops[0] + hil.attacks[name]["wall_minus_monotonic"] if stops else None
+
+
+def _boom_after_stop(attack: dict, stop: float) -> list[tuple[float, float, float]]:
+    """:func:`_boom_after` from :data:`SETTLE_FRAMES` of the machine's frames after its ``stop`` (wall clock s) to the
+    attack's last forged frame: the machine's time, not the third node's, so neither a third node paused before it
+    sent nor a machine that stalled and caught up puts the boom's run-down in the span.  Too short (fewer than two
+    frames) if the stop came within the attack's last SETTLE_FRAMES frames."""
     after = [(stamp, angle, abs(rate)) for stamp, angle, rate in attack["boom"] if stop <= stamp]
     return [frame for frame in after[SETTLE_FRAMES:] if frame[0] <= attack["last_forged"]]
 
@@ -1201,13 +1215,20 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
     keys it drops every forged frame and stops on its second-sender rule or on the controller's Mode Off, whichever
     comes first (a race between two processes, as in the bad-CRC attack).  The controller counts the frames with its
     identifier it received (``own_id``): in a guest that stalls it for longer than its socket buffer holds, the
-    kernel drops some, so the count is at most what the third node sent."""
+    kernel drops some, so the count is at most what the third node sent.  The machine's stop is taken from its own
+    record (:func:`_machine_stop`): without keys it obeyed the forged frames for at most STOP_FRAMES of its cycles
+    after they were sent; from SETTLE_FRAMES of its cycles after its stop to the attack's end the boom stood still."""
     hil.need("third_node")
     attack = hil.attacks["commands"]
     assert attack["forged"] > 50 and "commands_fault" in hil.t, attack
-    _assert_boom_still(_boom_after_stop(hil, "commands"))
+    stop = _machine_stop(hil, "commands")
+    window = {k: attack[k] for k in ("first_sent", "last_forged")}
+    assert stop is not None and stop <= attack["last_forged"], (stop, window, hil.sim2.doc["stop_times"])
+    _assert_boom_still(_boom_after_stop(attack, stop))
     sim, ctl = hil.sim2.doc, hil.ctl2.doc
-    if hil.key_file is None:
+    if hil.key_file is None:  # it obeyed the forged 0.4 rad/s until its stop
+        obeyed = [stamp for stamp, _, _ in attack["boom"] if attack["first_sent"] <= stamp < stop]
+        assert len(obeyed) <= STOP_FRAMES, (len(obeyed), stop, window)
         assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
         assert sim["decoder"]["alive_implausible"] >= 1, sim["decoder"]
     else:  # every forged frame dropped unverified, none applied: the boom never sped up toward their 0.4 rad/s, not
