@@ -208,32 +208,42 @@ def _rising_plan() -> TipPlan:
 
 
 def test_a_plan_that_scrapes_a_floor_and_rises_off_it_flat_leaves_the_soil_uncurled():
-    """leaves_uncurled by hand, on a floor at 0 in front of a 45° face from x = 0.3 m.  Started on the floor the
-    approach's leg runs along it (0 m above it: within the 1 cm margin), and the plan, rising at 0.45, is 1 cm above
-    it 2.2 cm on, bucket flat: True.  Started 2 cm above the floor, neither the leg nor the path comes within 1 cm of
-    it, the path meets the face and stays in the soil to its end, where it is curled: False.  On its own pile, the
-    leg runs below the toe's height (the ground is at 0 there), the path stays in the pile: False."""
+    """leaves_uncurled by hand, on a floor at 0 in front of a 45° face from x = 0.3 m.  Started on the floor at x = 0
+    the approach's leg runs along it (0 m above it: within the 1 cm margin), and the plan, rising at 0.45, is 1 cm
+    above it 2.2 cm on, bucket flat: True (and False with no tilt too flat to spill).  Started 2 cm above the floor at
+    x = 0.28 m, the leg and the path stay 2–2.9 cm above the floor; the path meets the face at x = 0.353 m
+    (0.02 + 0.45 (x − 0.28) = x − 0.3), stays in it and leaves it only in its last segment, curling from 0.3 to
+    0.6 rad: False.  On the plan's own pile the leg runs at the toe's height over the flat ground in front of it and the
+    path stays in the pile to its end on the surface: False."""
     plan = _rising_plan()
     floor = _pile_map(lambda x: np.maximum(x - 0.3, 0.0))
     assert floor.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=0.3)
-    assert not floor.leaves_uncurled(plan, 0.0, 0.02, approach=0.3, spill_tilt=0.3)
-    assert not floor.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=-math.inf)  # never too flat
+    assert not floor.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=-math.inf)
+    assert not floor.leaves_uncurled(plan, 0.28, 0.02, approach=0.3, spill_tilt=0.3)
     own = _pile_map(lambda x: np.maximum(x, 0.0))
     assert not own.leaves_uncurled(plan, 0.0, 0.0, approach=0.3, spill_tilt=0.3)
 
 
 def test_on_a_floor_at_the_start_height_the_plan_is_placed_to_meet_the_face_clear_of_the_floor():
-    """The map of a third dig: a floor at 0 that the first dig left, the face from x = 0.3 m.  Asked for 80 % of its
+    """The map of a third dig: a floor at 0 that the first dig left, the face from x = 0.3 m.  Asked for 60 % of its
     area (eq. 3 with a fill factor above 1), the rising plan at its lowest entry (z0 = 0) is moved out of the face
-    onto the floor, 2.3 cm in front of it: its approach scrapes the floor and the plan lifts off it flat (the previous
-    test).  Placed with the rule, it is raised off the floor by less than one entry step (5 cm), clear of it by the
-    1 cm margin, meets the face and sweeps the area asked (to the bisection's 2 %); with the rule off (spill_tilt
-    −inf), the placement on the floor."""
+    onto the floor, 4.9 cm in front of it: its approach scrapes the floor, and the plan rises off it flat (2.2 cm
+    above it at the face's foot) before it meets the face (the previous test).  Placed with the rule, it is raised off the floor by less than one
+    entry step (5 cm), does not lift off, and sweeps the area asked (to the bisection's 2 %); with the rule off
+    (spill_tilt −inf), the placement on the floor."""
     plan = _rising_plan()
     pile_map = _pile_map(lambda x: np.maximum(x - 0.3, 0.0))
-    want = 0.8 * Pile(alpha=ENV.alpha).swept_area(plan.x_b, plan.z_b)
+    want = 0.6 * Pile(alpha=ENV.alpha).swept_area(plan.x_b, plan.z_b)
     x0, z0 = pile_map.place(plan, want, approach=0.3, spill_tilt=0.3)
     assert 0.0 < z0 < 0.05 and not pile_map.leaves_uncurled(plan, x0, z0, approach=0.3, spill_tilt=0.3)
     assert want <= pile_map.swept_area(plan, x0, z0) <= 1.02 * want
     x0, z0 = pile_map.place(plan, want, approach=0.3, spill_tilt=-math.inf)
-    assert z0 == 0.0 and x0 < 0.3 and pile_map.leaves_uncurled(plan, x0, z0, approach=0.3, spill_tilt=0.3)
+    assert z0 == 0.0 and x0 < 0.26 and pile_map.leaves_uncurled(plan, x0, z0, approach=0.3, spill_tilt=0.3)
+
+
+def test_placement_refuses_a_raise_step_it_cannot_use():
+    """raise_step must lie in (0, entry_step] and lift_off_tries be at least 1 (else the search has no heights)."""
+    pile_map = _pile_map(lambda x: np.maximum(x - 0.3, 0.0))
+    for kwargs in ({"raise_step": 0.0}, {"raise_step": 0.2}, {"lift_off_tries": 0}):
+        with pytest.raises(ValueError, match="raise_step"):
+            pile_map.place(PLAN, **kwargs)

@@ -100,7 +100,7 @@ class PileMap:
     def place(self, plan: TipPlan, area: float | None = None, lift_max: float = 0.0, tolerance: float = 1e-3,
               floor: float = 0.02, entry_step: float = 0.05, entry_max: float = 0.5,
               exit_tol: float = 0.02, approach: float = 0.3, spill_tilt: float = 0.3,
-              raise_step: float = 0.01) -> tuple[float, float]:
+              raise_step: float = 0.01, lift_off_tries: int = 10) -> tuple[float, float]:
         """Where to put the toe of ``plan``'s linear pile (slope α, toe at 0) on the map: (x0, z0), m.
 
         The entry rule.  The plan's tip path shifted by (x0, z0) should sweep on the map ``area`` (m²; by default the
@@ -129,9 +129,13 @@ class PileMap:
         the plan's end (:meth:`leaves_uncurled`: a floor at the start's height scraped, then the plan rising off it
         before it meets the face) is passed over: the exit's shift is taken if it does not lift off, else the first
         step's; if both do, the entry height is raised by ``raise_step`` m (to just clear the floor and meet the face,
-        leaving no bench), up to the next entry height, and the search goes on.  If every placement lifts off, the
-        lowest one stands.
+        leaving no bench), up to the next entry height, and the search goes on, for at most ``lift_off_tries``
+        placements that lift off (each costs about 0.5 ms of the loop's IDLE cycle).  If every one tried lifts off,
+        the lowest stands.  The untouched pile's (0, 0) is the plan's own geometry and is not walked.
         """
+        if not (0 < raise_step <= entry_step) or lift_off_tries < 1:
+            raise ValueError(f"need 0 < raise_step <= entry_step and lift_off_tries >= 1, got {raise_step!r}, "
+                             f"{entry_step!r}, {lift_off_tries!r}")
         pile = self.pile
         px, pz = plan.x_b, plan.z_b
         want = area if area is not None else (
@@ -142,9 +146,12 @@ class PileMap:
             return 0.0, 0.0  # the map is the planner's pile where the plan digs
         best = None  # (area, z0, x0 at the clearance limit) of the entry height that sweeps the most
         lifting_off = None  # the lowest placement that sweeps the area but leaves the soil uncurled
+        tries = 0
         for k in range(int(round(entry_max / entry_step)) + 1):
             for j in range(int(round(entry_step / raise_step))):  # raised while its placements lift off
                 z0 = k * entry_step + j * raise_step
+                if z0 > entry_max + 1e-12 or tries == lift_off_tries:
+                    break
                 left = lo
                 hi = max(min(pile.x[-1] - px.max(), pile.first_above(z_s + z0 + floor) - x_s), left)
                 area = pile.swept_area(px + hi, pz + z0)
@@ -157,19 +164,21 @@ class PileMap:
                     left, hi = (mid, hi) if pile.swept_area(px + mid, pz + z0) < want else (left, mid)
                 placed = float(hi), z0
                 exit_placed = self._exit_on_surface(plan, want, *placed, tolerance, floor, lift_max, exit_tol)
-                for shift in (exit_placed, placed):
+                for shift in dict.fromkeys((exit_placed, placed)):  # one check if the exit did not move it
                     if not self.leaves_uncurled(plan, *shift, approach, spill_tilt):
                         return shift
                 lifting_off = lifting_off or exit_placed
+                tries += 1
         return lifting_off if lifting_off is not None else (best[2], best[1])
 
     def leaves_uncurled(self, plan: TipPlan, x0: float, z0: float, approach: float, spill_tilt: float,
-                        margin: float = 0.01, step: float = 0.005) -> bool:
+                        margin: float = 0.01) -> bool:
         """Whether, shifted by (x0, z0) m, the approach's last leg (``approach`` m horizontally into the start) and
         ``plan``'s tip path come within ``margin`` m of the map's soil (or into it) and then clear it by more than
         ``margin`` with the bucket's tilt below ``spill_tilt`` rad: a bucket lifted out of the soil flat loses what it
-        scraped up.  Along the path every ``step`` m (Φ linear between waypoints); ``margin`` the tip's tracking error
-        and the map's (scrapes 2–3 mm deep in the simulator)."""
+        scraped up.  Exact for the polyline of the waypoints (Φ linear between them): the gap to the map, linear
+        between nodes, is evaluated at every waypoint and wherever the path crosses a node of the map's grid.
+        ``margin`` is the tip's tracking error and the map's (scrapes 2–3 mm deep in the simulator)."""
         x_s, z_s, phi_s = plan.start
         x = np.concatenate(([x_s + x0 - approach], plan.x_b + x0))
         z = np.concatenate(([z_s + z0], plan.z_b + z0))
@@ -177,7 +186,12 @@ class PileMap:
         s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(z)))))
         moved = np.concatenate(([True], np.diff(s) > 0))  # np.interp needs the path length increasing
         s, x, z, phi = s[moved], x[moved], z[moved], phi[moved]
-        u = np.linspace(0.0, s[-1], max(int(s[-1] / step), 1) + 1)
+        nodes = self.pile.x  # the grid nodes inside each segment's x span (none in a vertical one)
+        k0 = np.searchsorted(nodes, np.minimum(x[:-1], x[1:]))
+        count = np.searchsorted(nodes, np.maximum(x[:-1], x[1:])) - k0
+        seg = np.repeat(np.arange(count.size), count)
+        node = nodes[np.arange(count.sum()) - np.repeat(np.cumsum(count) - count - k0, count)]
+        u = np.unique(np.concatenate((s, s[seg] + (node - x[seg]) / (x[seg + 1] - x[seg]) * (s[seg + 1] - s[seg]))))
         x, z, phi = (np.interp(u, s, v) for v in (x, z, phi))
         gap = z - self.pile.height(x)  # m above the surface
         touched = np.maximum.accumulate(gap < margin)
