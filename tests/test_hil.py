@@ -835,6 +835,8 @@ def hil(tmp_path_factory, request, warm_file_cache):
         spent["rearm_handshakes"] = scenario.handshakes
         spent["third_node"] = {name: {k: v for k, v in a.items() if k != "boom"}
                                for name, a in scenario.attacks.items()}
+        if "commands" in scenario.attacks and scenario.sim2 is not None and scenario.sim2.doc is not None:
+            spent["third_node"]["commands"]["frames_to_stop"] = _frames_to_stop(scenario, "commands")
         if "sim1_killed" in scenario.t:
             spent["command_gaps_over_timeout"] = command_gaps_over_timeout(scenario)
             spent["command_gaps_over_timeout_received"] = command_gaps_over_timeout(scenario, received=True)
@@ -1187,6 +1189,16 @@ def _machine_stop(hil, name: str) -> float | None:
     return stops[0] + hil.attacks[name]["wall_minus_monotonic"] if stops else None
 
 
+def _frames_to_stop(hil, name: str) -> int | None:
+    """How many of the machine's JointAngles frames the third node saw stamped from its first forged frames' sending
+    (``first_sent``) to the machine's stop (:func:`_machine_stop`): the cycles the machine may have obeyed the
+    forgery; None if it did not stop or nothing was forged."""
+    stop = _machine_stop(hil, name)
+    if stop is None or hil.attacks[name]["first_sent"] is None:
+        return None
+    return sum(hil.attacks[name]["first_sent"] <= stamp < stop for stamp, _, _ in hil.attacks[name]["boom"])
+
+
 def _boom_after_stop(attack: dict, stop: float) -> list[tuple[float, float, float]]:
     """:func:`_boom_after` from :data:`SETTLE_FRAMES` of the machine's frames after its ``stop`` (wall clock s) to the
     attack's last forged frame: the machine's time, not the third node's, so neither a third node paused before it
@@ -1227,8 +1239,8 @@ def test_forged_commands_fault_the_controller_and_stop_the_machine(hil):
     _assert_boom_still(_boom_after_stop(attack, stop))
     sim, ctl = hil.sim2.doc, hil.ctl2.doc
     if hil.key_file is None:  # it obeyed the forged 0.4 rad/s until its stop
-        obeyed = [stamp for stamp, _, _ in attack["boom"] if attack["first_sent"] <= stamp < stop]
-        assert len(obeyed) <= STOP_FRAMES, (len(obeyed), stop, window)
+        obeyed = _frames_to_stop(hil, "commands")
+        assert obeyed <= STOP_FRAMES, (obeyed, stop, window)
         assert sim["stops"].get("bus_integrity", 0) + sim["stops"].get("alive_repeated", 0) == 1, sim["stops"]
         assert sim["decoder"]["alive_implausible"] >= 1, sim["decoder"]
     else:  # every forged frame dropped unverified, none applied: the boom never sped up toward their 0.4 rad/s, not
