@@ -21,7 +21,10 @@ before the dig against what it measured, and the payload (kg), excavation energy
 digs that started between APPROACH and CARRY), the payload the controller weighed at the end of CARRY (``payload_weighed_kg``,
 :mod:`wlctl.control.weighing`), the payload feedback's figures (:mod:`wlctl.control.filling`: the target
 ``payload_target_kg``, the plan's model payload ``plan_payload_kg``, the payload it swept on the map where it was
-placed ``placed_payload_kg``, their fill factor ``fill_factor``), the worker's identify and plan times (s, wall) and the cost its plan was made with
+placed ``placed_payload_kg``, their fill factor ``fill_factor``, the area the machine's estimated tip swept below the
+map ``swept_area_m2``), beside them the simulator's truth for the same fill (``removed_area_m2``, the area cut from its
+pile, and ``density_kg_per_m3``, the bulk density it drew for the dig; None on the DEM plant: tools/fill_budget.py
+splits the payload's error into these parts), the worker's identify and plan times (s, wall) and the cost its plan was made with
 (``plan_cost``: ``cost``, configs/planner.toml ``[cost] kind`` unless given, docs/planner.md "The two costs").
 With ``run_dir`` a :class:`~wlctl.control.recorder.Recorder` records the run (CAN frames, dig CSVs,
 digs.jsonl) and the last soil estimate found there is the starting estimate.
@@ -70,7 +73,8 @@ BASELINES = {"bezier": "bezier_drive_curl", "linear": "linear", "stepwise": "ste
 #: Per-dig keys of ``wlctl demo --json`` (units: module docstring; ``path``: the path the dig was dug on).
 JSON_DIG_KEYS = ("index", "theta", "stderr", "flags", "memory", "identify_success", "identify_unconverged",
                  "nrmse_F_T", "nrmse_F_N", "payload_target_kg", "payload_kg", "payload_weighed_kg",
-                 "plan_payload_kg", "placed_payload_kg", "fill_factor", "replans", "spilled_kg", "energy_J",
+                 "plan_payload_kg", "placed_payload_kg", "fill_factor", "swept_area_m2", "removed_area_m2",
+                 "density_kg_per_m3", "replans", "spilled_kg", "energy_J",
                  "energy_per_kg", "contact_spikes", "world_contact_s", "identify_s", "plan_s", "path", "plan",
                  "plan_status", "plan_cost", "error")
 #: Loop counters in the "loop" section (plans_kept: digs that kept the previous plan, the worker's result not ok).
@@ -88,7 +92,8 @@ def metered(rig: VirtualRig, index: int) -> dict:
     dig of its own): the payload in the bucket at the last one's end (kg; on the DEM plant: in the bucket now), their
     excavation energy summed (J), the soil they spilled over the bucket's lip while in the pile (kg), and on the DEM
     plant the engine steps whose contact force passed its cap and the time the bucket touched the static world
-    (docs/dem.md; 0 on the analytic truth)."""
+    (docs/dem.md; 0 on the analytic truth); on the analytic truth also the area they cut from the plant's pile (m²,
+    summed) and the bulk density the plant drew for the last one (kg/m³; both None on the DEM plant)."""
     log = rig.loop.dig.state_log
     approaches = [i for i, (_, s) in enumerate(log) if s == State.APPROACH]
     if len(approaches) < index:
@@ -99,13 +104,16 @@ def metered(rig: VirtualRig, index: int) -> dict:
     digs = [d for d in rig.plant.digs if t0 <= d.t_start < t1]
     if not digs:
         return {"payload_kg": 0.0, "energy_J": 0.0, "energy_per_kg": None, "spilled_kg": 0.0, "contact_spikes": 0,
-                "world_contact_s": 0.0}
+                "world_contact_s": 0.0, "removed_area_m2": 0.0, "density_kg_per_m3": None}
     payload = float(digs[-1].payload_kg)
     energy = float(sum(d.excavation_energy_J for d in digs))
+    density = digs[-1].soil.get("gamma")  # the analytic truth's draw for the dig; the DEM plant's grains have none
     return {"payload_kg": payload, "energy_J": energy, "energy_per_kg": energy / payload if payload > 0 else None,
             "spilled_kg": float(sum(d.spilled_kg for d in digs)),
             "contact_spikes": int(sum(d.contact_spikes for d in digs)),
-            "world_contact_s": float(sum(d.world_contact_s for d in digs))}
+            "world_contact_s": float(sum(d.world_contact_s for d in digs)),
+            "removed_area_m2": float(sum(d.removed_area_m2 for d in digs)) if density is not None else None,
+            "density_kg_per_m3": float(density) if density is not None else None}
 
 
 class _MeteredRecorder(Recorder):
@@ -224,9 +232,11 @@ def run_once(digs: int, soil: "str | SoilSetup" = "sand", seed: int = 1, *, work
                    "identify_success": ident.get("success"), "identify_unconverged": unconverged(ident) if ident else None,
                    "nrmse_F_T": entry.get("nrmse_F_T"), "nrmse_F_N": entry.get("nrmse_F_N"),
                    **{"payload_kg": None, "energy_J": None, "energy_per_kg": None, "spilled_kg": None,
-                      "contact_spikes": None, "world_contact_s": None, **metered(rig, k)},
+                      "contact_spikes": None, "world_contact_s": None, "removed_area_m2": None,
+                      "density_kg_per_m3": None, **metered(rig, k)},
                    **{key: entry.get(key) for key in ("payload_target_kg", "payload_weighed_kg", "plan_payload_kg",
-                                                      "placed_payload_kg", "fill_factor", "replans")},
+                                                      "placed_payload_kg", "fill_factor", "swept_area_m2",
+                                                      "replans")},
                    "identify_s": res.identify_s if res is not None else None,
                    "plan_s": res.plan_s if res is not None else None,
                    "path": _dug_path(rig.loop.results, entry.get("plan")),

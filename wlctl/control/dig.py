@@ -353,7 +353,7 @@ class DigController:
             return
         self.records.append(record)
         entry = {"index": self.dig_count, "soil": self._dig_soil, "plan": self.plan.source, "pile_x0_m": pile_x0,
-                 "pile_z0_m": pile_z0, "payload_estimate_kg": self.m_p,
+                 "pile_z0_m": pile_z0, "payload_estimate_kg": self.m_p, "swept_area_m2": self.area,
                  "payload_target_kg": self.settings.payload_target,
                  "plan_payload_kg": float(self.plan.x[-1, PlanState.M_P]), "placed_payload_kg": self.placed_payload,
                  "replans": self._replans_dug}
