@@ -110,8 +110,9 @@ def test_demo_optimal_has_no_baseline(tmp_path, capsys):
     assert DIG_KEYS <= set(doc["digs"][0]) and doc["digs"][0]["path"] == "template"
     assert doc["cost"] == "power2" and doc["digs"][0]["plan_cost"] == "power2"  # configs/planner.toml's
     # The fill's parts (tools/fill_budget.py): the simulator's payload is its drawn density times the bucket's width
-    # times the area it cut (nothing spilled: the plant's Δm = γ·w·ΔA); that density is a draw about the truth's
-    # 1550 kg/m³ (3 % std, configs/soils/truth/sand.toml); the controller's map swept what the plant cut, to 2 %.
+    # times the area it cut (dig 1 is one plant dig and spills nothing: the plant's Δm = γ·w·ΔA); that density is a
+    # draw about the truth's 1550 kg/m³ (3 % std, configs/soils/truth/sand.toml); the controller's map swept what the
+    # plant cut, to 2 %.
     dig = doc["digs"][0]
     w = config.load_soil("sand")[1].w
     assert dig["spilled_kg"] == 0.0

@@ -43,55 +43,69 @@ def _fill_budget():
     return module
 
 
-def _budget_doc(tracking, density, weighing, rest=(1.0, 1.0, 1.0)):
-    """A demo document on the sand soil (γ̂ 1600 kg/m³, w 1.69 m) whose digs 3–5 have these factors of eq. (1) of
-    tools/fill_budget.py, each plan placed to sweep 0.05 m²; digs 1 and 2 have no simulator figures (not counted)."""
+def _budget_doc(tracking, density, weighing, rest=(1.0, 1.0, 1.0), mapping=(1.0, 1.0, 1.0)):
+    """A demo document on the sand soil (γ̂ 1600 kg/m³, w 1.69 m: configs/soils/sand.toml, configs/loader.toml) whose
+    digs 3–5 have these factors of eq. (1) of tools/fill_budget.py, each plan placed to sweep 0.05 m²; digs 1 and 2
+    have no simulator figures (not counted)."""
     rows = [{"index": k, "payload_kg": 150.0, "payload_target_kg": 150.0} for k in (1, 2)]
     placed_area = 0.05
-    for k, (t, d, wgh, r) in enumerate(zip(tracking, density, weighing, rest), 3):
+    for k, (t, d, wgh, r, a) in enumerate(zip(tracking, density, weighing, rest, mapping), 3):
         swept = placed_area * t
+        removed = swept * a
         rho = 1600.0 * d
-        m = rho * 1.69 * swept * r  # the map exact: the plant cut what the controller's map says
-        rows.append({"index": k, "theta": {"gamma": 1600.0}, "payload_kg": m, "payload_target_kg": 150.0,
+        m = rho * 1.69 * removed * r
+        rows.append({"index": k, "payload_kg": m, "payload_target_kg": 150.0,
                      "placed_payload_kg": 1600.0 * 1.69 * placed_area, "swept_area_m2": swept,
-                     "removed_area_m2": swept, "density_kg_per_m3": rho, "payload_weighed_kg": m * wgh})
-    return {"soil": "sand", "nominal": "sand", "seed": 1, "digs": rows}
+                     "removed_area_m2": removed, "density_kg_per_m3": rho, "payload_weighed_kg": m * wgh})
+    return {"soil": "sand", "nominal": "sand", "start_estimate": "nominal", "seed": 1, "digs": rows}
 
 
 def test_the_fill_budget_splits_each_fill_factor_into_its_parts():
-    """Digs 3–5 made by hand with tracking 1.02, 0.98, 1.00, densities 3 % over, 3 % under and on γ̂, the map exact,
-    a 1 % weighing error and one dig losing 2 %: each part's spread is that of its own factors, κ's the product's."""
+    """Digs 3–5 made by hand: tracking 1.02, 0.98, 1.00; the map 1 % over, exact, 1 % under; densities 3 % over, 3 %
+    under and on γ̂; one dig losing 2 %; a 1 % weighing error.  Each part's mean and spread are those of its own
+    factors (the means need the right γ̂ and w), κ's those of the product."""
     import math
     import statistics
 
     fb = _fill_budget()
-    tracking, density, weighing, rest = (1.02, 0.98, 1.00), (1.03, 0.97, 1.00), (1.01, 1.01, 1.01), (1.0, 0.98, 1.0)
-    r = fb.budget([_budget_doc(tracking, density, weighing, rest)])["sand"]
+    tracking, mapping, density, rest = (1.02, 0.98, 1.00), (1.01, 1.00, 0.99), (1.03, 0.97, 1.00), (1.0, 0.98, 1.0)
+    r = fb.budget({"hand": _budget_doc(tracking, density, (1.01,) * 3, rest, mapping)})["sand"]
     assert r["digs"] == 3
 
-    def sd(values):
-        return statistics.stdev(math.log(v) for v in values)
-    assert r["sd"]["tracking"] == pytest.approx(sd(tracking), rel=1e-9)
-    assert r["sd"]["density"] == pytest.approx(sd(density), rel=1e-9)
-    assert r["sd"]["rest"] == pytest.approx(sd(rest), rel=1e-9)
-    assert r["sd"]["map"] == pytest.approx(0.0, abs=1e-12) and r["sd"]["weighing"] == pytest.approx(0.0, abs=1e-12)
+    def logs(values):
+        return [math.log(v) for v in values]
+    for part, factors in (("tracking", tracking), ("map", mapping), ("density", density), ("rest", rest),
+                          ("kappa", [t * a * d * x for t, a, d, x in zip(tracking, mapping, density, rest)])):
+        assert r["mean"][part] == pytest.approx(statistics.mean(logs(factors)), abs=1e-12), part
+        assert r["sd"][part] == pytest.approx(statistics.stdev(logs(factors)), rel=1e-9), part
     assert r["mean"]["weighing"] == pytest.approx(math.log(1.01), rel=1e-9)
-    assert r["sd"]["kappa"] == pytest.approx(sd([t * d * x for t, d, x in zip(tracking, density, rest)]), rel=1e-9)
-    # payloads 135.2 kg × t·d·rest: 142.0, 126.0, 135.2 kg for 150: errors −5.3, −16.0, −9.9 %, one within ±7.5 %
-    assert r["in_band"] == 1 and r["median_abs_error"] == pytest.approx(0.0987, abs=5e-4)
-    # the density's spread s = 0.0300 alone: |ln(ρ/γ̂)| ≤ ln 1.075 = 0.0723 = 2.41 s, 2Φ(2.41) − 1 = 0.9840 (table)
-    assert r["p_density_only"] == pytest.approx(0.9840, abs=5e-4)
-    assert r["p_all_density_only"] == pytest.approx(r["p_density_only"] ** 3, rel=1e-12)
+    assert r["sd"]["weighing"] == pytest.approx(0.0, abs=1e-12)
+    # payloads 135.2 kg × t·a·d·x: 143.5, 126.0, 133.8 kg for 150: errors −4.4, −16.0, −10.8 %, one within ±7.5 %
+    assert r["in_band"] == 1 and r["median_abs_error"] == pytest.approx(0.1077, abs=5e-4)
+    # the density's spread s = 0.0300 alone: ln 1.075 = 2.410 s, ln 0.925 = −2.598 s, Φ(2.410) − Φ(−2.598) =
+    # 0.99202 − 0.00469 = 0.98733 (a normal table), all three 0.98733³ = 0.96247
+    assert r["p_density_only"] == pytest.approx(0.98733, abs=2e-4)
+    assert r["p_all_density_only"] == pytest.approx(0.96247, abs=6e-4)
 
 
-def test_the_fill_budget_refuses_a_dig_without_the_simulators_figures(tmp_path, capsys):
+def test_the_fill_budget_refuses_what_it_cannot_split(tmp_path, capsys):
+    """A dig without the simulator's figures (the DEM plant's), a run from another starting estimate (γ̂ unknown),
+    a document that is not one, and a file that is not JSON: each refused, named, exit 2, no table."""
     fb = _fill_budget()
-    doc = _budget_doc((1.0, 1.0, 1.0), (1.0, 1.0, 1.0), (1.0, 1.0, 1.0))
-    doc["digs"][3]["removed_area_m2"] = None  # the DEM plant has no such figure
-    with pytest.raises(ValueError, match="dig 4"):
-        fb.budget([doc])
-    path = tmp_path / "demo.json"
-    path.write_text(json.dumps(doc))
-    assert fb.main([str(path)]) == 2 and "dig 4" in capsys.readouterr().err
+    ones = (1.0, 1.0, 1.0)
+    dem = _budget_doc(ones, ones, ones)
+    dem["digs"][3]["removed_area_m2"] = None
+    resumed = {**_budget_doc(ones, ones, ones), "start_estimate": "run-dir"}
+    cases = {"dem": (dem, "dig 4"), "resumed": (resumed, "start_estimate"), "list": ([1, 2], "not a wlctl demo"),
+             "rows": ({"digs": [3]}, "not a wlctl demo")}
+    for name, (doc, said) in cases.items():
+        with pytest.raises(ValueError, match=said):
+            fb.budget({name: doc})
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(doc))
+        assert fb.main([str(path)]) == 2
+        captured = capsys.readouterr()
+        assert said in captured.err and str(path) in captured.err and captured.out == "", name
+    path = tmp_path / "broken.json"
     path.write_text("{not json")
     assert fb.main([str(path)]) == 2 and str(path) in capsys.readouterr().err
