@@ -6,7 +6,9 @@ by hand."""
 
 import importlib.util
 import json
+import math
 import os
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -64,9 +66,6 @@ def test_the_fill_budget_splits_each_fill_factor_into_its_parts():
     """Digs 3–5 made by hand: tracking 1.02, 0.98, 1.00; the map 1 % over, exact, 1 % under; densities 3 % over, 3 %
     under and on γ̂; one dig losing 2 %; a 1 % weighing error.  Each part's mean and spread are those of its own
     factors (the means need the right γ̂ and w), κ's those of the product."""
-    import math
-    import statistics
-
     fb = _fill_budget()
     tracking, mapping, density, rest = (1.02, 0.98, 1.00), (1.01, 1.00, 0.99), (1.03, 0.97, 1.00), (1.0, 0.98, 1.0)
     r = fb.budget({"hand": _budget_doc(tracking, density, (1.01,) * 3, rest, mapping)})["sand"]

@@ -86,32 +86,31 @@ def _document(doc, name: str) -> tuple[str, float, float]:
 def budget(docs: dict[str, dict], from_dig: int = 3, band: float = 0.075) -> dict[str, dict]:
     """Per soil (the documents' ``soil``) of ``docs`` (name: document): ``{"digs": n, "mean": {part: mean ln},
     "sd": {part: sd ln}, "median_abs_error": …, "in_band": count, "p_density_only": p, "p_all_density_only": pⁿ}``."""
-    checked = {name: (_document(doc, name), doc) for name, doc in docs.items()}
+    logs: dict[str, dict[str, list[float]]] = {}  # soil: part: ln of its factor, dig by dig
+    errors: dict[str, list[float]] = {}  # soil: m/m_target − 1, dig by dig
+    for name, doc in docs.items():
+        soil, gamma_hat, w = _document(doc, name)
+        soil_logs = logs.setdefault(soil, {p: [] for p in PARTS})
+        for row in (r for r in doc["digs"] if r["index"] >= from_dig):
+            factors = parts(row, gamma_hat, w)
+            if factors is None:
+                raise ValueError(f"{name}: dig {row['index']}: a figure of eq. (1) is missing or not a number "
+                                 "> 0 (a demo JSON on the analytic truth has them all)")
+            for part, value in factors.items():
+                soil_logs[part].append(math.log(value))
+            errors.setdefault(soil, []).append(row["payload_kg"] / row["payload_target_kg"] - 1.0)
     out: dict[str, dict] = {}
-    for soil in dict.fromkeys(soil for (soil, _, _), _ in checked.values()):
-        logs = {p: [] for p in PARTS}
-        errors = []
-        for name, ((_, gamma_hat, w), doc) in ((n, c) for n, c in checked.items() if c[0][0] == soil):
-            for row in doc["digs"]:
-                if row["index"] < from_dig:
-                    continue
-                factors = parts(row, gamma_hat, w)
-                if factors is None:
-                    raise ValueError(f"{name}: dig {row['index']}: a figure of eq. (1) is missing or not a number "
-                                     "> 0 (a demo JSON on the analytic truth has them all)")
-                for part, value in factors.items():
-                    logs[part].append(math.log(value))
-                errors.append(row["payload_kg"] / row["payload_target_kg"] - 1.0)
-        n = len(errors)
+    for soil, soil_logs in logs.items():
+        n = len(errors.get(soil, []))
         if n < 2:
             raise ValueError(f"{soil}: {n} dig(s) from dig {from_dig} on; the spreads need at least 2")
-        sd = {p: float(np.std(v, ddof=1)) for p, v in logs.items()}
+        sd = {p: float(np.std(v, ddof=1)) for p, v in soil_logs.items()}
         s_rho = sd["density"] * math.sqrt(2.0)
         p_one = 0.5 * (math.erf(math.log(1.0 + band) / s_rho) - math.erf(math.log(1.0 - band) / s_rho)) \
             if s_rho > 0 else 1.0
-        out[soil] = {"digs": n, "mean": {p: float(np.mean(v)) for p, v in logs.items()}, "sd": sd,
-                     "median_abs_error": float(np.median(np.abs(errors))),
-                     "in_band": int(np.sum(np.abs(errors) <= band)), "p_density_only": p_one,
+        e = np.abs(errors[soil])
+        out[soil] = {"digs": n, "mean": {p: float(np.mean(v)) for p, v in soil_logs.items()}, "sd": sd,
+                     "median_abs_error": float(np.median(e)), "in_band": int(np.sum(e <= band)), "p_density_only": p_one,
                      "p_all_density_only": p_one ** n}
     return out
 
